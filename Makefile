@@ -1,0 +1,27 @@
+# CBC: the two commands are `make demo` and `make test` (both set up what is missing).
+SHELL := /bin/bash
+PYTHON ?= python3.11
+ENV := source $(CURDIR)/env.sh
+
+.PHONY: setup demo test lint clean-build help
+
+help:
+	@echo "make demo   set up if needed, then run the main job on the embedded default"
+	@echo "make test   set up if needed, then run every test"
+	@echo "make setup  create .venv, install pinned packages, build cbc_ws (idempotent)"
+
+setup:
+	@command -v $(PYTHON) >/dev/null 2>&1 && $(PYTHON) -c 'import sys' >/dev/null 2>&1 || { \
+	  echo "setup failed at step 1/5 (python): interpreter '$(PYTHON)' not found or not runnable." >&2; \
+	  echo "What to do: install CPython 3.11 or point PYTHON at it, e.g. PYTHON=python3.11 make setup. Nothing was changed." >&2; \
+	  exit 2; }
+	@$(PYTHON) tools/setup_env.py
+
+test: setup
+	@$(ENV) && python tools/run_tests.py
+
+demo: setup
+	@$(ENV) && cbc demo
+
+clean-build:
+	rm -rf cbc_ws/build cbc_ws/install cbc_ws/log .venv/.cbc_setup/workspace

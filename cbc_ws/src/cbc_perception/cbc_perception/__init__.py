@@ -1,0 +1,1 @@
+"""cbc_perception."""
