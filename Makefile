@@ -17,8 +17,11 @@ setup:
 	  exit 2; }
 	@$(PYTHON) tools/setup_env.py
 
+# pytest exit code 5 means "no tests collected": that must fail, not pass silently.
 test: setup
-	@$(ENV) && python tools/run_tests.py
+	@$(ENV) && python -m pytest $(PYTEST_ARGS); rc=$$?; \
+	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5); failing" >&2; exit 1; fi; \
+	  exit $$rc
 
 demo: setup
 	@$(ENV) && cbc demo

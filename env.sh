@@ -34,6 +34,19 @@ case ":$PATH:" in
     *) export PATH="$VIRTUAL_ENV/bin:$PATH" ;;
 esac
 
+# The ROS wheels' libraries: setting the path here spares every Python process the
+# ros_wheels_bootstrapper's re-exec at start-up (it would set the same path).
+_CBC_LD="$VIRTUAL_ENV/lib"
+for _d in "$VIRTUAL_ENV"/lib/python3.11/site-packages/ros_*.libs; do
+    [ -d "$_d" ] && _CBC_LD="$_CBC_LD:$_d"
+done
+case ":${LD_LIBRARY_PATH:-}:" in
+    *":$VIRTUAL_ENV/lib:"*) ;;
+    *) export LD_LIBRARY_PATH="$_CBC_LD${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}" ;;
+esac
+export _ROS_WHEELS_BOOTSTRAP_COMPLETE=1
+unset _CBC_LD _d
+
 # The ROS wheels install their prefix into the venv itself.
 export AMENT_PREFIX_PATH="$VIRTUAL_ENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 export CMAKE_PREFIX_PATH="$VIRTUAL_ENV${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}"

@@ -245,6 +245,17 @@ def step_build(force: bool) -> None:
     write_stamp("workspace", workspace_digest())
 
 
+def install_cbc_command() -> None:
+    """`cbc` on PATH once env.sh is sourced: a link from .venv/bin to tools/cbc."""
+    link = VENV / "bin" / "cbc"
+    target = REPO / "tools" / "cbc"
+    if link.is_symlink() and os.readlink(link) == str(target):
+        return
+    if link.exists() or link.is_symlink():
+        link.unlink()
+    link.symlink_to(target)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rebuild", action="store_true", help="run colcon build even if sources are unchanged")
@@ -257,6 +268,7 @@ def main() -> int:
         step_packages()
         step_repair()
         step_build(args.rebuild)
+        install_cbc_command()
     except SetupError as err:
         sys.stderr.write("setup failed at step %d/%d (%s): %s\nWhat to do: %s\n"
                          % (err.step, TOTAL_STEPS, err.name, err.why, err.todo))

@@ -22,6 +22,8 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
+            "sim_node = cbc_sim.sim_node:main",
+            "recorder_node = cbc_sim.recorder_node:main",
         ],
     },
 )

@@ -1,0 +1,47 @@
+"""Small helpers every `cbc <command>` entry point uses: argparse set-up and error reporting."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Callable
+
+from .errors import CbcError
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Show defaults (when there is one) and keep the description's line breaks."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is False:
+            return action.help
+        return super()._get_help_string(action)
+
+
+def parser(prog: str, description: str) -> argparse.ArgumentParser:
+    return argparse.ArgumentParser(prog=prog, description=description, formatter_class=HelpFormatter)
+
+
+def subparsers(p: argparse.ArgumentParser):
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    return sub
+
+
+def add_command(sub, name: str, func: Callable, help_text: str) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=HelpFormatter)
+    p.set_defaults(func=func)
+    return p
+
+
+def run(p: argparse.ArgumentParser, argv: list | None) -> int:
+    """Parse, run `args.func(args)`; a CbcError becomes one line on stderr and exit code 2."""
+    args = p.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except CbcError as exc:
+        sys.stderr.write(f"{p.prog}: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write(f"{p.prog}: interrupted\n")
+        return 130

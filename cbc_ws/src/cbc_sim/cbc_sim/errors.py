@@ -1,0 +1,54 @@
+"""Error types shared by every CBC package.
+
+Every bad input must end in one clear message that names the file, field or
+parameter and what was expected.  Code raises these; command-line entry points
+catch `CbcError` and print it without a traceback.
+"""
+
+from __future__ import annotations
+
+
+class CbcError(Exception):
+    """Base class: the message is meant for the user, as is."""
+
+
+class ConfigError(CbcError):
+    """An impossible parameter value, raised before any work starts."""
+
+    def __init__(self, parameter: str, value: object, expected: str) -> None:
+        super().__init__(f"parameter {parameter}={value!r} is invalid: expected {expected}")
+        self.parameter = parameter
+        self.value = value
+        self.expected = expected
+
+
+class InputError(CbcError):
+    """A file (dataset, bag, checkpoint, model) that cannot be used."""
+
+    def __init__(self, path: object, field: str | None, problem: str) -> None:
+        where = f"{path}" + (f", field '{field}'" if field else "")
+        super().__init__(f"{where}: {problem}")
+        self.path = path
+        self.field = field
+        self.problem = problem
+
+
+def require_range(name: str, value: float, lo: float | None = None, hi: float | None = None,
+                  lo_open: bool = False, hi_open: bool = False) -> None:
+    """Raise ConfigError unless lo <= value <= hi (open ends where asked)."""
+    ok = value == value  # NaN fails every comparison
+    if lo is not None:
+        ok = ok and (value > lo if lo_open else value >= lo)
+    if hi is not None:
+        ok = ok and (value < hi if hi_open else value <= hi)
+    if not ok:
+        left = "(" if lo_open else "["
+        right = ")" if hi_open else "]"
+        lo_s = "-inf" if lo is None else f"{lo:g}"
+        hi_s = "inf" if hi is None else f"{hi:g}"
+        raise ConfigError(name, value, f"a value in {left}{lo_s}, {hi_s}{right}")
+
+
+def require_choice(name: str, value: str, choices: tuple[str, ...] | list[str]) -> None:
+    if value not in choices:
+        raise ConfigError(name, value, "one of " + ", ".join(choices))

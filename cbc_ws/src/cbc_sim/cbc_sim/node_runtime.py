@@ -1,0 +1,144 @@
+"""What every CBC node shares: declared parameters, a clean main loop, compute statistics,
+and log throttling.  Imported by node modules only (it imports rclpy).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections import deque
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from .errors import CbcError
+
+
+def declare(node: Node, name: str, default, description: str, lo=None, hi=None, read_only: bool = True):
+    """Declare a parameter with a descriptor (and a range for numbers); return its value."""
+    desc = ParameterDescriptor(description=description, read_only=read_only)
+    if lo is not None or hi is not None:
+        if isinstance(default, bool):
+            pass
+        elif isinstance(default, int):
+            desc.integer_range = [IntegerRange(from_value=int(lo if lo is not None else -2**31),
+                                               to_value=int(hi if hi is not None else 2**31 - 1), step=0)]
+        elif isinstance(default, float):
+            desc.floating_point_range = [FloatingPointRange(from_value=float(lo if lo is not None else -1e300),
+                                                            to_value=float(hi if hi is not None else 1e300),
+                                                            step=0.0)]
+    return node.declare_parameter(name, default, desc).value
+
+
+class ComputeStats:
+    """Compute time per callback (ms) and CPU share of the process over a window."""
+
+    def __init__(self, window: int = 300) -> None:
+        self.samples_ms = deque(maxlen=window)
+        self.count = 0
+        self._cpu0 = time.process_time()
+        self._wall0 = time.monotonic()
+
+    def add(self, ms: float) -> None:
+        self.samples_ms.append(ms)
+        self.count += 1
+
+    def summary(self) -> dict:
+        arr = np.asarray(self.samples_ms, float)
+        wall = max(time.monotonic() - self._wall0, 1e-9)
+        return {
+            "count": self.count,
+            "median_ms": float(np.median(arr)) if arr.size else float("nan"),
+            "p95_ms": float(np.percentile(arr, 95)) if arr.size else float("nan"),
+            "cpu_share": (time.process_time() - self._cpu0) / wall,
+        }
+
+
+class Timed:
+    """Context manager adding the elapsed wall time of a block to a ComputeStats."""
+
+    def __init__(self, stats: ComputeStats) -> None:
+        self.stats = stats
+
+    def __enter__(self):
+        self._t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        self.stats.add((time.perf_counter() - self._t0) * 1e3)
+
+
+class Throttle:
+    """True at most once per `period_s` (wall clock): for 'log at most once a second'."""
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        self.period_s = period_s
+        self._last = -1e18
+        self.suppressed = 0
+
+    def __call__(self) -> bool:
+        now = time.monotonic()
+        if now - self._last >= self.period_s:
+            self._last = now
+            return True
+        self.suppressed += 1
+        return False
+
+
+def publish_stats(node: Node, publisher, stats: ComputeStats) -> None:
+    from cbc_msgs.msg import NodeStats
+    s = stats.summary()
+    msg = NodeStats()
+    msg.header.stamp = node.get_clock().now().to_msg()
+    msg.node_name = node.get_fully_qualified_name()
+    msg.count = s["count"]
+    msg.compute_median_ms = s["median_ms"]
+    msg.compute_p95_ms = s["p95_ms"]
+    msg.cpu_share = s["cpu_share"]
+    publisher.publish(msg)
+
+
+def add_stats_reporting(node: Node, stats: ComputeStats, period_s: float = 2.0) -> None:
+    """Publish `node_stats` (cbc_msgs/NodeStats) every period (wall clock) and log at exit."""
+    from cbc_msgs.msg import NodeStats
+    from rclpy.clock import Clock, ClockType
+    pub = node.create_publisher(NodeStats, "node_stats", 10)
+    node.create_timer(period_s, lambda: publish_stats(node, pub, stats), clock=Clock(clock_type=ClockType.STEADY_TIME))
+    node._cbc_stats = stats
+
+
+def run_nodes(factories, args=None) -> int:
+    """Create the nodes, spin them in one executor until shutdown or until a node sets
+    `finished`, then destroy them and shut down cleanly.  Returns the exit code."""
+    rclpy.init(args=args if args is not None else sys.argv)
+    nodes, code = [], 0
+    try:
+        executor = SingleThreadedExecutor()
+        for make in factories:
+            node = make()
+            nodes.append(node)
+            executor.add_node(node)
+        while rclpy.ok() and not any(getattr(n, "finished", False) for n in nodes):
+            executor.spin_once(timeout_sec=0.1)
+        code = max([int(getattr(n, "exit_code", 0)) for n in nodes] + [0])
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except CbcError as exc:
+        sys.stderr.write(f"[{os.path.basename(sys.argv[0])}] error: {exc}\n")
+        code = 2
+    finally:
+        for node in nodes:
+            stats = getattr(node, "_cbc_stats", None)
+            if stats is not None and stats.count:
+                s = stats.summary()
+                # A logger outside the node: the node's rosout publisher may be gone already.
+                rclpy.logging.get_logger(node.get_name()).info(f"compute per callback: median {s['median_ms']:.2f} ms, "
+                                       f"p95 {s['p95_ms']:.2f} ms over {s['count']} calls, "
+                                       f"cpu share {s['cpu_share']:.2f}")
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,82 @@
+"""recorder_node: record live topics into a rosbag2 MCAP bag (there is no `ros2 bag` here).
+
+Subscribes raw (CDR bytes, no deserialisation) to every topic whose name matches
+one of `topics` (exact names or prefixes ending in '*'; empty = every topic),
+discovering new topics as they appear, and writes them stamped with the node's
+clock (sim time under use_sim_time).  The bag is renamed into place on shutdown.
+
+    ros2 run cbc_sim recorder_node --ros-args -p out:=bags/run1 -p "topics:=['/swarm/*']"
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import rclpy.logging
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from .bag import BagWriter
+from .errors import ConfigError
+from .node_runtime import declare, run_nodes
+
+
+def message_class(msgtype: str):
+    """'sensor_msgs/msg/Image' -> the rclpy message class."""
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+class RecorderNode(Node):
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        out = declare(self, "out", "", "bag directory to write (must not exist)")
+        self.patterns = list(declare(self, "topics", [""], "topic names or prefixes ending in '*'; [''] = all"))
+        self.patterns = [p for p in self.patterns if p]
+        self.finished = False
+        if not out:
+            raise ConfigError("out", out, "a bag path, e.g. -p out:=bags/run1")
+        self.bag = BagWriter(out)
+        self.subscribed = {}
+        self.heard = set()
+        self.create_timer(0.2, self.discover)
+        self.get_logger().info(f"recording {self.patterns or 'all topics'} into {out}")
+
+    def wanted(self, topic: str) -> bool:
+        if not self.patterns:
+            return topic not in ("/rosout", "/parameter_events")
+        return any(topic == p or (p.endswith("*") and topic.startswith(p[:-1])) for p in self.patterns)
+
+    def discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.subscribed or not self.wanted(topic) or len(types) != 1:
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+            qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE if reliable
+                             else ReliabilityPolicy.BEST_EFFORT)
+            msgtype = types[0]
+            self.subscribed[topic] = self.create_subscription(
+                message_class(msgtype), topic, lambda data, t=topic, m=msgtype: self.on_message(t, m, data),
+                qos, raw=True)
+
+    def on_message(self, topic: str, msgtype: str, data: bytes) -> None:
+        if topic not in self.heard:
+            self.heard.add(topic)
+            self.get_logger().info(f"first message on {topic} ({msgtype})")
+        self.bag.write_raw(topic, msgtype, self.get_clock().now().nanoseconds, data)
+
+    def destroy_node(self) -> None:
+        path = self.bag.close()
+        rclpy.logging.get_logger(self.get_name()).info(f"wrote {self.bag.count} messages on {len(self.subscribed)} topics to {path}")
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    return run_nodes([RecorderNode], args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

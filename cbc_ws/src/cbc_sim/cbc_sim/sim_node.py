@@ -1,0 +1,147 @@
+"""sim_node: the simulated swarm as ROS topics, owner of /clock (sim time).
+
+Publishes what `SimWorld` describes (ground truth, per-robot odometry, expert
+commands, camera frames) and /clock.  mode:=expert moves every robot with the
+expert; mode:=closed_loop moves the followers with their robot_<i>/cmd_vel
+(leaders keep their path, walkers wander).  lockstep:=true waits, after
+publishing step k, for one new command from every driven robot before stepping,
+so a closed-loop result does not depend on CPU speed.
+
+    ros2 run cbc_sim sim_node --ros-args -p scenario:=two_groups -p mode:=closed_loop -p lockstep:=true
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from geometry_msgs.msg import Twist
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from . import ros_convert as rc
+from .camera import load_rig
+from .errors import ConfigError
+from .node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
+from .params import SimParams
+from .render import RenderOptions
+from .sim_world import SimWorld, robot_ns
+
+
+class SimNode(Node):
+    def __init__(self) -> None:
+        super().__init__("sim")
+        self.finished = False
+        self.exit_code = 0
+        scenario = declare(self, "scenario", "two_groups", "flocking | two_groups")
+        mode = declare(self, "mode", "expert", "expert: every robot follows the expert; closed_loop: "
+                       "followers follow robot_<i>/cmd_vel")
+        seed = declare(self, "seed", 0, "random seed of the world", 0)
+        n_robots = declare(self, "robots", 5, "number of robots (two_groups: 3-5, flocking: >= 2)", 2, 64)
+        dt_s = declare(self, "dt_s", 1.0 / 30.0, "integration step, s (30 Hz)", 1e-4, 1.0)
+        self.duration_s = declare(self, "duration_s", 0.0, "stop (and exit 0) after this much sim time, s; 0 = run forever", 0.0)
+        self.lockstep = declare(self, "lockstep", False, "wait for every driven robot's cmd_vel before each step")
+        self.lockstep_timeout_s = declare(self, "lockstep_timeout_s", 10.0, "wall time to wait for silent robots "
+                                          "before stepping anyway, s", 0.01)
+        self.real_time_factor = declare(self, "real_time_factor", 1.0, "sim seconds per wall second when not "
+                                        "in lockstep; 0 = as fast as possible", 0.0)
+        self.startup_wait_s = declare(self, "startup_wait_s", 0.0, "wall time to wait before the first step "
+                                      "(lets subscribers connect), s", 0.0)
+        render = declare(self, "render", True, "render and publish camera frames")
+        profile = declare(self, "camera_profile", "cpu", "profile of the camera YAML (cpu | paper)")
+        camera_file = declare(self, "camera_file", "", "camera YAML; empty = cbc_sim's config/cameras.yaml")
+        frame_every = declare(self, "frame_every", 1, "publish frames every this many steps", 1)
+        randomize = declare(self, "render_randomize", False, "randomise colours, textures and lighting")
+        noise = declare(self, "render_noise_std", 2.0, "Gaussian pixel noise, 0-255 units", 0.0)
+        self.mode = mode
+        if mode not in ("expert", "closed_loop"):
+            raise ConfigError("mode", mode, "expert or closed_loop")
+        params = SimParams(dt_s=dt_s)
+        params.scenario.name = scenario
+        if scenario == "two_groups":
+            if not 3 <= n_robots <= 5:
+                raise ConfigError("robots", n_robots, "3, 4 or 5 for two_groups (group I of 3 + 0-2 walkers)")
+            params.scenario.two_groups_walkers = n_robots - 3
+        else:
+            params.scenario.min_agents = params.scenario.max_agents = n_robots
+        rig = load_rig(camera_file or None, profile) if render else None
+        self.world = SimWorld(params, seed, rig, RenderOptions(randomize=randomize, noise_std=noise), frame_every)
+        n = self.world.n_robots
+        self.driven = self.world.followers() if mode == "closed_loop" else np.zeros(n, bool)
+
+        self.clock_pub = self.create_publisher(ClockMsg, "/clock", 10)
+        self.pubs = {}
+        self.commands = np.zeros((n, 3))
+        self.fresh = np.zeros(n, bool)
+        self.bad_cmd_log = Throttle(1.0)
+        for i in np.nonzero(self.driven)[0]:
+            self.create_subscription(Twist, f"/{robot_ns(i)}/cmd_vel",
+                                     lambda msg, i=int(i): self.on_cmd(i, msg), QoSProfile(depth=10))
+        self.stats = ComputeStats()
+        add_stats_reporting(self, self.stats)
+        self.wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self.t_start = time.monotonic() + self.startup_wait_s
+        self.wait_started = None
+        self.published_step = -1
+        period = 0.001 if (self.lockstep or self.real_time_factor == 0) else params.dt_s / self.real_time_factor
+        self.timer = self.create_timer(period, self.tick, clock=self.wall)
+        self.get_logger().info(f"{scenario}: {n} robots, mode {mode}, lockstep {self.lockstep}, "
+                               f"frames {'on (' + profile + ')' if render else 'off'}")
+
+    def on_cmd(self, i: int, msg: Twist) -> None:
+        cmd = rc.twist_array(msg)
+        if not np.isfinite(cmd).all():
+            if self.bad_cmd_log():
+                self.get_logger().warning(f"robot_{i}/cmd_vel: dropped a command with NaN or inf")
+            return
+        self.commands[i] = cmd
+        self.fresh[i] = True
+
+    def publish_state(self) -> None:
+        with Timed(self.stats):
+            out = self.world.outputs()
+            self.clock_pub.publish(ClockMsg(clock=rc.ns_to_stamp(self.world.stamp_ns)))
+            for topic, msg in out.state:
+                self._publisher(topic, msg, QoSProfile(depth=10)).publish(msg)
+            for topic, msg in out.images:
+                self._publisher(topic, msg, qos_profile_sensor_data).publish(msg)
+        self.published_step = self.world.step_index
+        self.fresh[:] = False
+        self.wait_started = time.monotonic()
+
+    def _publisher(self, topic: str, msg, qos):
+        pub = self.pubs.get(topic)
+        if pub is None:
+            pub = self.pubs[topic] = self.create_publisher(type(msg), topic, qos)
+        return pub
+
+    def tick(self) -> None:
+        if self.finished or time.monotonic() < self.t_start:
+            return
+        if self.published_step < self.world.step_index:
+            self.publish_state()
+            return
+        if self.duration_s > 0 and self.world.time_s >= self.duration_s - 1e-9:
+            self.get_logger().info(f"reached duration {self.duration_s:.2f} s of sim time")
+            self.finished = True
+            return
+        if self.lockstep and self.driven.any():
+            waiting = self.driven & ~self.fresh
+            if waiting.any():
+                if time.monotonic() - self.wait_started < self.lockstep_timeout_s:
+                    return
+                silent = ", ".join(f"robot_{i}" for i in np.nonzero(waiting)[0])
+                self.get_logger().warning(f"lockstep: no cmd_vel from {silent} for step {self.world.step_index} "
+                                          f"within {self.lockstep_timeout_s:.1f} s; stepping with their last command")
+        self.world.step(self.commands if self.driven.any() else None, self.driven)
+        self.publish_state()
+
+
+def main(args=None) -> int:
+    return run_nodes([SimNode], args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

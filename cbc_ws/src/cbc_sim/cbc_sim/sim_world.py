@@ -1,0 +1,120 @@
+"""One simulated world and the messages that describe it, step by step.
+
+`SimWorld` is what `sim_node` publishes and what `cbc sim record` writes into a bag:
+one code path for both, so a recorded bag and a live run carry the same topics.
+
+Topics (absolute; i = robot index, k = camera index):
+  /swarm/ground_truth              cbc_msgs/SwarmState   every step, true graph included
+  /robot_<i>/odom                  nav_msgs/Odometry     every step (pose world, twist body)
+  /robot_<i>/expert_cmd            geometry_msgs/Twist   what the expert would command now
+  /robot_<i>/camera_<k>/image_raw  sensor_msgs/Image     every `frame_every` steps, rgb8
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import ros_convert as rc
+from .camera import CameraRig
+from .kinematics import clip_command
+from .params import SimParams
+from .render import Renderer, RenderOptions
+from .scenarios import make_swarm
+
+GROUND_TRUTH_TOPIC = "/swarm/ground_truth"
+
+
+def robot_ns(i: int) -> str:
+    return f"robot_{i}"
+
+
+def robot_frame(i: int) -> str:
+    return f"robot_{i}/base_link"
+
+
+@dataclass
+class Outputs:
+    """Messages of one step, grouped by kind so that a node can pick QoS per kind."""
+
+    state: list          # (topic, msg): ground truth, odometry, expert commands
+    images: list         # (topic, msg)
+
+
+class SimWorld:
+    def __init__(self, params: SimParams, seed: int = 0, rig: CameraRig | None = None,
+                 render_options: RenderOptions | None = None, frame_every: int = 1) -> None:
+        params.validate()
+        self.params = params
+        self.rng = np.random.default_rng(seed)
+        self.swarm = make_swarm(params, 1, self.rng)
+        self.n_robots = self.swarm.n_agents
+        self.step_index = 0
+        self.rig = rig
+        self.frame_every = max(1, int(frame_every))
+        self.renderer = Renderer(rig, params.robot, seed, render_options) if rig is not None else None
+        self.last_cmd = np.zeros((self.n_robots, 3))
+        self._expert_cmd, self._adj = self.swarm.expert_command()
+
+    @property
+    def stamp_ns(self) -> int:
+        return int(round(self.step_index * self.params.dt_s * 1e9))
+
+    @property
+    def time_s(self) -> float:
+        return self.step_index * self.params.dt_s
+
+    @property
+    def expert_cmd(self) -> np.ndarray:
+        """Expert command [N, 3] in the current state."""
+        return self._expert_cmd[0]
+
+    @property
+    def adjacency(self) -> np.ndarray:
+        """True interaction graph [N, N] in the current state."""
+        return self._adj[0]
+
+    def frame_due(self) -> bool:
+        return self.renderer is not None and self.step_index % self.frame_every == 0
+
+    def outputs(self, with_images: bool = True) -> Outputs:
+        sw, t = self.swarm, self.stamp_ns
+        ids = np.arange(self.n_robots)
+        cmd = self.last_cmd
+        state = [(GROUND_TRUTH_TOPIC, rc.swarm_state_msg(t, ids, sw.pos[0], sw.yaw[0], sw.vel[0], cmd[:, 2],
+                                                         sw.group[0], self.adjacency.astype(np.uint8)))]
+        for i in ids:
+            state.append((f"/{robot_ns(i)}/odom",
+                          rc.odometry_msg(t, robot_frame(i), sw.pos[0, i], float(sw.yaw[0, i]), cmd[i])))
+            state.append((f"/{robot_ns(i)}/expert_cmd", rc.twist_msg(self.expert_cmd[i])))
+        images = []
+        if with_images and self.frame_due():
+            frames, _, _ = self.renderer.render_swarm(sw.pos[0], sw.yaw[0])
+            for i in ids:
+                for k, cam in enumerate(self.rig.cameras):
+                    images.append((f"/{robot_ns(i)}/{cam.topic}",
+                                   rc.image_msg(frames[i, k], t, f"{robot_ns(i)}/{cam.name}_optical")))
+        return Outputs(state, images)
+
+    def step(self, commands: np.ndarray | None = None, controlled: np.ndarray | None = None) -> None:
+        """Advance one step.
+
+        commands [N, 3] body-frame commands for the robots where `controlled` [N] is
+        True (default: all); the others, and every robot when commands is None, get
+        the expert's command (leaders follow their path, walkers wander).
+        """
+        cmd = self.expert_cmd.copy()
+        if commands is not None:
+            use = np.ones(self.n_robots, bool) if controlled is None else np.asarray(controlled, bool)
+            cmd[use] = np.asarray(commands, float).reshape(self.n_robots, 3)[use]
+        p = self.params.robot
+        self.last_cmd = clip_command(cmd, p.max_speed_mps, p.max_omega_radps)
+        self.swarm.step(self.last_cmd[None])
+        self.step_index += 1
+        self._expert_cmd, self._adj = self.swarm.expert_command()
+
+    def followers(self) -> np.ndarray:
+        """[N] bool: the robots a cloned policy drives (followers)."""
+        from .params import FOLLOWER
+        return self.swarm.role[0] == FOLLOWER

@@ -1,0 +1,155 @@
+"""Shared pytest set-up for every test of the repository (package unit tests and tests/).
+
+* Each test run takes a ROS_DOMAIN_ID of its own (a lock file per domain held for
+  the whole run), so two runs on one machine never see each other's topics.
+* Tests that start node processes use the `ros_processes` fixture: real OS processes
+  started from the colcon install tree, stopped with SIGINT and then killed (whole
+  process group) at the end of the test, with their output kept for the report.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent
+INSTALL = REPO / "cbc_ws" / "install"
+DOMAIN_RANGE = range(30, 230)
+_domain_lock = None
+
+
+def _claim_domain() -> int:
+    """Lock /tmp/cbc_ros_domain_<id>.lock for the first free id; keep it locked."""
+    global _domain_lock
+    for domain in DOMAIN_RANGE:
+        fh = open(Path(tempfile.gettempdir()) / f"cbc_ros_domain_{domain}.lock", "w")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            continue
+        _domain_lock = fh
+        return domain
+    raise RuntimeError(f"no free ROS_DOMAIN_ID in {DOMAIN_RANGE.start}..{DOMAIN_RANGE.stop - 1}")
+
+
+def pytest_configure(config):
+    if "CBC_ROOT" not in os.environ or "AMENT_PREFIX_PATH" not in os.environ:
+        raise pytest.UsageError("run the tests inside the CBC environment: `make test` "
+                                "(or `source env.sh` first, then pytest)")
+    os.environ["ROS_DOMAIN_ID"] = str(_claim_domain())
+    config.stash_domain = os.environ["ROS_DOMAIN_ID"]
+
+
+def pytest_report_header(config):
+    return f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} (claimed for this run), " \
+           f"FASTRTPS_DEFAULT_PROFILES_FILE={os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE')}"
+
+
+def executable(package: str, name: str) -> Path:
+    """install/<pkg>/lib/<pkg>/<exe>: where `ros2 run <pkg> <exe>` would look."""
+    path = INSTALL / package / "lib" / package / name
+    if not path.exists():
+        raise FileNotFoundError(f"{path} is missing: run `make setup` to build the workspace")
+    return path
+
+
+class NodeProcess:
+    def __init__(self, cmd: list, log_path: Path, env: dict, cwd: Path) -> None:
+        self.cmd = cmd
+        self.log_path = log_path
+        self._log = open(log_path, "w")
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env, cwd=cwd,
+                                     start_new_session=True)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def interrupt(self) -> None:
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGINT)
+
+    def wait(self, timeout: float) -> int:
+        return self.proc.wait(timeout)
+
+    def children(self) -> list:
+        """PIDs whose parent is this process (still alive)."""
+        out = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == self.proc.pid:
+                out.append(int(stat.parent.name))
+        return out
+
+    def kill_group(self) -> None:
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        try:
+            self.proc.wait(5)
+        except subprocess.TimeoutExpired:
+            pass
+        self._log.close()
+
+
+@pytest.fixture
+def ros_processes(tmp_path, request):
+    """Start node executables as real processes: start(pkg, exe, *ros_args, params={})."""
+    started = []
+
+    def start(package: str, name: str, params: dict | None = None, ros_args: list | None = None,
+              cwd: Path | None = None) -> NodeProcess:
+        cmd = [str(executable(package, name)), "--ros-args"]
+        for key, value in (params or {}).items():
+            cmd += ["-p", f"{key}:={_param_text(value)}"]
+        cmd += ros_args or []
+        log = tmp_path / f"{name}_{len(started)}.log"
+        proc = NodeProcess(cmd, log, dict(os.environ), cwd or tmp_path)
+        started.append(proc)
+        return proc
+
+    yield start
+    failed = request.node.rep_call.failed if hasattr(request.node, "rep_call") else False
+    for proc in started:
+        proc.interrupt()
+    deadline = time.time() + 5
+    for proc in started:
+        try:
+            proc.wait(max(0.1, deadline - time.time()))
+        except subprocess.TimeoutExpired:
+            pass
+        if failed:
+            sys.stderr.write(f"\n----- {' '.join(proc.cmd)} -----\n{proc.output()[-3000:]}\n")
+        proc.kill_group()
+
+
+def _param_text(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(f"'{v}'" if isinstance(v, str) else str(v) for v in value) + "]"
+    return str(value)
+
+
+@pytest.hookimpl(tryfirst=True, hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    rep = outcome.get_result()
+    setattr(item, "rep_" + rep.when, rep)

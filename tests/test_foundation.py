@@ -1,0 +1,97 @@
+"""Issue 2: the workspace, the environment and the first real-node exchange over DDS."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import INSTALL, REPO
+
+PACKAGES = {
+    "cbc_sim": ["sim_node", "recorder_node"],
+}
+
+
+def test_interfaces_import():
+    from cbc_msgs.msg import DetectionArray, InteractionGraph, NeighborArray, SwarmState  # noqa: F401
+    n = NeighborArray()
+    assert len(n.neighbors) == 0
+
+
+@pytest.mark.parametrize("package", sorted(PACKAGES))
+def test_executables_installed_where_ros2_run_looks(package):
+    for exe in PACKAGES[package]:
+        path = INSTALL / package / "lib" / package / exe
+        assert path.is_file() and os.access(path, os.X_OK), f"{path} missing or not executable"
+
+
+def test_environment_selects_loopback_profile():
+    profile = os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE", "")
+    assert Path(profile).is_file(), "env.sh must select the loopback Fast DDS profile"
+    text = Path(profile).read_text()
+    assert "<address>127.0.0.1</address>" in text and "<useBuiltinTransports>false" in text
+    assert os.environ["ROS_DOMAIN_ID"].isdigit()
+
+
+def test_two_nodes_exchange_cbc_message_and_exit_cleanly(ros_processes, tmp_path):
+    bag = tmp_path / "gt_bag"
+    t0 = time.monotonic()
+    sim = ros_processes("cbc_sim", "sim_node", {"render": False, "scenario": "two_groups"})
+    rec = ros_processes("cbc_sim", "recorder_node", {"out": str(bag), "topics": ["/swarm/ground_truth"]})
+    while "first message on /swarm/ground_truth (cbc_msgs/msg/SwarmState)" not in rec.output():
+        assert time.monotonic() - t0 < 10.0, f"no SwarmState exchanged within 10 s:\n{rec.output()}"
+        assert sim.proc.poll() is None, sim.output()
+        time.sleep(0.1)
+    for proc in (sim, rec):
+        proc.interrupt()
+    t_int = time.monotonic()
+    for proc in (sim, rec):
+        code = proc.wait(timeout=max(0.1, 5.0 - (time.monotonic() - t_int)))
+        assert code == 0, f"{proc.cmd[0]} exited {code}:\n{proc.output()}"
+        assert proc.children() == []
+    assert time.monotonic() - t_int < 5.0
+    from cbc_sim.bag import open_bag, read_messages
+    reader = open_bag(bag)
+    msgs = [m for _, _, m in read_messages(reader, ["/swarm/ground_truth"])]
+    assert msgs and len(msgs[0].robots) == 5 and msgs[0].graph.num_agents == 5
+
+
+def test_setup_refuses_wrong_python_before_changing_anything(tmp_path):
+    py39 = subprocess.run(["bash", "-c", "command -v python3.9"], capture_output=True, text=True).stdout.strip()
+    if py39:
+        cmd = ["make", "-s", "setup", "PYTHON=python3.9"]
+    else:
+        cmd = ["make", "-s", "setup", "PYTHON=/nonexistent/python3.9"]
+    before = sorted(p.name for p in REPO.iterdir())
+    stamp = REPO / ".venv" / ".cbc_setup" / "requirements"
+    mtime = stamp.stat().st_mtime if stamp.exists() else None
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert proc.returncode != 0
+    assert re.search(r"setup failed at step 1/5 \(python\)", proc.stderr), proc.stderr
+    assert "3.11" in proc.stderr and "Nothing was changed" in proc.stderr
+    assert sorted(p.name for p in REPO.iterdir()) == before
+    assert (stamp.stat().st_mtime if stamp.exists() else None) == mtime
+
+
+def test_setup_rerun_redoes_nothing_when_nothing_changed():
+    proc = subprocess.run(["make", "-s", "setup"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "[setup 2/5] virtual environment .venv exists" in proc.stdout
+    assert "[setup 3/5] Python packages up to date" in proc.stdout
+    assert "[setup 4/5] ROS wheel CMake files already repaired" in proc.stdout
+    assert "[setup 5/5] workspace cbc_ws up to date" in proc.stdout
+
+
+def test_cbc_help_lists_subcommands():
+    proc = subprocess.run(["cbc", "--help"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0
+    assert "sim" in proc.stdout and "bench" in proc.stdout
+    proc = subprocess.run(["cbc", "nonsense"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "unknown command" in proc.stderr
