@@ -54,18 +54,20 @@ class Renderer:
         self.rig, self.robot = rig, robot
         self.options = options or RenderOptions()
         self.rng = np.random.default_rng(seed)
+        cv2.setRNGSeed(int(seed))          # pixel noise comes from OpenCV's (fast) generator
         cam_h = rig.camera_height_m
-        # Per camera, per pixel: body azimuth of the ray (wall lookup) and, for rays that
-        # hit the floor, the body-frame floor offset of the hit point (m).
-        self._pixel_azimuth, self._floor_mask, self._floor_offset, self._floor_fade = [], [], [], []
+        # Optical axes are horizontal, so every pixel of a column has the same azimuth (the
+        # wall at infinity is looked up per column) and the floor is the rows below the
+        # horizon; for those, the body-frame offset of the floor hit point is precomputed.
+        self._column_azimuth, self._floor_row0, self._floor_offset, self._floor_fade = [], [], [], []
         for cam in rig.cameras:
             v, u = np.mgrid[0:cam.height_px, 0:cam.width_px] + 0.5
             rays = cam.pixel_rays(u, v)                                    # [H, W, 3] body frame
-            floor = rays[..., 2] < -1e-3
-            t = cam_h / np.where(floor, -rays[..., 2], 1.0)
-            self._pixel_azimuth.append(np.arctan2(rays[..., 1], rays[..., 0]).astype(np.float32))
-            self._floor_mask.append(floor[..., None])
-            self._floor_offset.append((rays[..., :2] * t[..., None]).astype(np.float32))
+            row0 = int(np.argmax((rays[:, 0, 2] < -1e-3)))
+            t = cam_h / -rays[row0:, :, 2]
+            self._column_azimuth.append(np.arctan2(rays[0, :, 1], rays[0, :, 0]).astype(np.float32))
+            self._floor_row0.append(row0)
+            self._floor_offset.append((rays[row0:, :, :2] * t[..., None]).astype(np.float32))
             self._floor_fade.append(np.clip(t / 15.0, 0.0, 1.0)[..., None].astype(np.float32))
         ang = np.linspace(0, 2 * np.pi, N_FACETS, endpoint=False)
         self._circle = np.stack([np.cos(ang), np.sin(ang)], -1)
@@ -141,25 +143,30 @@ class Renderer:
         return np.stack(images), np.stack(ids), labels
 
     def _background(self, k: int, obs_xy: np.ndarray, obs_yaw: float) -> np.ndarray:
+        cam = self.rig.cameras[k]
         wall_w = len(self.wall_tex)
-        az = self._pixel_azimuth[k] + np.float32(obs_yaw + np.pi)
-        wall = self.wall_tex[(az * (wall_w / (2 * np.pi))).astype(np.int32) % wall_w]
+        az = self._column_azimuth[k] + np.float32(obs_yaw + np.pi)
+        wall = self.wall_tex[(az * (wall_w / (2 * np.pi))).astype(np.int32) % wall_w]      # [W, 3]
+        img = np.empty((cam.height_px, cam.width_px, 3), np.float32)
+        img[:] = wall
         off = self._floor_offset[k]
         c, s = np.float32(np.cos(obs_yaw)), np.float32(np.sin(obs_yaw))
         scale = np.float32(32.0 / FLOOR_TILE_M)
         tex = len(self.floor_tex)
-        tx = (np.floor((obs_xy[0] + c * off[..., 0] - s * off[..., 1]) * scale).astype(np.int32)) % tex
-        ty = (np.floor((obs_xy[1] + s * off[..., 0] + c * off[..., 1]) * scale).astype(np.int32)) % tex
+        tx = np.floor((obs_xy[0] + c * off[..., 0] - s * off[..., 1]) * scale).astype(np.int32) % tex
+        ty = np.floor((obs_xy[1] + s * off[..., 0] + c * off[..., 1]) * scale).astype(np.int32) % tex
         fade = self._floor_fade[k]
         # Far floor fades toward the wall colour (haze), so the horizon is soft.
-        floor_rgb = self.floor_tex[tx, ty] * (1 - fade) + wall * fade
-        return np.where(self._floor_mask[k], floor_rgb, wall)
+        img[self._floor_row0[k]:] = self.floor_tex[tx, ty] * (1 - fade) + wall * fade
+        return img
 
     def _draw_robot(self, img: np.ndarray, idbuf: np.ndarray, cam, center_body: np.ndarray, j: int):
         r, h = self.robot.diameter_m / 2, self.robot.height_m
         ring = center_body + r * self._circle                                  # [F, 2]
         zs = (0.0, BASE_HEIGHT_FRACTION * h, h)
-        pts = np.concatenate([np.c_[ring, np.full(len(ring), z)] for z in zs])  # [3F, 3]
+        pts = np.empty((len(zs) * len(ring), 3))                               # [3F, 3]
+        for level, z in enumerate(zs):
+            pts[level * len(ring):(level + 1) * len(ring)] = np.column_stack([ring, np.full(len(ring), z)])
         u, v, depth = cam.project(pts)
         if (depth <= 0.05).all():
             return None
@@ -198,12 +205,14 @@ class Renderer:
         return box, total, (float(cu), float(cv_))
 
     def _finish(self, img: np.ndarray) -> np.ndarray:
-        out = img * (self.gain * self.cast).astype(np.float32)
+        img *= (self.gain * self.cast).astype(np.float32)
         if self.options.blur_sigma_px > 0:
-            out = cv2.GaussianBlur(out, (0, 0), self.options.blur_sigma_px)
+            img = cv2.GaussianBlur(img, (0, 0), self.options.blur_sigma_px)
         if self.options.noise_std > 0:
-            out = out + self.rng.normal(0, self.options.noise_std, out.shape).astype(np.float32)
-        return np.clip(out, 0, 255).astype(np.uint8)
+            noise = np.empty_like(img)
+            cv2.randn(noise, 0.0, float(self.options.noise_std))
+            img += noise
+        return np.clip(img, 0, 255, out=img).astype(np.uint8)
 
     def render_swarm(self, pos: np.ndarray, yaw: np.ndarray):
         """Images of every robot of one simulation: pos [N, 2], yaw [N].

@@ -72,7 +72,14 @@ class SimNode(Node):
         self.driven = self.world.followers() if mode == "closed_loop" else np.zeros(n, bool)
 
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", 10)
+        # Every publisher exists from the start, so that subscribers (recorders, the robots'
+        # nodes) can connect during startup_wait_s and miss nothing.
         self.pubs = {}
+        first = self.world.outputs()
+        for topic, msg in first.state:
+            self._publisher(topic, msg, QoSProfile(depth=10))
+        for topic, msg in first.images:
+            self._publisher(topic, msg, qos_profile_sensor_data)
         self.commands = np.zeros((n, 3))
         self.fresh = np.zeros(n, bool)
         self.bad_cmd_log = Throttle(1.0)

@@ -1,0 +1,67 @@
+"""Camera model, panorama geometry and the renderer's projections."""
+
+import numpy as np
+import pytest
+
+from cbc_sim.camera import load_rig
+from cbc_sim.errors import InputError
+from cbc_sim.params import RobotParams
+from cbc_sim.render import Renderer
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return load_rig(profile="cpu")
+
+
+def test_robot_at_known_pose_appears_at_expected_pixel(rig):
+    renderer = Renderer(rig, RobotParams())
+    # Observer at (1, 2) facing +y (yaw 90 deg); a robot 1.5 m straight ahead of it is at
+    # world (1, 3.5) and must be centred in camera 0; one 1.5 m to its left (world (-0.5, 2))
+    # is centred in camera 1 (yaw 90 deg in the body frame).
+    images, ids, labels = renderer.render(np.array([1.0, 2.0]), np.pi / 2,
+                                          np.array([[1.0, 3.5], [-0.5, 2.0]]), np.array([1, 2]))
+    by_robot = {lab.robot: lab for lab in labels if lab.visible_px > 0}
+    cam = rig.cameras[0]
+    for robot, camera in ((1, 0), (2, 1)):
+        lab = by_robot[robot]
+        assert lab.camera == camera
+        u, v = lab.center_px
+        # Centre at mid-height (0.125 m) seen from 0.2 m: v = cy + fy * 0.075 / 1.5.
+        assert u == pytest.approx(cam.cx_px, abs=0.5)
+        assert v == pytest.approx(cam.cy_px + cam.fy_px * 0.075 / 1.5, abs=0.5)
+        # Width of a 0.3 m robot at 1.5 m: about fx * 0.3 / 1.5 pixels.
+        u0, _, u1, _ = lab.visible_box_px
+        assert u1 - u0 == pytest.approx(cam.fx_px * 0.3 / 1.5, abs=2.0)
+        assert (ids[camera] == robot + 1).sum() == lab.visible_px
+
+
+def test_occluded_robot_is_labelled_invisible(rig):
+    renderer = Renderer(rig, RobotParams())
+    _, _, labels = renderer.render(np.zeros(2), 0.0, np.array([[1.0, 0.0], [2.0, 0.0]]), np.array([1, 2]))
+    vis = {lab.robot: lab.visible_px for lab in labels}
+    assert vis[1] > 0 and vis[2] == 0
+
+
+def test_panorama_column_round_trip_and_directions(rig):
+    pano = rig.panorama
+    az = np.linspace(-np.pi + 1e-6, np.pi - 1e-6, 41)
+    assert np.allclose(pano.azimuth(pano.column(az)), az)
+    assert pano.column(0.0) == pytest.approx(pano.wrap_px + pano.width_core_px / 2)
+    # Left of the robot (az = +90 deg) is left of centre in the panorama.
+    assert pano.column(np.pi / 2) < pano.column(0.0) < pano.column(-np.pi / 2)
+    d = np.array([[1.0, 1.0, -0.2]])
+    u, v = pano.pixel(d)
+    assert np.allclose(pano.bearing(u, v), d / np.linalg.norm(d))
+
+
+def test_camera_file_errors_name_the_field(tmp_path):
+    bad = tmp_path / "cams.yaml"
+    bad.write_text("profiles: {cpu: {intrinsics: {width_px: 10}, panorama: {}, attention_input: {}}}\ncameras: []\n")
+    with pytest.raises(InputError, match="cameras"):
+        load_rig(bad, "cpu")
+    with pytest.raises(InputError, match="no profile 'jetson'"):
+        load_rig(None, "jetson")
+    bad.write_text("cameras: [\n")
+    with pytest.raises(InputError, match="not valid YAML"):
+        load_rig(bad, "cpu")

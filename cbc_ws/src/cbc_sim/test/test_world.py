@@ -1,0 +1,89 @@
+"""Kinematics, the expert law and the scenarios."""
+
+import numpy as np
+import pytest
+
+from cbc_sim.errors import ConfigError
+from cbc_sim.expert import LINE, LeaderPaths, flocking_velocity
+from cbc_sim.kinematics import clip_command, integrate
+from cbc_sim.params import SimParams
+from cbc_sim.scenarios import make_swarm
+
+
+def test_clip_keeps_direction_and_removes_nan():
+    cmd = np.array([[0.3, 0.4, 5.0], [np.nan, 0.1, 0.0]])
+    out = clip_command(cmd, 0.2, 1.5)
+    assert np.allclose(out[0], [0.12, 0.16, 1.5])
+    assert np.isfinite(out).all() and np.allclose(out[1], [0.0, 0.1, 0.0])
+
+
+def test_integrate_body_frame_command():
+    pos, yaw, vel = integrate(np.zeros((1, 2)), np.array([np.pi / 2]), np.array([[0.1, 0.0, 0.3]]), 1.0)
+    assert np.allclose(pos, [[0.0, 0.1]]) and np.allclose(vel, [[0.0, 0.1]]) and np.isclose(yaw[0], np.pi / 2 + 0.3)
+
+
+def test_flocking_law_hand_computed():
+    p = SimParams().expert
+    pos = np.array([[[0.0, 0.0], [1.6, 0.0]]])
+    adj = np.array([[[0, 1], [0, 0]]], bool)
+    v = flocking_velocity(pos, adj, p)
+    # (1 - 0.8^3 / 1.6^3) * 1.6 * gain 0.5 = (1 - 0.125) * 0.8 = 0.7 toward agent 1
+    assert np.allclose(v[0, 0], [0.7, 0.0]) and np.allclose(v[0, 1], 0.0)
+    pos[0, 1, 0] = 0.4   # closer than k: repulsion
+    assert flocking_velocity(pos, adj, p)[0, 0, 0] < 0
+
+
+def test_followers_settle_near_spacing_behind_straight_leader():
+    params = SimParams()
+    params.scenario.min_agents = params.scenario.max_agents = 3
+    params.scenario.rules = ("range",)
+    params.graph.radius_m = 5.0
+    params.validate()
+    sw = make_swarm(params, 1, np.random.default_rng(3))
+    sw.pos[0] = [[0.0, 0.0], [-1.0, 0.3], [-1.2, -0.4]]
+    sw.leader = LeaderPaths(np.array([LINE]), np.array([[0.0, 0.0]]), np.array([0.0]), np.array([1.0]),
+                            np.array([1.0]), params.expert.leader_speed_mps, np.array([4.0]))
+    for _ in range(30 * 40):
+        cmd, _ = sw.expert_command()
+        sw.step(cmd)
+    d01 = np.linalg.norm(sw.pos[0, 1] - sw.pos[0, 0])
+    d02 = np.linalg.norm(sw.pos[0, 2] - sw.pos[0, 0])
+    d12 = np.linalg.norm(sw.pos[0, 1] - sw.pos[0, 2])
+    # Moving at 0.12 m/s the followers trail a little beyond k = 0.8 m; they stay apart.
+    for d in (d01, d02, d12):
+        assert 0.7 < d < 1.1
+    assert sw.pos[0, 1, 0] < sw.pos[0, 0, 0] and sw.pos[0, 2, 0] < sw.pos[0, 0, 0]
+    assert abs(np.linalg.norm(sw.vel[0, 1]) - 0.12) < 0.02
+
+
+def test_two_groups_no_cross_group_edges_and_group_one_coherent():
+    params = SimParams()
+    params.scenario.name = "two_groups"
+    sw = make_swarm(params.validate(), 2, np.random.default_rng(0))
+    dists = []
+    for _ in range(30 * 30):
+        cmd, adj = sw.expert_command()
+        assert not adj[:, :3, 3:].any() and not adj[:, 3:, :].any()
+        sw.step(cmd)
+        p = sw.pos[:, :3]
+        dists.append(np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)[:, [0, 0, 1], [1, 2, 2]])
+    amd = np.mean(dists[-300:])
+    assert 0.75 < amd < 1.0
+    all_d = np.linalg.norm(sw.pos[:, :, None] - sw.pos[:, None], axis=-1) + np.eye(5) * 9
+    assert all_d.min() > 0.3
+
+
+@pytest.mark.parametrize("change, parameter", [
+    (lambda p: setattr(p.scenario, "min_agents", 1), "agents"),
+    (lambda p: setattr(p.graph, "k_nearest", 3), "graph.k_nearest"),
+    (lambda p: setattr(p.graph, "radius_m", -1.0), "graph.radius_m"),
+    (lambda p: setattr(p.robot, "max_speed_mps", 0.0), "robot.max_speed_mps"),
+    (lambda p: setattr(p.scenario, "name", "swarmball"), "scenario"),
+])
+def test_impossible_configurations_name_the_parameter(change, parameter):
+    p = SimParams()
+    change(p)
+    with pytest.raises(ConfigError) as err:
+        p.validate()
+    assert err.value.parameter == parameter
+    assert "expected" in str(err.value)

@@ -1,0 +1,68 @@
+"""sim_node as a real process: lockstep closed loop is reproducible; the sample bag reads."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from conftest import REPO
+
+COMMANDER = Path(__file__).resolve().parent / "nodes" / "scripted_commander.py"
+
+
+def run_lockstep(ros_processes, tmp_path, name: str) -> dict:
+    bag = tmp_path / name
+    rec = ros_processes("cbc_sim", "recorder_node", {"out": str(bag), "topics": ["/swarm/ground_truth"]})
+    cmdr = subprocess.Popen([sys.executable, str(COMMANDER), "1,2"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        sim = ros_processes("cbc_sim", "sim_node", {
+            "scenario": "two_groups", "mode": "closed_loop", "lockstep": True, "render": False,
+            "duration_s": 3.0, "startup_wait_s": 3.0, "seed": 5})
+        assert sim.wait(timeout=90) == 0, sim.output()
+        assert "lockstep: no cmd_vel" not in sim.output(), sim.output()
+    finally:
+        cmdr.terminate()
+        cmdr.wait(10)
+    time.sleep(0.5)
+    rec.interrupt()
+    assert rec.wait(timeout=10) == 0, rec.output()
+    from cbc_sim.bag import open_bag, read_messages
+    from cbc_sim.ros_convert import stamp_to_ns, swarm_state_arrays
+    out = {}
+    for _, _, msg in read_messages(open_bag(bag), ["/swarm/ground_truth"]):
+        out[stamp_to_ns(msg.header.stamp)] = swarm_state_arrays(msg)["pos"]
+    return out
+
+
+def test_lockstep_closed_loop_is_identical_across_runs(ros_processes, tmp_path):
+    a = run_lockstep(ros_processes, tmp_path, "run_a")
+    b = run_lockstep(ros_processes, tmp_path, "run_b")
+    common = sorted(set(a) & set(b))
+    assert len(common) >= 80, f"only {len(common)} common steps recorded"
+    for t in common:
+        assert np.array_equal(a[t], b[t]), f"runs differ at t={t * 1e-9:.3f} s"
+    # The driven followers moved toward their targets (1, 0) and (2, 0): the loop was closed.
+    first, last = a[common[0]], a[common[-1]]
+    assert np.linalg.norm(last[1] - [1, 0]) < np.linalg.norm(first[1] - [1, 0])
+
+
+def test_sample_bag_reads_with_anyreader():
+    from rosbags.highlevel import AnyReader
+    bag = REPO / "bags" / "sample_two_groups"
+    assert sum(f.stat().st_size for f in bag.iterdir()) < 20 * 2**20
+    with AnyReader([bag]) as reader:        # no extra set-up: definitions are in the bag
+        topics = {c.topic: c for c in reader.connections}
+        assert {"/swarm/ground_truth", "/robot_0/odom", "/robot_0/expert_cmd",
+                "/robot_4/camera_3/image_raw"} <= set(topics)
+        conn = topics["/robot_2/camera_1/image_raw"]
+        for _, _, raw in reader.messages(connections=[conn]):
+            img = reader.deserialize(raw, conn.msgtype)
+            assert (img.height, img.width, img.encoding) == (96, 192, "rgb8")
+            break
+        gt = topics["/swarm/ground_truth"]
+        assert gt.msgcount == 601
