@@ -1,0 +1,293 @@
+"""Relational-inference baselines, written from their papers, scored on the same data
+and split as the GVAE.
+
+Learned (trained with `graph_training.train`, same budget as the GVAE):
+  NRI   Kipf et al. 2018, "Neural relational inference for interacting systems":
+        one static graph per window from an MLP encoder (node -> edge -> node -> edge
+        message passing over the window's trajectories), Markovian MLP decoder, uniform
+        prior, soft Gumbel-softmax samples.  The graph is static: it is inferred for
+        windows of `window` steps and broadcast over each window's steps.
+  dNRI  Graber & Schwing 2020, "Dynamic neural relational inference": per-step MLP
+        encoder (node -> edge -> node -> edge), forward LSTM prior and forward+backward
+        posterior, recurrent decoder whose messages come from the GRU states, with the
+        step-t graph predicting step t+1 as published.
+  GAT   Velickovic et al. 2018: a two-layer graph-attention dynamics model trained to
+        predict the next state; its first-layer attention weights are the edge scores.
+Not learned:
+  velocity correlation: Pearson correlation of i's and j's velocities over a window of
+        +-`half_window` steps, maximised over lags 0..`max_lag` (j leading i).
+  distance oracle: -|p_j - p_i|; with the threshold picked on validation it is the
+        ideal range rule, the upper bound for range-based graphs.
+  all-positive: every pair interacts.
+Score-based methods (GAT, correlation, distance) are thresholded with
+`edge_metric.best_threshold` on the validation split; the VAEs use argmax (0.5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .gvae import (EDGE_TYPES, STATE_DIM, Normalizer, TemporalEdgeLogits, categorical_kl, gaussian_nll, mlp,
+                   pair_mask, pairs, relative_features, vae_kl)
+
+
+@dataclass
+class BaselineConfig:
+    hidden: int = 64
+    sigma2: float = 5e-5
+    tau: float = 0.5
+    lr: float = 1e-3
+    batch_size: int = 32
+    epochs: int = 12
+    window: int = 20
+    weight_decay: float = 0.0
+    grad_clip: float = 1.0
+    seed: int = 0
+    prior_warmup_epochs: int = 3
+    teacher_every: int = 10
+    heads: int = 4                 # GAT
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def node_to_edge_to_node_encoder(hidden: int):
+    """NRI/dNRI encoder stages: e = MLP(f_i || f_j); g = MLP(mean_j e); e2 = MLP(g_i || g_j || e)."""
+    return nn.ModuleDict({
+        "edge1": mlp([2 * hidden, hidden, hidden]),
+        "node2": mlp([hidden, hidden, hidden]),
+        "edge2": mlp([3 * hidden, hidden, hidden]),
+    })
+
+
+def encode_edges(stages: nn.ModuleDict, f: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """f [..., N, H] node features -> edge features [..., N, N, H] (valid: [B, N, N])."""
+    fi, fj = pairs(f)
+    e = stages["edge1"](torch.cat([fi, fj], -1))
+    w = valid.view(valid.shape[0], *([1] * (e.dim() - 4)), *valid.shape[1:], 1).to(e.dtype)
+    g = stages["node2"]((e * w).sum(-2) / w.sum(-2).clamp_min(1.0))
+    gi, gj = pairs(g)
+    return stages["edge2"](torch.cat([gi, gj, e], -1))
+
+
+# --- NRI -------------------------------------------------------------------------------------
+
+class NRI(nn.Module):
+    name = "nri"
+
+    def __init__(self, config: BaselineConfig) -> None:
+        super().__init__()
+        self.config = config
+        h, w = config.hidden, config.window
+        self.normalizer = Normalizer()
+        self.node = mlp([w * STATE_DIM, h, h])
+        self.stages = node_to_edge_to_node_encoder(h)
+        self.head = nn.Linear(h, EDGE_TYPES)
+        self.message = mlp([2 * STATE_DIM + 1, h, h])
+        self.out = mlp([STATE_DIM + h, h, STATE_DIM], final_act=False)
+
+    def logits(self, xn: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """One static graph for a window xn [B, W, N, 4] -> [B, N, N, 2]."""
+        b, w, n, _ = xn.shape
+        if w != self.config.window:
+            raise ValueError(f"NRI's MLP encoder takes windows of exactly {self.config.window} steps, got {w}")
+        f = self.node(xn.permute(0, 2, 1, 3).reshape(b, n, w * STATE_DIM))
+        return self.head(encode_edges(self.stages, f, valid))
+
+    def decode(self, xn: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Markovian MLP decoder, rolled out from the truth every teacher_every steps."""
+        preds, state = [], xn[:, 0]
+        for step in range(xn.shape[1] - 1):
+            if step % self.config.teacher_every == 0:
+                state = xn[:, step]
+            agg = (self.message(relative_features(state)) * z.unsqueeze(-1)).sum(2)
+            state = state + self.out(torch.cat([state, agg], -1))
+            preds.append(state)
+        return torch.stack(preds, 1)
+
+    def loss(self, x: torch.Tensor, mask: torch.Tensor):
+        valid = pair_mask(mask)
+        xn = self.normalizer(x)
+        logits = self.logits(xn, valid)
+        z = F.gumbel_softmax(logits, tau=self.config.tau, hard=False)[..., 1] * valid
+        nll = gaussian_nll(self.decode(xn, z), xn[:, 1:], mask, self.config.sigma2)
+        kl = categorical_kl(logits[:, None], None, valid, mask)
+        return nll + kl, {"nll": float(nll.detach()), "kl": float(kl.detach())}
+
+    forward = loss
+
+    @torch.no_grad()
+    def edge_probability(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Static graph per window of `window` steps (the last window aligned to the end)."""
+        valid = pair_mask(mask)
+        xn = self.normalizer(x)
+        t, w = x.shape[1], min(self.config.window, x.shape[1])
+        out = x.new_zeros(x.shape[0], t, *valid.shape[1:])
+        starts = list(range(0, t - w + 1, w))
+        if starts[-1] + w < t:
+            starts.append(t - w)
+        for s in starts:
+            prob = F.softmax(self.logits(xn[:, s:s + w], valid), -1)[..., 1] * valid
+            out[:, s:s + w] = prob[:, None]
+        return out
+
+
+# --- dNRI ------------------------------------------------------------------------------------
+
+class DNRI(nn.Module):
+    name = "dnri"
+
+    def __init__(self, config: BaselineConfig) -> None:
+        super().__init__()
+        self.config = config
+        h = config.hidden
+        self.normalizer = Normalizer()
+        self.node = mlp([STATE_DIM, h, h])
+        self.stages = node_to_edge_to_node_encoder(h)
+        self.temporal = TemporalEdgeLogits(h, h)
+        self.message = mlp([2 * h, h, h])
+        self.gru = nn.GRUCell(STATE_DIM + h, h)
+        self.out = mlp([h, h, STATE_DIM], final_act=False)
+        self.warmup = False
+
+    def edge_logits(self, xn: torch.Tensor, valid: torch.Tensor):
+        return self.temporal(encode_edges(self.stages, self.node(xn), valid), valid)
+
+    def decode(self, xn: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Recurrent decoder: messages from the GRU states; the step-t graph predicts t+1."""
+        b, t, n, _ = xn.shape
+        h = xn.new_zeros(b, n, self.config.hidden)
+        preds, state = [], xn[:, 0]
+        for step in range(t - 1):
+            if step % self.config.teacher_every == 0:
+                state = xn[:, step]
+            hi, hj = pairs(h)
+            agg = (self.message(torch.cat([hi, hj], -1)) * z[:, step].unsqueeze(-1)).sum(2)
+            h = self.gru(torch.cat([state, agg], -1).reshape(b * n, -1), h.reshape(b * n, -1)).view(b, n, -1)
+            state = state + self.out(h)
+            preds.append(state)
+        return torch.stack(preds, 1)
+
+    def loss(self, x: torch.Tensor, mask: torch.Tensor):
+        valid = pair_mask(mask)
+        xn = self.normalizer(x)
+        prior, post = self.edge_logits(xn, valid)
+        z = F.gumbel_softmax(post, tau=self.config.tau, hard=False)[..., 1] * valid[:, None]
+        nll = gaussian_nll(self.decode(xn, z), xn[:, 1:], mask, self.config.sigma2)
+        kl = vae_kl(post, prior, valid, mask, self.warmup and self.training)
+        return nll + kl, {"nll": float(nll.detach()), "kl": float(kl.detach())}
+
+    forward = loss
+
+    @torch.no_grad()
+    def edge_probability(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        valid = pair_mask(mask)
+        _, post = self.edge_logits(self.normalizer(x), valid)
+        return F.softmax(post, -1)[..., 1] * valid[:, None].to(post.dtype)
+
+
+# --- GAT -------------------------------------------------------------------------------------
+
+class GATLayer(nn.Module):
+    def __init__(self, in_dim: int, out_dim: int, heads: int) -> None:
+        super().__init__()
+        self.heads, self.out_dim = heads, out_dim
+        self.proj = nn.Linear(in_dim, heads * out_dim, bias=False)
+        self.attn_src = nn.Parameter(torch.randn(heads, out_dim) * 0.1)
+        self.attn_dst = nn.Parameter(torch.randn(heads, out_dim) * 0.1)
+
+    def forward(self, h: torch.Tensor, valid: torch.Tensor):
+        """h [B, T, N, D], valid [B, N, N] -> (out [B, T, N, heads*out], alpha [B, T, N, N, heads])."""
+        b, t, n, _ = h.shape
+        wh = self.proj(h).view(b, t, n, self.heads, self.out_dim)
+        src = (wh * self.attn_dst).sum(-1)                 # i's part, [B, T, N, heads]
+        dst = (wh * self.attn_src).sum(-1)                 # j's part
+        e = F.leaky_relu(src[:, :, :, None] + dst[:, :, None, :], 0.2)   # [B, T, N, N, heads]
+        allowed = valid[:, None, :, :, None]
+        e = e.masked_fill(~allowed, float("-inf"))
+        alpha = torch.softmax(e, dim=3).nan_to_num(0.0)    # rows without neighbours -> 0
+        out = torch.einsum("btijh,btjhd->btihd", alpha, wh).reshape(b, t, n, -1)
+        return F.elu(out), alpha
+
+
+class GAT(nn.Module):
+    name = "gat"
+
+    def __init__(self, config: BaselineConfig) -> None:
+        super().__init__()
+        self.config = config
+        h, heads = config.hidden, config.heads
+        self.normalizer = Normalizer()
+        self.embed = mlp([STATE_DIM, h])
+        self.layer1 = GATLayer(h, h // heads, heads)
+        self.layer2 = GATLayer(h, h // heads, heads)
+        self.out = mlp([STATE_DIM + h + h, h, STATE_DIM], final_act=False)
+
+    def _forward(self, xn: torch.Tensor, valid: torch.Tensor):
+        e = self.embed(xn)
+        h1, alpha = self.layer1(e, valid)
+        h2, _ = self.layer2(h1, valid)
+        return xn + self.out(torch.cat([xn, e, h2], -1)), alpha
+
+    def loss(self, x: torch.Tensor, mask: torch.Tensor):
+        valid = pair_mask(mask)
+        xn = self.normalizer(x)
+        pred, _ = self._forward(xn[:, :-1], valid)
+        nll = gaussian_nll(pred, xn[:, 1:], mask, self.config.sigma2)
+        return nll, {"nll": float(nll.detach())}
+
+    forward = loss
+
+    @torch.no_grad()
+    def edge_probability(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Mean first-layer attention weight alpha_ij over heads (a score, not a probability)."""
+        valid = pair_mask(mask)
+        _, alpha = self._forward(self.normalizer(x), valid)
+        return alpha.mean(-1) * valid[:, None].to(alpha.dtype)
+
+
+# --- score-only baselines ------------------------------------------------------------------------
+
+def velocity_correlation_scores(vel: np.ndarray, mask: np.ndarray, half_window: int = 8,
+                                max_lag: int = 3) -> np.ndarray:
+    """score[s, t, i, j] = max over lags l in 0..max_lag of the Pearson correlation between
+    v_i(t') and v_j(t' - l) for t' within +-half_window of t (x and y stacked)."""
+    s_, t_, n, _ = vel.shape
+    out = np.full((s_, t_, n, n), -1.0, np.float32)
+    v = vel.astype(np.float64)
+    for lag in range(max_lag + 1):
+        vi = v[:, lag:]                                   # [S, T-l, N, 2]
+        vj = v[:, :t_ - lag]
+        for t in range(t_):
+            lo, hi = max(lag, t - half_window), min(t_, t + half_window + 1)
+            if hi - lo < 3:
+                continue
+            a = vi[:, lo - lag:hi - lag]                       # i at t'        [S, L, N, 2]
+            b = vj[:, lo - lag:hi - lag]                       # j at t' - lag
+            length = a.shape[1]
+            a = np.broadcast_to(a[:, :, :, None, :], (s_, length, n, n, 2))
+            b = np.broadcast_to(b[:, :, None, :, :], (s_, length, n, n, 2))
+            a = a.transpose(0, 1, 4, 2, 3).reshape(s_, 2 * length, n, n)
+            b = b.transpose(0, 1, 4, 2, 3).reshape(s_, 2 * length, n, n)
+            a = a - a.mean(1, keepdims=True)
+            b = b - b.mean(1, keepdims=True)
+            corr = (a * b).sum(1) / np.sqrt((a * a).sum(1) * (b * b).sum(1) + 1e-12)
+            out[:, t] = np.maximum(out[:, t], corr)
+    valid = mask[:, :, None] & mask[:, None, :] & ~np.eye(n, dtype=bool)
+    return np.where(valid[:, None], out, -1.0)
+
+
+def distance_scores(pos: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """-|p_j - p_i| (higher = more likely an edge under a range rule)."""
+    d = np.linalg.norm(pos[:, :, None, :, :] - pos[:, :, :, None, :], axis=-1)
+    n = pos.shape[2]
+    valid = mask[:, :, None] & mask[:, None, :] & ~np.eye(n, dtype=bool)
+    return np.where(valid[:, None], -d, -1e9).astype(np.float32)
+
+
+LEARNED = {"nri": NRI, "dnri": DNRI, "gat": GAT}
