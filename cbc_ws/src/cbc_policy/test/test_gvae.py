@@ -1,0 +1,184 @@
+"""GVAE and baselines: shapes, masks, checkpoints, bad input, and what it learns."""
+
+import copy
+import json
+import subprocess
+
+import numpy as np
+import pytest
+import torch
+
+from cbc_sim.dataset import DatasetSpec, load_dataset, write_dataset
+from cbc_sim.errors import InputError
+from cbc_sim.params import SimParams
+from cbc_policy.baselines import velocity_correlation_scores
+from cbc_policy.edge_metric import count_edges
+from cbc_policy.graph_training import build_model, load_checkpoint, model_from_checkpoint, predict_edges, train
+from cbc_policy.gvae import GVAE, GVAEConfig
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gdata") / "d"
+    write_dataset(out, SimParams(), DatasetSpec(sims=40, steps=24, seed=2), progress=False)
+    return out
+
+
+def tiny_config(**kw):
+    return GVAEConfig(hidden=16, heads=4, batch_size=8, epochs=1, window=12, **kw)
+
+
+@pytest.mark.parametrize("steps, agents", [(8, 3), (13, 9), (30, 5)])
+def test_any_length_and_agent_number_and_padding(steps, agents):
+    torch.manual_seed(0)
+    model = GVAE(tiny_config())
+    x = torch.randn(2, steps, agents, 4)
+    mask = torch.ones(2, agents, dtype=torch.bool)
+    mask[1, -1] = False
+    prob = model.edge_probability(x, mask)
+    assert prob.shape == (2, steps, agents, agents)
+    assert torch.all(prob[:, :, torch.arange(agents), torch.arange(agents)] == 0)
+    assert torch.all(prob[1, :, -1, :] == 0) and torch.all(prob[1, :, :, -1] == 0)
+    loss, stats = model.loss(x, mask)
+    assert torch.isfinite(loss) and stats["nll"] > 0
+    # Padded agents do not change what the others get.
+    x2 = x.clone()
+    x2[1, :, -1] = 100.0
+    assert torch.allclose(model.edge_probability(x2, mask)[1], prob[1], atol=1e-5)
+
+
+def test_attention_is_directed():
+    torch.manual_seed(1)
+    model = GVAE(tiny_config())
+    x = torch.randn(1, 10, 4, 4)
+    emb = model.encoder(model.normalizer(x), torch.ones(1, 4, 4, dtype=torch.bool) & ~torch.eye(4, dtype=torch.bool))
+    assert not torch.allclose(emb, emb.transpose(2, 3))
+
+
+def test_train_checkpoint_resume_and_eval(data, tmp_path):
+    d = load_dataset(data)
+    cfg = tiny_config()
+    model = build_model("gvae", cfg.to_dict())
+    res = train(model, cfg, d["train"], d["val"], tmp_path / "run", progress=False, meta={"max_agents": 9, "dt_s": d["train"].dt})
+    assert res.epochs_run == 1 and (tmp_path / "run" / "best.pt").exists()
+    cfg.epochs = 2
+    res2 = train(build_model("gvae", cfg.to_dict()), cfg, d["train"], d["val"], tmp_path / "run", resume=True,
+                 progress=False, meta={"max_agents": 9, "dt_s": d["train"].dt})
+    assert res2.epochs_run == 1 and len(res2.history) == 2
+    loaded, ck = model_from_checkpoint(tmp_path / "run" / "last.pt")
+    assert ck["epoch"] == 2
+    # Normalisation statistics travel in the checkpoint.
+    assert torch.equal(loaded.normalizer.pos_scale, model.normalizer.pos_scale)
+    assert float(loaded.normalizer.vel_scale) != 1.0
+    prob = predict_edges(loaded, d["test"])
+    assert prob.shape == d["test"].adj.shape and np.isfinite(prob).all()
+    proc = subprocess.run(["cbc", "gvae", "eval", "--ckpt", str(tmp_path / "run"), "--data", str(data), "--json"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert {"precision", "recall", "f1", "tp", "fp", "fn", "tn", "by_agents"} <= set(out)
+
+
+def test_corrupt_and_mismatched_checkpoints_are_refused(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"garbage")
+    with pytest.raises(InputError, match="not a readable checkpoint"):
+        load_checkpoint(bad)
+    torch.save({"hello": 1}, tmp_path / "other.pt")
+    with pytest.raises(InputError, match="not a CBC graph-model checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+    from cbc_policy.graph_training import save_checkpoint
+    model = GVAE(tiny_config())
+    save_checkpoint(tmp_path / "m.pt", model, tiny_config(), None, 1, [], {})
+    ck = torch.load(tmp_path / "m.pt", weights_only=False)
+    ck["config"]["hidden"] = 32
+    torch.save(ck, tmp_path / "m2.pt")
+    with pytest.raises(InputError, match="does not match a gvae model"):
+        model_from_checkpoint(tmp_path / "m2.pt")
+    proc = subprocess.run(["cbc", "gvae", "eval", "--ckpt", str(bad), "--data", str(tmp_path)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "not a readable checkpoint" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_dataset_errors_name_file_and_field(data, tmp_path):
+    src = dict(np.load(data / "train.npz"))
+    src["vel"][0, 0, 0, 0] = np.inf
+    (tmp_path / "ds").mkdir()
+    from cbc_sim.dataset import write_npz
+    write_npz(tmp_path / "ds" / "train.npz", src)
+    write_npz(tmp_path / "ds" / "val.npz", dict(np.load(data / "val.npz")))
+    proc = subprocess.run(["cbc", "gvae", "train", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "r")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "train.npz, field 'vel': NaN or inf" in proc.stderr
+
+
+def test_more_agents_than_checkpoint_refused(data, tmp_path):
+    from cbc_policy.graph_training import save_checkpoint
+    from cbc_policy.gvae_cli import evaluate_checkpoint
+    save_checkpoint(tmp_path / "m.pt", GVAE(tiny_config()), tiny_config(), None, 1, [], {"max_agents": 2, "dt_s": 1 / 6})
+    with pytest.raises(InputError, match="more than the checkpoint was trained for"):
+        evaluate_checkpoint(tmp_path / "m.pt", data)
+
+
+@pytest.mark.parametrize("method", ["nri", "dnri", "gat"])
+def test_baselines_train_and_score(method, data, tmp_path):
+    d = load_dataset(data)
+    from cbc_policy.baselines import BaselineConfig
+    cfg = BaselineConfig(hidden=16, batch_size=8, epochs=1, window=12)
+    model = build_model(method, cfg.to_dict())
+    train(model, cfg, d["train"], d["val"], tmp_path / method, progress=False)
+    prob = predict_edges(model, d["test"])
+    assert prob.shape == d["test"].adj.shape and np.isfinite(prob).all()
+
+
+def test_velocity_correlation_finds_a_follower():
+    # Agent 1 copies agent 0's velocity one step later; agent 2 moves independently.
+    rng = np.random.default_rng(0)
+    v0 = rng.normal(size=(1, 30, 1, 2))
+    vel = np.concatenate([v0, np.roll(v0, 1, axis=1), rng.normal(size=(1, 30, 1, 2))], axis=2)
+    s = velocity_correlation_scores(vel, np.ones((1, 3), bool))
+    assert s[0, 15, 1, 0] > 0.9 and s[0, 15, 1, 2] < 0.6
+
+
+@pytest.mark.xfail(strict=True, reason="known defect (issue 4): trained unsupervised, the GVAE reaches edge F1 "
+                   "~0.3 on one batch while the reconstruction loss keeps falling; it does not identify the graph")
+def test_overfits_one_small_batch(data):
+    torch.manual_seed(0)
+    d = load_dataset(data, splits=("train",))["train"]
+    sub = copy.copy(d)
+    sub.pos, sub.vel, sub.adj, sub.mask = d.pos[:8], d.vel[:8], d.adj[:8], d.mask[:8]
+    from cbc_policy.graph_training import trajectories_tensors
+    x, m = trajectories_tensors(sub)
+    model = GVAE(GVAEConfig.preset("cpu"))
+    model.normalizer.fit(x, m)
+    opt = torch.optim.Adam(model.parameters(), 3e-3)
+    for it in range(250):
+        model.train()
+        model.warmup = it < 60
+        loss, _ = model.loss(x, m)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+    assert count_edges(predict_edges(model, sub) > 0.5, sub.adj, sub.mask).f1 > 0.9
+
+
+def test_infer_writes_graph_bag_from_sample(tmp_path):
+    from pathlib import Path
+
+    from cbc_sim.bag import open_bag, read_messages
+    from cbc_policy.graph_training import save_checkpoint
+    sample = Path(__file__).resolve().parents[4] / "bags" / "sample_two_groups"
+    save_checkpoint(tmp_path / "m.pt", GVAE(tiny_config()), tiny_config(), None, 1, [], {"max_agents": 9, "dt_s": 1 / 6})
+    proc = subprocess.run(["cbc", "gvae", "infer", "--ckpt", str(tmp_path / "m.pt"), "--bag", str(sample),
+                           "--out", str(tmp_path / "graph")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    msgs = [m for _, _, m in read_messages(open_bag(tmp_path / "graph"), ["/swarm/inferred_graph"])]
+    assert len(msgs) == 121 and msgs[0].num_agents == 5 and len(msgs[0].edge_probability) == 25
+    again = subprocess.run(["cbc", "gvae", "infer", "--ckpt", str(tmp_path / "m.pt"), "--bag", str(sample),
+                            "--out", str(tmp_path / "graph")], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 2 and "does not exist yet" in again.stderr
+    bad = subprocess.run(["cbc", "gvae", "infer", "--ckpt", str(tmp_path / "m.pt"), "--bag", str(tmp_path / "nobag"),
+                          "--out", str(tmp_path / "g2")], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "bag not found" in bad.stderr
