@@ -24,6 +24,7 @@ setup(
         "console_scripts": [
             "sim_node = cbc_sim.sim_node:main",
             "recorder_node = cbc_sim.recorder_node:main",
+            "player_node = cbc_sim.player_node:main",
         ],
     },
 )

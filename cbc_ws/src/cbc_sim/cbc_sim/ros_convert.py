@@ -167,3 +167,37 @@ def swarm_state_arrays(msg) -> dict:
         _, prob, edges = graph_arrays(msg.graph)
         out["adj"] = edges if edges is not None else (prob > 0.5).astype(np.uint8)
     return out
+
+
+def detection_array_msg(stamp_ns: int, frame_id: str, boxes_px: np.ndarray, scores: np.ndarray,
+                        bearings: np.ndarray, field_angles_rad: np.ndarray, attention: np.ndarray | None = None,
+                        panorama_size: tuple = (0, 0), panorama_stamp_ns: int | None = None):
+    """cbc_msgs/DetectionArray: boxes [K, 4] (u0, v0, u1, v1 px), scores [K], unit bearings [K, 3],
+    field angles [K] rad, attention [K] (-1 = not scored); panorama_size = (height, width) px."""
+    from cbc_msgs.msg import Detection, DetectionArray
+    msg = DetectionArray()
+    msg.header = header(stamp_ns, frame_id)
+    msg.panorama_stamp = ns_to_stamp(stamp_ns if panorama_stamp_ns is None else panorama_stamp_ns)
+    msg.panorama_height_px, msg.panorama_width_px = int(panorama_size[0]), int(panorama_size[1])
+    for k in range(len(scores)):
+        d = Detection()
+        d.header = msg.header
+        d.u_min_px, d.v_min_px, d.u_max_px, d.v_max_px = (float(c) for c in boxes_px[k])
+        d.score = float(scores[k])
+        d.bearing.x, d.bearing.y, d.bearing.z = (float(c) for c in bearings[k])
+        d.field_angle_rad = float(field_angles_rad[k])
+        d.attention = -1.0 if attention is None else float(attention[k])
+        msg.detections.append(d)
+    return msg
+
+
+def detection_array_arrays(msg) -> dict:
+    """Arrays of a DetectionArray: boxes [K, 4], scores, bearings [K, 3], field_angles, attention."""
+    dets = msg.detections
+    return {
+        "boxes": np.array([[d.u_min_px, d.v_min_px, d.u_max_px, d.v_max_px] for d in dets], float).reshape(-1, 4),
+        "scores": np.array([d.score for d in dets], float),
+        "bearings": np.array([[d.bearing.x, d.bearing.y, d.bearing.z] for d in dets], float).reshape(-1, 3),
+        "field_angles": np.array([d.field_angle_rad for d in dets], float),
+        "attention": np.array([d.attention for d in dets], float),
+    }

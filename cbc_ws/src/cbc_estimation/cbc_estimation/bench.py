@@ -1,0 +1,203 @@
+"""`cbc bench plkf`: neighbour estimation on the simulator, PLKF against two baselines.
+
+Episodes of the expert `two_groups` scenario at 30 Hz; every robot observes the
+neighbours it can see (within the detection range, line of sight not blocked) through
+synthetic detections at the PLKF's noise model (bearing std sqrt(sigma_mu^2), field
+angle std sqrt(sigma_omega^2)), with its own odometry.  Methods, on the same
+detections:
+  PLKF                 the tracker of this package (association, births, coasting);
+  bearing-only KF      an EKF on azimuth/elevation only (box size unused);
+  raw triangulation    z = (l / theta) g per frame, velocity by frame differences.
+Errors are taken against the true relative position (robot centre at mid-height, from
+the camera) and the true relative velocity in the observer's body frame, for
+neighbours within 3 m; "converged" leaves out each track's first second.  NEES is the
+PLKF's normalised estimation error squared on the 6-D state, compared with the 95%
+two-sided chi-square band of its average.
+
+Goal (issue 6, the paper's figure): mean position error <= 0.078 m, std <= 0.035 m.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+
+import numpy as np
+from scipy.stats import chi2
+
+from cbc_sim import cli_util
+from cbc_sim.graphs import vision_graph
+from cbc_sim.kinematics import rotate
+from cbc_sim.params import SimParams
+from cbc_sim.results import results_dir, write_results
+from cbc_sim.scenarios import make_swarm
+
+from .bearing_only import BearingOnlyKF
+from .plkf import PLKFParams, pseudo_measurement, yaw_rotation
+from .synthetic import noisy_detection
+from .tracks import Detection, Tracker
+
+GOAL_MEAN_M, GOAL_STD_M = 0.078, 0.035
+CONVERGE_S = 1.0
+
+
+def relative_truth(pos, yaw, vel, i, j, center_dz):
+    """True relative position (3-D, camera to centre) and velocity of j in i's body frame."""
+    p = rotate(pos[j] - pos[i], -yaw[i])
+    v = rotate(vel[j] - vel[i], -yaw[i])
+    return np.r_[p, center_dz], np.r_[v, 0.0]
+
+
+def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_range_m: float) -> dict:
+    sim = SimParams()
+    sim.scenario.name = "two_groups"
+    sim.validate()
+    rng = np.random.default_rng(seed)
+    swarm = make_swarm(sim, 1, rng)
+    n, dt = swarm.n_agents, sim.dt_s
+    center_dz = sim.robot.height_m / 2 - 0.2          # robot centre relative to the camera height
+    trackers = [Tracker(params, timeout_s=1.0) for _ in range(n)]
+    bearing_only = [dict() for _ in range(n)]          # source -> (filter, born_s)
+    raw_prev = [dict() for _ in range(n)]              # source -> (z, t)
+    out = defaultdict(list)
+    cmd = np.zeros((n, 3))
+    prev_yaw = swarm.yaw[0].copy()
+    for k in range(int(duration_s / dt)):
+        t = k * dt
+        pos, yaw = swarm.pos[0], swarm.yaw[0]
+        vel = swarm.vel[0]
+        seen = vision_graph(swarm.pos, swarm.mask, detection_range_m, sim.robot.diameter_m)[0]
+        for i in range(n):
+            sources = np.nonzero(seen[i])[0]
+            truths = {j: relative_truth(pos, yaw, vel, i, j, center_dz) for j in sources}
+            dets = [noisy_detection(truths[j][0], params, rng) for j in sources]
+            tr = trackers[i]
+            tr.set_odometry(cmd[i, :2], cmd[i, 2])
+            tr.step(t, [Detection(g, th) for g, th in dets])
+            for track in tr.tracks:
+                if track.detection_index < 0:
+                    continue
+                j = sources[track.detection_index]
+                p_true, v_true = truths[j]
+                if np.linalg.norm(p_true[:2]) > detection_range_m:
+                    continue
+                err = np.r_[track.filter.position - p_true, track.filter.velocity - v_true]
+                conv = t - track.born_s >= CONVERGE_S
+                out["plkf_pos"].append(np.linalg.norm(err[:3]))
+                out["plkf_vel"].append(np.linalg.norm(err[3:5]))
+                out["plkf_conv"].append(conv)
+                out["plkf_nees"].append(float(err @ np.linalg.solve(track.filter.covariance, err)))
+            # bearing-only EKF, associated by the true source (an easier task than the PLKF's)
+            dyaw = float(yaw[i] - prev_yaw[i])
+            bo = bearing_only[i]
+            for j in list(bo):
+                if j not in truths:
+                    del bo[j]
+            for j, (g, th) in zip(sources, dets):
+                if j in bo:
+                    f, born = bo[j]
+                    f.predict(dt, dyaw)
+                    f.update(g)
+                else:
+                    bo[j] = (BearingOnlyKF(g, params), t)
+                f, born = bo[j]
+                p_true, v_true = truths[j]
+                out["bo_pos"].append(np.linalg.norm(f.position - p_true))
+                out["bo_vel"].append(np.linalg.norm((f.velocity - v_true)[:2]))
+                out["bo_conv"].append(t - born >= CONVERGE_S)
+            # raw per-frame triangulation
+            rp = raw_prev[i]
+            new = {}
+            for j, (g, th) in zip(sources, dets):
+                z = pseudo_measurement(g, th, params.diameter_m)
+                p_true, v_true = truths[j]
+                out["raw_pos"].append(np.linalg.norm(z - p_true))
+                if j in rp:
+                    z_prev = yaw_rotation(-dyaw) @ rp[j]
+                    out["raw_vel"].append(np.linalg.norm(((z - z_prev) / dt - v_true)[:2]))
+                new[j] = z
+            raw_prev[i] = new
+        prev_yaw = swarm.yaw[0].copy()
+        cmd_all, _ = swarm.expert_command()
+        swarm.step(cmd_all)
+        cmd = cmd_all[0]
+    out["rejections"] = [sum(tr.rejections.total for tr in trackers)]
+    out["tracks_started"] = [sum(tr.next_id for tr in trackers)]
+    return out
+
+
+def stats(values, mask=None) -> tuple[float, float, int]:
+    a = np.asarray(values, float)
+    if mask is not None:
+        a = a[np.asarray(mask, bool)]
+    return (float(a.mean()), float(a.std()), int(a.size)) if a.size else (float("nan"), float("nan"), 0)
+
+
+def run(args) -> int:
+    params = PLKFParams().validate()
+    t0 = time.monotonic()
+    merged = defaultdict(list)
+    for e in range(args.episodes):
+        for key, val in run_episode(args.seed + e, args.duration, params, args.range).items():
+            merged[key] += val
+    seconds = time.monotonic() - t0
+    rows, figures = [], {}
+    for name, key in (("PLKF", "plkf"), ("bearing-only KF", "bo")):
+        for label, mask in (("all", None), ("converged", merged[f"{key}_conv"])):
+            pm, ps, cnt = stats(merged[f"{key}_pos"], mask)
+            vm, vs, _ = stats(merged[f"{key}_vel"], mask)
+            rows.append([name, label, pm, ps, vm, vs, cnt])
+            figures[f"{key}_{label}"] = {"pos_mean_m": pm, "pos_std_m": ps, "vel_mean_mps": vm, "vel_std_mps": vs, "n": cnt}
+    pm, ps, cnt = stats(merged["raw_pos"])
+    vm, vs, _ = stats(merged["raw_vel"])
+    rows.append(["raw triangulation", "all", pm, ps, vm, vs, cnt])
+    figures["raw"] = {"pos_mean_m": pm, "pos_std_m": ps, "vel_mean_mps": vm, "vel_std_mps": vs, "n": cnt}
+    nees = np.asarray(merged["plkf_nees"])
+    conv = np.asarray(merged["plkf_conv"], bool)
+    anees, anees_conv = float(nees.mean()), float(nees[conv].mean())
+    k = len(nees)
+    band = (float(chi2.ppf(0.025, 6 * k) / k), float(chi2.ppf(0.975, 6 * k) / k))
+    figures.update({"anees": anees, "anees_converged": anees_conv, "nees_band_95": band,
+                    "rejections": sum(merged["rejections"]), "tracks_started": sum(merged["tracks_started"]),
+                    "episodes": args.episodes, "duration_s": args.duration, "seconds": seconds,
+                    "goal": {"pos_mean_m": GOAL_MEAN_M, "pos_std_m": GOAL_STD_M}})
+    plot(results_dir("bench_plkf", args.results), merged)
+    notes = (f"{args.episodes} episodes x {args.duration:.0f} s of two_groups at 30 Hz, every robot observing its "
+             f"visible neighbours within {args.range} m; {figures['tracks_started']} PLKF tracks started; "
+             f"computed in {seconds:.0f} s. Goal: mean position error <= {GOAL_MEAN_M} m with std <= {GOAL_STD_M} m. "
+             f"PLKF average NEES {anees:.2f} (converged {anees_conv:.2f}) against the 95% band "
+             f"[{band[0]:.3f}, {band[1]:.3f}] of its average over {k} samples (6-D state).")
+    write_results("bench_plkf", "cbc bench plkf: neighbour estimation from synthetic detections (paper noise levels)",
+                  [("Errors within 3 m", ["method", "samples", "pos mean (m)", "pos std (m)", "vel mean (m/s)",
+                                          "vel std (m/s)", "n"], rows),
+                   ("PLKF consistency", ["average NEES", "average NEES (converged)", "95% band low", "95% band high"],
+                    [[anees, anees_conv, band[0], band[1]]])], figures, args.results, notes)
+    return 0
+
+
+def plot(out, merged) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    bins = np.linspace(0, 0.5, 60)
+    for key, label in (("plkf_pos", "PLKF"), ("bo_pos", "bearing-only KF"), ("raw_pos", "raw triangulation")):
+        ax.hist(np.clip(merged[key], 0, 0.5), bins=bins, histtype="step", density=True, label=label)
+    ax.axvline(GOAL_MEAN_M, color="k", ls="--", label="goal mean 0.078 m")
+    ax.set_xlabel("position error (m), neighbours within 3 m")
+    ax.set_ylabel("density")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "position_error.png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = cli_util.parser("cbc bench plkf", __doc__)
+    p.set_defaults(func=run)
+    p.add_argument("--episodes", type=int, default=4, help="simulated episodes")
+    p.add_argument("--duration", type=float, default=40.0, help="episode length, s of sim time")
+    p.add_argument("--range", type=float, default=3.0, help="detection range, m")
+    p.add_argument("--seed", type=int, default=0, help="first episode seed")
+    p.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
+    return cli_util.run(p, argv)

@@ -1,0 +1,88 @@
+"""estimator_node: one PLKF per tracked neighbour, from the selected detections.
+
+Subscribes `selected` (cbc_msgs/DetectionArray) and `odom` (nav_msgs/Odometry);
+publishes `neighbors` (cbc_msgs/NeighborArray: body-frame relative position and
+velocity, 6x6 covariance, attention, time since the last measurement) once per
+detection frame, stamped with the frame's stamp.  Bad measurements (theta <= 0,
+NaN/inf, zero bearing) and frames older than the previous one are rejected, counted
+and logged at most once a second; no filter state is touched by them.
+
+    ros2 run cbc_estimation estimator_node --ros-args -r __ns:=/robot_1 -p use_sim_time:=true
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from cbc_msgs.msg import DetectionArray, Neighbor, NeighborArray
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
+from cbc_sim.ros_convert import stamp_to_ns
+
+from .plkf import PLKFParams
+from .tracks import Detection, Tracker
+
+
+class EstimatorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("estimator")
+        d = PLKFParams()
+        params = PLKFParams(
+            sigma_p2=declare(self, "sigma_p2", d.sigma_p2, "position process noise density, m^2/s", 0.0),
+            sigma_v2=declare(self, "sigma_v2", d.sigma_v2, "velocity process noise density, m^2/s^3", 0.0),
+            sigma_mu2=declare(self, "sigma_mu2", d.sigma_mu2, "bearing noise variance, rad^2", 0.0),
+            sigma_omega2=declare(self, "sigma_omega2", d.sigma_omega2, "field-angle noise variance, rad^2", 0.0),
+            diameter_m=declare(self, "diameter_m", d.diameter_m, "physical diameter of a neighbour, m", 0.0),
+            sigma_v0=declare(self, "sigma_v0", d.sigma_v0, "initial velocity std of a new track, m/s", 0.0))
+        timeout = declare(self, "track_timeout_s", 1.0, "delete a track not measured for this long, s", 0.0)
+        gate = declare(self, "gate_probability", 0.99, "chi-square(3) gate of the association", 0.5, 0.99999)
+        self.frame_id = declare(self, "frame_id", "", "frame of the output; empty = the detections' frame")
+        self.tracker = Tracker(params, timeout_s=timeout, gate_probability=gate)
+        self.pub = self.create_publisher(NeighborArray, "neighbors", QoSProfile(depth=10))
+        self.create_subscription(DetectionArray, "selected", self.on_detections, QoSProfile(depth=10))
+        self.create_subscription(Odometry, "odom", self.on_odom, QoSProfile(depth=10))
+        self.reported_rejections = 0
+        self.log_throttle = Throttle(1.0)
+        self.stats = ComputeStats()
+        add_stats_reporting(self, self.stats)
+
+    def on_odom(self, msg: Odometry) -> None:
+        t = msg.twist.twist
+        self.tracker.set_odometry(np.array([t.linear.x, t.linear.y, t.linear.z]), t.angular.z)
+
+    def on_detections(self, msg: DetectionArray) -> None:
+        with Timed(self.stats):
+            dets = [Detection(np.array([d.bearing.x, d.bearing.y, d.bearing.z]), float(d.field_angle_rad),
+                              float(d.attention) if d.attention >= 0 else 1.0) for d in msg.detections]
+            t_ns = stamp_to_ns(msg.header.stamp)
+            tracks = self.tracker.step(t_ns * 1e-9, dets)
+            out = NeighborArray()
+            out.header.stamp = msg.header.stamp
+            out.header.frame_id = self.frame_id or msg.header.frame_id
+            for tr in tracks:
+                p, v, P = tr.filter.position, tr.filter.velocity, tr.filter.covariance
+                n = Neighbor()
+                n.header = out.header
+                n.track_id = tr.track_id
+                n.position.x, n.position.y, n.position.z = (float(c) for c in p)
+                n.velocity.x, n.velocity.y, n.velocity.z = (float(c) for c in v)
+                n.covariance = [float(c) for c in P.reshape(-1)]
+                n.attention = float(tr.attention)
+                n.time_since_update_s = float(t_ns * 1e-9 - tr.last_update_s)
+                out.neighbors.append(n)
+            self.pub.publish(out)
+        rej = self.tracker.rejections
+        if rej.total > self.reported_rejections and self.log_throttle():
+            self.get_logger().warning(f"rejected {rej.total - self.reported_rejections} measurement(s) "
+                                      f"({rej.total} in all); last: {rej.reasons[-1]}")
+            self.reported_rejections = rej.total
+
+
+def main(args=None) -> int:
+    return run_nodes([EstimatorNode], args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,141 @@
+"""Pseudo-linear Kalman filter (PLKF) for one neighbour seen by a camera.
+
+State x = [p, v] in R^6: the neighbour's position relative to the observer and its
+velocity relative to the observer (m, m/s), both in the observer's body frame
+(x forward, y left, z up; z is kept so the same code serves flying robots).
+
+Transition  x_{t+dt} = F x_t, F = [[I, dt I], [0, I]], dt from message stamps;
+            Q = diag(sigma_p^2 I, sigma_v^2 I) * dt (the paper's sigma^2 read as noise
+            densities per second, so the filter behaves the same at any frame rate).
+Measurement a detection gives the unit bearing g and the field angle theta (rad) that
+            the neighbour's known diameter l subtends.  Pseudo-measurement
+            z = (l / theta) g, H = [I 0], and
+            R = |p|^2 (sigma_mu^2 I + (sigma_omega^2 / theta^2) g g^T)
+            with |p| from the current estimate; for the first measurement of a track
+            (no estimate yet) |p| = l / theta, the measured range.
+Initial state p = z, v = 0, P = blockdiag(R(z), sigma_v0^2 I): the velocity is unknown
+            up to the robots' speeds.
+Ego-motion  the observer's own motion from odometry is taken out between frames:
+            positions and velocities are rotated by the observer's yaw change and the
+            change of its own velocity is subtracted from the relative velocity.
+Defaults are the paper's: sigma_p^2 = 0.05, sigma_v^2 = 0.1, sigma_mu^2 = 1e-6,
+sigma_omega^2 = 1e-4.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from cbc_sim.errors import require_range
+
+
+@dataclass
+class PLKFParams:
+    sigma_p2: float = 0.05        # position process noise density, m^2/s
+    sigma_v2: float = 0.1         # velocity process noise density, m^2/s^3
+    sigma_mu2: float = 1e-6       # bearing noise variance, rad^2
+    sigma_omega2: float = 1e-4    # field-angle noise variance, rad^2
+    diameter_m: float = 0.3       # l: physical diameter of a neighbour
+    sigma_v0: float = 0.4         # initial velocity std, m/s (robots move at <= 0.2 m/s each)
+
+    def validate(self) -> "PLKFParams":
+        for name in ("sigma_p2", "sigma_v2", "sigma_mu2", "sigma_omega2", "diameter_m", "sigma_v0"):
+            require_range(name, getattr(self, name), 0.0, lo_open=True)
+        return self
+
+
+class MeasurementError(ValueError):
+    """A detection that cannot be used (the reason is the message)."""
+
+
+def check_measurement(bearing: np.ndarray, theta: float) -> np.ndarray:
+    """Unit bearing as float array, or MeasurementError for theta <= 0, NaN/inf, zero bearing."""
+    g = np.asarray(bearing, float).reshape(3)
+    if not np.isfinite(g).all() or not np.isfinite(theta):
+        raise MeasurementError("NaN or inf in bearing or field angle")
+    if theta <= 0:
+        raise MeasurementError(f"field angle {theta:.4g} rad is not positive")
+    norm = np.linalg.norm(g)
+    if norm < 1e-9:
+        raise MeasurementError("zero bearing vector")
+    return g / norm
+
+
+def pseudo_measurement(bearing: np.ndarray, theta: float, diameter_m: float) -> np.ndarray:
+    """z = (l / theta) g (m)."""
+    return (diameter_m / theta) * bearing
+
+
+def measurement_covariance(range_m: float, bearing: np.ndarray, theta: float, p: PLKFParams) -> np.ndarray:
+    """R = |p|^2 (sigma_mu^2 I + sigma_omega^2 / theta^2 g g^T), m^2."""
+    g = np.asarray(bearing, float).reshape(3, 1)
+    return range_m ** 2 * (p.sigma_mu2 * np.eye(3) + (p.sigma_omega2 / theta ** 2) * (g @ g.T))
+
+
+def yaw_rotation(angle_rad: float) -> np.ndarray:
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class PLKF:
+    """One neighbour's filter (filterpy KalmanFilter underneath)."""
+
+    def __init__(self, bearing: np.ndarray, theta: float, params: PLKFParams) -> None:
+        self.params = params
+        g = check_measurement(bearing, theta)
+        z = pseudo_measurement(g, theta, params.diameter_m)
+        kf = KalmanFilter(dim_x=6, dim_z=3)
+        kf.x = np.r_[z, np.zeros(3)].reshape(6, 1)
+        kf.P = np.zeros((6, 6))
+        kf.P[:3, :3] = measurement_covariance(np.linalg.norm(z), g, theta, params)
+        kf.P[3:, 3:] = params.sigma_v0 ** 2 * np.eye(3)
+        kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
+        self.kf = kf
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.kf.x[:3, 0].copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.kf.x[3:, 0].copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self.kf.P.copy()
+
+    def predict(self, dt_s: float, yaw_change_rad: float = 0.0, own_velocity_change: np.ndarray | None = None) -> None:
+        """Propagate dt_s seconds, then take out the observer's rotation and acceleration."""
+        if dt_s < 0:
+            raise MeasurementError(f"negative time step {dt_s} s")
+        p = self.params
+        if own_velocity_change is not None:
+            # The observer's new velocity holds over this interval: relative velocity changes by it.
+            self.kf.x[3:, 0] -= np.asarray(own_velocity_change, float)
+        F = np.eye(6)
+        F[:3, 3:] = dt_s * np.eye(3)
+        Q = np.diag([p.sigma_p2] * 3 + [p.sigma_v2] * 3) * dt_s
+        self.kf.predict(F=F, Q=Q)
+        if yaw_change_rad:
+            # New body frame = old frame rotated by the yaw change: coordinates rotate back.
+            T = np.kron(np.eye(2), yaw_rotation(-yaw_change_rad))
+            self.kf.x = T @ self.kf.x
+            self.kf.P = T @ self.kf.P @ T.T
+
+    def measurement_model(self, bearing: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
+        """(z, R) of a detection, R with |p| from the current estimate."""
+        g = check_measurement(bearing, theta)
+        return pseudo_measurement(g, theta, self.params.diameter_m), \
+            measurement_covariance(np.linalg.norm(self.position), g, theta, self.params)
+
+    def innovation(self, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(y, S): innovation and its covariance for a pseudo-measurement."""
+        H = self.kf.H
+        return z - (H @ self.kf.x)[:, 0], H @ self.kf.P @ H.T + R
+
+    def update(self, bearing: np.ndarray, theta: float) -> None:
+        z, R = self.measurement_model(bearing, theta)
+        self.kf.update(z.reshape(3, 1), R=R)

@@ -1,0 +1,139 @@
+"""Track management: one PLKF per tracked neighbour.
+
+Per frame of selected detections (stamp t):
+  1. every detection is checked (theta > 0, finite, non-zero bearing); bad ones are
+     rejected and counted, and touch no filter;
+  2. a frame older than the previous one is rejected whole;
+  3. tracks not updated for longer than `timeout_s` are deleted (so no filter is
+     predicted across a gap longer than the timeout);
+  4. every track is predicted to t, with the observer's own motion since the last
+     frame (odometry) taken out;
+  5. detections are associated to tracks by optimal assignment (Hungarian, scipy) on
+     the squared Mahalanobis distance of the pseudo-measurement, gated at the
+     chi-square(3) quantile `gate_probability`;
+  6. matched tracks are updated, unmatched detections start new tracks (new ids, never
+     reused), unmatched tracks coast on their prediction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+from .plkf import PLKF, MeasurementError, PLKFParams, check_measurement
+
+
+@dataclass
+class Detection:
+    bearing: np.ndarray          # unit vector, body frame
+    field_angle_rad: float
+    attention: float = 1.0
+
+
+@dataclass
+class Track:
+    track_id: int
+    filter: PLKF
+    last_update_s: float
+    attention: float
+    hits: int = 1
+    born_s: float = 0.0
+    detection_index: int = -1     # index of the detection it took in the last frame (-1: coasting)
+
+
+@dataclass
+class Rejections:
+    bad_measurement: int = 0
+    stale_frame: int = 0
+    reasons: list = field(default_factory=list)
+
+    @property
+    def total(self) -> int:
+        return self.bad_measurement + self.stale_frame
+
+
+class Tracker:
+    def __init__(self, params: PLKFParams | None = None, timeout_s: float = 1.0, gate_probability: float = 0.99) -> None:
+        self.params = (params or PLKFParams()).validate()
+        self.timeout_s = timeout_s
+        self.gate = float(chi2.ppf(gate_probability, 3))
+        self.tracks: list[Track] = []
+        self.next_id = 0
+        self.last_t = None
+        self.rejections = Rejections()
+        self._own_velocity = np.zeros(3)
+        self._own_omega = 0.0
+        self._last_own_velocity = None
+
+    def set_odometry(self, velocity_body: np.ndarray, omega_radps: float) -> None:
+        """The observer's latest velocity (m/s, body frame) and yaw rate (rad/s)."""
+        v = np.zeros(3)
+        v[:len(velocity_body)] = velocity_body
+        if not (np.isfinite(v).all() and np.isfinite(omega_radps)):
+            self._reject("bad_measurement", "odometry with NaN or inf")
+            return
+        self._own_velocity, self._own_omega = v, float(omega_radps)
+
+    def _reject(self, kind: str, reason: str) -> None:
+        setattr(self.rejections, kind, getattr(self.rejections, kind) + 1)
+        self.rejections.reasons.append(reason)
+        del self.rejections.reasons[:-20]
+
+    def step(self, t_s: float, detections: list[Detection]) -> list[Track]:
+        """Process one frame at time t_s; returns the live tracks."""
+        if not np.isfinite(t_s):
+            self._reject("stale_frame", "frame stamp is not finite")
+            return self.tracks
+        if self.last_t is not None and t_s < self.last_t:
+            self._reject("stale_frame", f"frame stamp {t_s:.3f} s is older than the last one ({self.last_t:.3f} s)")
+            return self.tracks
+        good = []
+        for index, d in enumerate(detections):
+            try:
+                good.append((index, Detection(check_measurement(d.bearing, d.field_angle_rad), float(d.field_angle_rad),
+                                              float(d.attention))))
+            except MeasurementError as exc:
+                self._reject("bad_measurement", str(exc))
+        self.tracks = [tr for tr in self.tracks if t_s - tr.last_update_s <= self.timeout_s]
+        dt = 0.0 if self.last_t is None else t_s - self.last_t
+        if self.last_t is not None and dt > 0:
+            dv = None if self._last_own_velocity is None else self._own_velocity - self._last_own_velocity
+            for tr in self.tracks:
+                tr.filter.predict(dt, self._own_omega * dt, dv)
+        self._last_own_velocity = self._own_velocity.copy()
+        self.last_t = t_s
+        matches, unmatched = self._associate([d for _, d in good])
+        for tr in self.tracks:
+            tr.detection_index = -1
+        for ti, di in matches:
+            tr, (index, d) = self.tracks[ti], good[di]
+            tr.filter.update(d.bearing, d.field_angle_rad)
+            tr.last_update_s, tr.attention, tr.hits, tr.detection_index = t_s, d.attention, tr.hits + 1, index
+        for di in unmatched:
+            index, d = good[di]
+            self.tracks.append(Track(self.next_id, PLKF(d.bearing, d.field_angle_rad, self.params), t_s, d.attention,
+                                     born_s=t_s, detection_index=index))
+            self.next_id += 1
+        return self.tracks
+
+    def _associate(self, dets: list[Detection]) -> tuple[list, list]:
+        if not dets:
+            return [], []
+        if not self.tracks:
+            return [], list(range(len(dets)))
+        big = 1e9
+        cost = np.full((len(self.tracks), len(dets)), big)
+        for i, tr in enumerate(self.tracks):
+            for j, d in enumerate(dets):
+                z, R = tr.filter.measurement_model(d.bearing, d.field_angle_rad)
+                y, S = tr.filter.innovation(z, R)
+                m2 = float(y @ np.linalg.solve(S, y))
+                if m2 <= self.gate:
+                    cost[i, j] = m2
+        rows, cols = linear_sum_assignment(cost)
+        matches = [(r, c) for r, c in zip(rows, cols) if cost[r, c] < big]
+        matched = {c for _, c in matches}
+        return matches, [j for j in range(len(dets)) if j not in matched]

@@ -1,0 +1,122 @@
+"""PLKF and track management."""
+
+import numpy as np
+import pytest
+
+from cbc_estimation.plkf import PLKF, PLKFParams, measurement_covariance, pseudo_measurement
+from cbc_estimation.synthetic import noisy_detection, true_field_angle
+from cbc_estimation.tracks import Detection, Tracker
+
+P = PLKFParams()
+DT = 1 / 30
+
+
+def det(p, rng, params=P):
+    g, th = noisy_detection(np.asarray(p, float), params, rng)
+    return Detection(g, th)
+
+
+def test_measurement_covariance_hand_computed():
+    g = np.array([1.0, 0.0, 0.0])
+    R = measurement_covariance(2.0, g, 0.15, P)
+    # |p|^2 (sigma_mu^2 I + sigma_omega^2 / theta^2 g g^T) = 4 (1e-6 I + 1e-4 / 0.0225 e_x e_x^T)
+    expected = 4.0 * (1e-6 * np.eye(3) + np.diag([1e-4 / 0.0225, 0, 0]))
+    assert np.allclose(R, expected)
+    assert np.allclose(pseudo_measurement(g, 0.15, 0.3), [2.0, 0, 0])
+
+
+def test_static_neighbour_converges():
+    rng = np.random.default_rng(0)
+    p_true = np.array([1.5, -0.6, -0.075])
+    tr = Tracker(P)
+    filt, raw = [], []
+    for k in range(300):
+        d = det(p_true, rng)
+        tr.step(k * DT, [d])
+        filt.append(np.linalg.norm(tr.tracks[0].filter.position - p_true))
+        raw.append(np.linalg.norm(pseudo_measurement(d.bearing, d.field_angle_rad, 0.3) - p_true))
+    assert len(tr.tracks) == 1 and tr.next_id == 1
+    # With the paper's process noise the filter averages a few frames: its error is a
+    # fraction of the single-frame triangulation error.
+    assert np.mean(filt[100:]) < 0.6 * np.mean(raw[100:])
+    assert np.mean(filt[100:]) < 0.04
+    assert np.linalg.norm(tr.tracks[0].filter.velocity) < 0.1
+
+
+def test_constant_velocity_neighbour_bounded_error():
+    rng = np.random.default_rng(1)
+    p0, v = np.array([2.5, 1.0, -0.075]), np.array([-0.15, -0.05, 0.0])
+    tr = Tracker(P)
+    errors = []
+    for k in range(300):
+        p = p0 + v * k * DT
+        tr.step(k * DT, [det(p, rng)])
+        errors.append(np.linalg.norm(tr.tracks[0].filter.position - p))
+    assert len(tr.tracks) == 1
+    assert max(errors[60:]) < 0.25 and np.mean(errors[60:]) < 0.06
+    assert np.linalg.norm(tr.tracks[0].filter.velocity - v) < 0.06
+
+
+def test_observer_rotation_is_taken_out():
+    # A neighbour fixed in the world; the observer spins at 0.5 rad/s on the spot.
+    rng = np.random.default_rng(2)
+    world = np.array([1.2, 0.4])
+    tr = Tracker(P)
+    tr.set_odometry(np.zeros(2), 0.5)
+    errors = []
+    for k in range(300):
+        yaw = 0.5 * k * DT
+        c, s = np.cos(-yaw), np.sin(-yaw)
+        p = np.array([c * world[0] - s * world[1], s * world[0] + c * world[1], -0.075])
+        tr.step(k * DT, [det(p, rng)])
+        errors.append(np.linalg.norm(tr.tracks[0].filter.position - p))
+    assert len(tr.tracks) == 1
+    assert np.mean(errors[100:]) < 0.04
+
+
+def test_crossing_neighbours_keep_their_ids():
+    rng = np.random.default_rng(3)
+    tr = Tracker(P)
+    ids_at_end = {}
+    for k in range(240):
+        t = k * DT
+        a = np.array([2.0, -0.8 + 0.2 * t, -0.075])      # moves left
+        b = np.array([1.4, 0.8 - 0.2 * t, -0.075])       # moves right, nearer: they cross in bearing
+        tr.step(t, [det(a, rng), det(b, rng)] if k % 2 == 0 else [det(b, rng), det(a, rng)])
+        if k == 5:
+            start = {i: min(tr.tracks, key=lambda track: np.linalg.norm(track.filter.position - q)).track_id
+                     for i, q in (("a", a), ("b", b))}
+    for i, q in (("a", a), ("b", b)):
+        ids_at_end[i] = min(tr.tracks, key=lambda track: np.linalg.norm(track.filter.position - q)).track_id
+    assert ids_at_end == start and tr.next_id == 2
+
+
+@pytest.mark.parametrize("bad", [
+    Detection(np.array([1.0, 0, 0]), 0.0), Detection(np.array([1.0, 0, 0]), -0.1),
+    Detection(np.array([np.nan, 0, 0]), 0.1), Detection(np.array([1.0, 0, 0]), np.inf),
+    Detection(np.zeros(3), 0.1)])
+def test_bad_measurements_rejected_without_touching_filters(bad):
+    rng = np.random.default_rng(4)
+    tr = Tracker(P)
+    for k in range(30):
+        tr.step(k * DT, [det([1.0, 0.2, -0.075], rng)])
+    before = (tr.tracks[0].filter.kf.x.copy(), tr.tracks[0].filter.kf.P.copy())
+    tr.step(29 * DT, [bad])                  # same stamp: no prediction, only the bad detection
+    assert tr.rejections.bad_measurement == 1 and len(tr.tracks) == 1
+    assert np.array_equal(tr.tracks[0].filter.kf.x, before[0]) and np.array_equal(tr.tracks[0].filter.kf.P, before[1])
+
+
+def test_backwards_stamp_and_long_gap():
+    rng = np.random.default_rng(5)
+    tr = Tracker(P, timeout_s=0.5)
+    for k in range(10):
+        tr.step(k * DT, [det([1.0, 0.0, -0.075], rng)])
+    x = tr.tracks[0].filter.kf.x.copy()
+    tr.step(0.1, [det([1.0, 0.0, -0.075], rng)])          # older than the last frame (0.3 s)
+    assert tr.rejections.stale_frame == 1 and np.array_equal(tr.tracks[0].filter.kf.x, x)
+    tr.step(5.0, [det([1.0, 0.0, -0.075], rng)])          # gap > timeout: old track gone, a new one born
+    assert [t.track_id for t in tr.tracks] == [1]
+
+
+def test_field_angle_of_robot():
+    assert true_field_angle(np.array([1.0, 0.0, 0.0]), 0.3) == pytest.approx(2 * np.arcsin(0.15))

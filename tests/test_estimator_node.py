@@ -1,0 +1,75 @@
+"""estimator_node as a real process: a recorded bag of detections becomes tracked neighbours."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cbc_estimation.plkf import PLKFParams
+from cbc_estimation.synthetic import noisy_detection
+from cbc_sim.bag import BagWriter, open_bag, read_messages
+from cbc_sim.kinematics import rotate
+from cbc_sim.params import SimParams
+from cbc_sim.ros_convert import detection_array_msg, odometry_msg, stamp_to_ns
+from cbc_sim.scenarios import make_swarm
+
+OBSERVER = 1
+
+
+def write_detection_bag(path, seconds=4.0, bad_every=25):
+    sim = SimParams()
+    sim.scenario.name = "two_groups"
+    swarm = make_swarm(sim.validate(), 1, np.random.default_rng(0))
+    rng = np.random.default_rng(1)
+    truth = {}
+    cmd = np.zeros(3)
+    with BagWriter(path) as bag:
+        for k in range(int(seconds * 30)):
+            t_ns = int(round(k * sim.dt_s * 1e9))
+            pos, yaw = swarm.pos[0], swarm.yaw[0]
+            others = [j for j in range(swarm.n_agents) if j != OBSERVER and np.linalg.norm(pos[j] - pos[OBSERVER]) < 3.0]
+            rel = [np.r_[rotate(pos[j] - pos[OBSERVER], -yaw[OBSERVER]), -0.075] for j in others]
+            dets = [noisy_detection(p, PLKFParams(), rng) for p in rel]
+            bearings = np.array([g for g, _ in dets]).reshape(-1, 3)
+            thetas = np.array([th for _, th in dets])
+            if k % bad_every == 0 and len(thetas):
+                thetas[0] = -0.1                     # a bad measurement: must be rejected
+            truth[t_ns] = rel
+            bag.write_msg(f"/robot_{OBSERVER}/odom", t_ns,
+                          odometry_msg(t_ns, f"robot_{OBSERVER}/base_link", pos[OBSERVER], yaw[OBSERVER], cmd))
+            bag.write_msg(f"/robot_{OBSERVER}/selected", t_ns,
+                          detection_array_msg(t_ns, f"robot_{OBSERVER}/base_link", np.zeros((len(others), 4)),
+                                              np.ones(len(others)), bearings, thetas, np.ones(len(others))))
+            c, _ = swarm.expert_command()
+            swarm.step(c)
+            cmd = c[0, OBSERVER]
+    return truth
+
+
+def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path):
+    truth = write_detection_bag(tmp_path / "detections")
+    out = tmp_path / "neighbors"
+    rec = ros_processes("cbc_sim", "recorder_node", {"out": str(out), "topics": [f"/robot_{OBSERVER}/neighbors"]})
+    est = ros_processes("cbc_estimation", "estimator_node", {"use_sim_time": True},
+                        ros_args=["-r", f"__ns:=/robot_{OBSERVER}"])
+    player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "detections"), "startup_wait_s": 3.0})
+    assert player.wait(timeout=60) == 0, player.output()
+    import time
+    time.sleep(1.0)
+    for p in (est, rec):
+        p.interrupt()
+        assert p.wait(timeout=10) == 0, p.output()
+    assert "rejected" in est.output() and "field angle -0.1 rad is not positive" in est.output()
+    msgs = [m for _, _, m in read_messages(open_bag(out), [f"/robot_{OBSERVER}/neighbors"])]
+    assert len(msgs) >= 0.9 * len(truth)
+    errors = []
+    for m in msgs:
+        rel = truth.get(stamp_to_ns(m.header.stamp))
+        if rel is None or not rel:
+            continue
+        for n in m.neighbors:
+            p = np.array([n.position.x, n.position.y, n.position.z])
+            errors.append(min(np.linalg.norm(p - r) for r in rel))
+            assert len(n.covariance) == 36 and n.time_since_update_s >= 0
+    assert errors and np.median(errors) < 0.08
+    ids = {n.track_id for m in msgs[-30:] for n in m.neighbors}
+    assert len(ids) <= 4        # stable ids: the observer sees at most 4 robots
