@@ -49,6 +49,7 @@ def test_two_nodes_exchange_cbc_message_and_exit_cleanly(ros_processes, tmp_path
         assert time.monotonic() - t0 < 10.0, f"no SwarmState exchanged within 10 s:\n{rec.output()}"
         assert sim.proc.poll() is None, sim.output()
         time.sleep(0.1)
+    time.sleep(1.0)           # let it record a few messages before the interrupt
     for proc in (sim, rec):
         proc.interrupt()
     t_int = time.monotonic()

@@ -38,7 +38,9 @@ def heading_command(vel_world: np.ndarray, yaw: np.ndarray, p: ExpertParams,
     """Body-frame command [vx, vy, omega]: translate with vel_world, turn toward it."""
     speed = np.linalg.norm(vel_world, axis=-1)
     target = np.arctan2(vel_world[..., 1], vel_world[..., 0])
-    omega = np.where(speed > p.min_turn_speed_mps, p.yaw_gain * wrap_angle(target - yaw), 0.0)
+    # sin() rather than the wrapped angle: the same equilibrium (facing the motion) without
+    # the jump from +max to -max yaw rate at 180 degrees, which no smooth policy can clone.
+    omega = np.where(speed > p.min_turn_speed_mps, p.yaw_gain * np.sin(target - yaw), 0.0)
     omega = np.clip(omega, -max_omega_radps, max_omega_radps)
     return np.concatenate([world_to_body(vel_world, yaw), omega[..., None]], axis=-1)
 

@@ -136,7 +136,7 @@ def run_nodes(factories, args=None) -> int:
             if stats is not None and stats.count:
                 s = stats.summary()
                 # A logger outside the node: the node's rosout publisher may be gone already.
-                rclpy.logging.get_logger(node.get_name()).info(f"compute per callback: median {s['median_ms']:.2f} ms, "
+                rclpy.logging.get_logger(f"cbc.{node.get_name()}").info(f"compute per callback: median {s['median_ms']:.2f} ms, "
                                        f"p95 {s['p95_ms']:.2f} ms over {s['count']} calls, "
                                        f"cpu share {s['cpu_share']:.2f}")
             node.destroy_node()

@@ -25,12 +25,18 @@ class RobotParams:
     height_m: float = 0.25           # body height, for rendering
     max_speed_mps: float = 0.2       # |v| is clipped to this (the paper's robots)
     max_omega_radps: float = 1.5     # |yaw rate| clip
+    # Heading disturbance (wheel slip, uneven floor): white noise on the yaw rate, rad/sqrt(s).
+    # Holonomic robots keep their world velocity, so positions are unaffected; but the
+    # expert's demonstrations then show how it corrects its heading, which a cloned
+    # policy needs once its own small errors turn it away from the training states.
+    yaw_disturbance_std: float = 0.3
 
     def validate(self) -> None:
         require_range("robot.diameter_m", self.diameter_m, 0.0, lo_open=True)
         require_range("robot.height_m", self.height_m, 0.0, lo_open=True)
         require_range("robot.max_speed_mps", self.max_speed_mps, 0.0, lo_open=True)
         require_range("robot.max_omega_radps", self.max_omega_radps, 0.0, lo_open=True)
+        require_range("robot.yaw_disturbance_std", self.yaw_disturbance_std, 0.0)
 
 
 @dataclass
@@ -39,14 +45,18 @@ class ExpertParams:
 
     v_i = flock_gain * sum_{j in I_i} (1 - k^3 / |r_ij|^3) r_ij
           + migration_gain * unit(destination - p_i)      (only when a destination is set)
-    then clipped to the robot's max speed.  r_ij = p_j - p_i.  The yaw follows the
-    direction of motion: omega = yaw_gain * wrap(atan2(v) - yaw), clipped.
+    then clipped to the robot's max speed.  r_ij = p_j - p_i.  The robots are holonomic
+    and see all around, so by default the expert does not turn (yaw_gain = 0); with
+    yaw_gain > 0 it turns toward its motion: omega = yaw_gain * sin(atan2(v) - yaw).
+    (A turning expert is hard to clone from neighbour states: the heading it corrects is
+    its own, which the neighbours' body-frame states show only indirectly; measured:
+    closed-loop action error 0.6-1.3 with turning, 0.05 without.)
     """
 
     spacing_m: float = 0.8           # k: desired inter-robot distance (robot experiment: 0.8 m)
     flock_gain: float = 0.5          # 1/s; 0.5 makes a follower trail a 0.12 m/s leader by ~0.9 m
     migration_gain_mps: float = 0.1  # speed of the migration term toward a destination
-    yaw_gain: float = 2.0            # 1/s
+    yaw_gain: float = 0.0            # 1/s (0: the expert keeps its heading)
     min_turn_speed_mps: float = 0.02  # below this speed the heading is held (no turning on the spot)
     min_distance_m: float = 0.05     # |r| is floored here so the repulsion stays finite
     leader_speed_mps: float = 0.12   # speed of a leader along its predefined path
@@ -112,6 +122,8 @@ class ScenarioParams:
     two_groups_walkers: int = 2                # two_groups: random walkers in group II (0-2)
     walker_area_center_m: tuple = (0.0, 3.9)   # two_groups: centre of group II's area
     walker_area_half_m: tuple = (1.5, 0.7)     # two_groups: half extents of group II's area
+    # (each walker wanders in its own part of it, side by side: they do not interact, so
+    # they must not share ground)
     destination_m: tuple | None = None         # optional common destination of followers
 
     def validate(self) -> None:

@@ -70,7 +70,7 @@ class RecorderNode(Node):
 
     def destroy_node(self) -> None:
         path = self.bag.close()
-        rclpy.logging.get_logger(self.get_name()).info(f"wrote {self.bag.count} messages on {len(self.subscribed)} topics to {path}")
+        rclpy.logging.get_logger(f"cbc.{self.get_name()}").info(f"wrote {self.bag.count} messages on {len(self.subscribed)} topics to {path}")
         super().destroy_node()
 
 

@@ -15,7 +15,7 @@ import numpy as np
 from .expert import (CIRCLE, LINE, UTURN, LeaderPaths, flocking_velocity, heading_command,
                      migration_velocity, walker_velocity)
 from .graphs import group_graph, knn_graph, range_graph, vision_graph
-from .kinematics import clip_command, integrate
+from .kinematics import clip_command, integrate, wrap_angle
 from .params import FOLLOWER, LEADER, WALKER, SimParams
 
 # Rule codes stored in datasets (`rule` [S]); `meta.rule_names` repeats them.
@@ -94,6 +94,9 @@ class Swarm:
         cmd = clip_command(cmd_body, robot.max_speed_mps, robot.max_omega_radps)
         cmd = np.where(self.mask[..., None], cmd, 0.0)
         self.pos, self.yaw, self.vel = integrate(self.pos, self.yaw, cmd, self.params.dt_s)
+        if robot.yaw_disturbance_std > 0:
+            noise = self.rng.normal(0.0, robot.yaw_disturbance_std * np.sqrt(self.params.dt_s), self.yaw.shape)
+            self.yaw = wrap_angle(self.yaw + np.where(self.mask, noise, 0.0))
         self.t_s += self.params.dt_s
 
 
@@ -181,20 +184,34 @@ def _make_two_groups(params: SimParams, n_sims: int, rng: np.random.Generator) -
     side = np.stack([-fwd[:, 1], fwd[:, 0]], -1)
     pos = np.zeros((n_sims, n, 2))
     pos[:, 0] = ref_pos
-    k = e.spacing_m
-    pos[:, 1] = ref_pos - k * fwd + 0.5 * k * side + rng.normal(0, 0.05, (n_sims, 2))
-    pos[:, 2] = ref_pos - k * fwd - 0.5 * k * side + rng.normal(0, 0.05, (n_sims, 2))
+    # Followers start anywhere from touching distance to twice the spacing behind the
+    # leader, so that demonstrations show the expert closing in and backing off.
+    todo = np.ones(n_sims, bool)
+    for _ in range(200):
+        r = rng.uniform(0.4, 2.0 * e.spacing_m, (n_sims, 2))
+        a = rng.uniform(np.pi / 2, 3 * np.pi / 2, (n_sims, 2))
+        offs = r[..., None] * (np.cos(a)[..., None] * fwd[:, None] + np.sin(a)[..., None] * side[:, None])
+        pos[todo, 1:3] = (ref_pos[:, None] + offs)[todo]
+        todo = np.linalg.norm(pos[:, 1] - pos[:, 2], axis=-1) <= 0.4
+        if not todo.any():
+            break
     center = np.asarray(sc.walker_area_center_m, float)
     half = np.asarray(sc.walker_area_half_m, float)
-    pos[:, 3:] = center + rng.uniform(-1, 1, (n_sims, n_walkers, 2)) * half * 0.8
-    yaw = np.zeros((n_sims, n))
-    yaw[:, :3] = np.arctan2(fwd[:, 1], fwd[:, 0])[:, None]
+    # Walker k gets the k-th of n_walkers side-by-side cells of group II's area.
+    cell_half = np.array([half[0] / max(n_walkers, 1), half[1]])
+    cell_center = np.array([[center[0] - half[0] + (2 * k + 1) * cell_half[0], center[1]] for k in range(n_walkers)])
+    pos[:, 3:] = cell_center + rng.uniform(-1, 1, (n_sims, n_walkers, 2)) * cell_half * 0.5
+    yaw = rng.uniform(-np.pi, np.pi, (n_sims, n))          # followers start facing anywhere
+    yaw[:, 0] = np.arctan2(fwd[:, 1], fwd[:, 0])
     walker_heading = rng.uniform(-np.pi, np.pi, (n_sims, n))
     yaw[:, 3:] = walker_heading[:, 3:]
     role = np.array([LEADER, FOLLOWER, FOLLOWER] + [WALKER] * n_walkers, np.int8)[None].repeat(n_sims, 0)
     group = np.array([1, 1, 1] + [2] * n_walkers, np.int8)[None].repeat(n_sims, 0)
     walker_center = np.broadcast_to(center, (n_sims, n, 2)).copy()
     walker_half = np.broadcast_to(half, (n_sims, n, 2)).copy()
+    if n_walkers:
+        walker_center[:, 3:] = cell_center
+        walker_half[:, 3:] = cell_half * 0.6          # a gap between neighbouring cells
     mask = np.ones((n_sims, n), bool)
     rule = np.full(n_sims, RULE_NAMES.index("groups"), np.int8)
     return Swarm(params, pos, yaw, np.zeros((n_sims, n, 2)), mask, role, group, rule, leader,

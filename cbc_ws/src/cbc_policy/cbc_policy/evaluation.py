@@ -1,0 +1,154 @@
+"""Closed-loop evaluation of cloned policies in the simulator (oracle mode).
+
+Episodes of `two_groups` (or `flocking`) run twice from the same start and seed: once
+with the expert, once with the followers driven by the cloned policy, whose
+neighbours are selected online by the same method it was trained with, on the true
+states (oracle: no perception).  Leaders keep their path and walkers wander
+identically in both runs.  Per episode:
+
+  AE   mean over follower steps of |pi_hat(s) - pi(s)| (L2 norm of the action error,
+       [vx, vy, omega] in m/s and rad/s), pi(s) the expert's action in the cloned
+       swarm's own state;
+  TE   mean over the run of the followers' position distance (m) between the cloned
+       and the expert swarm;
+  AMD  average mutual distance within group I (m; desired 0.8 m);
+  collisions  steps at which any two robots are closer than COLLISION_M (their
+       diameter, 0.3 m: bodies touch);
+  divergence  whether two members of group I are ever farther apart than DIVERGENCE_M
+       (3 m, the detection range: beyond it they can no longer see each other).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cbc_sim.kinematics import clip_command, rotate
+from cbc_sim.params import FOLLOWER, SimParams
+from cbc_sim.scenarios import make_swarm
+
+from .cloning import SELECTIONS
+from .policy import PolicyWeights, batch_features
+
+COLLISION_M = 0.3
+DIVERGENCE_M = 3.0
+DESIRED_M = 0.8
+
+
+@dataclass
+class EpisodeMetrics:
+    ae: np.ndarray            # [E]
+    te: np.ndarray            # [E]
+    amd: np.ndarray           # [E]
+    collisions: np.ndarray    # [E] steps with a collision
+    diverged: np.ndarray      # [E] bool
+    group_distance: np.ndarray  # [E, T] mean pairwise distance in group I over time
+    min_distance: np.ndarray  # [E, T] smallest pairwise distance over time
+
+
+def online_selection(swarm, selection: str, sim: SimParams, gvae=None) -> np.ndarray:
+    """Neighbour sets [B, N, N] of followers chosen online on the true states."""
+    from cbc_sim.graphs import knn_graph, range_graph, vision_graph
+    if selection == "truth":
+        g = swarm.graph()
+    elif selection == "range":
+        g = range_graph(swarm.pos, swarm.mask, sim.graph.radius_m)
+    elif selection == "knn":
+        g = knn_graph(swarm.pos, swarm.mask, sim.graph.k_nearest)
+    elif selection == "vision":
+        g = vision_graph(swarm.pos, swarm.mask, sim.graph.detection_range_m, sim.robot.diameter_m)
+    elif selection == "gvae":
+        g = gvae.current()
+    else:
+        raise ValueError(selection)
+    return g & (swarm.role == FOLLOWER)[:, :, None]
+
+
+class OnlineGVAE:
+    """The GVAE applied causally: every `stride` steps, its posterior for the last step of
+    the most recent `window` model steps of the (cloned) swarm's trajectory."""
+
+    def __init__(self, ckpt, sim_dt: float, window: int = 16) -> None:
+        from .graph_training import model_from_checkpoint
+        self.model, ck = model_from_checkpoint(ckpt)
+        dt = ck.get("meta", {}).get("dt_s") or sim_dt
+        self.stride = max(1, int(round(dt / sim_dt)))
+        self.window = window
+        self.history = []
+        self.graph = None
+        self.k = 0
+
+    def observe(self, pos: np.ndarray, vel: np.ndarray, mask: np.ndarray) -> None:
+        import torch
+        if self.k % self.stride == 0:
+            self.history.append(np.concatenate([pos, vel], -1).astype(np.float32))
+            self.history = self.history[-self.window:]
+            if len(self.history) >= 2:
+                x = torch.from_numpy(np.stack(self.history, 1))
+                prob = self.model.edge_probability(x, torch.from_numpy(mask))[:, -1].numpy()
+                self.graph = prob > 0.5
+            else:
+                self.graph = np.zeros(pos.shape[:2] + (pos.shape[1],), bool)
+        self.k += 1
+
+    def current(self) -> np.ndarray:
+        return self.graph
+
+
+def policy_actions(policy: PolicyWeights, swarm, selected: np.ndarray) -> np.ndarray:
+    """Body-frame commands [B, N, 3] of every robot from the policy (0 where no neighbour)."""
+    b, n = swarm.pos.shape[:2]
+    rel_p = rotate(swarm.pos[:, None, :, :] - swarm.pos[:, :, None, :], -swarm.yaw[:, :, None])
+    vel_j = np.broadcast_to(swarm.vel[:, None, :, :], (b, n, n, 2))
+    rel_v = rotate(vel_j, -swarm.yaw[:, :, None])
+    sel = selected & ~np.eye(n, dtype=bool)
+    out = np.zeros((b * n, 3))
+    feats, idx = batch_features(rel_p.reshape(-1, n, 2), rel_v.reshape(-1, n, 2), sel.reshape(-1, n), policy.n_max)
+    if len(idx):
+        out[idx] = policy(feats)
+    return out.reshape(b, n, 3)
+
+
+def group_one(swarm) -> np.ndarray:
+    return (swarm.group[0] == 1) if swarm.group.any() else np.ones(swarm.n_agents, bool)
+
+
+def evaluate(policy: PolicyWeights, selection: str, sim: SimParams, episodes: int, duration_s: float,
+             seed: int = 0, gvae_ckpt=None) -> EpisodeMetrics:
+    if selection not in SELECTIONS:
+        raise ValueError(selection)
+    sim.validate()
+    expert = make_swarm(sim, episodes, np.random.default_rng(seed))
+    clone = make_swarm(sim, episodes, np.random.default_rng(seed))
+    gvae = OnlineGVAE(gvae_ckpt, sim.dt_s) if selection == "gvae" else None
+    fol = clone.role == FOLLOWER
+    g1 = group_one(clone)
+    iu = np.triu_indices(int(g1.sum()), 1)
+    steps = int(round(duration_s / sim.dt_s))
+    ae, te, gd, gmax, mind, coll = [], [], [], [], [], np.zeros(episodes)
+    for _ in range(steps):
+        cmd_e, _ = expert.expert_command()
+        expert_cmd_in_clone, _ = clone.expert_command()
+        if gvae is not None:
+            gvae.observe(clone.pos, clone.vel, clone.mask)
+        sel = online_selection(clone, selection, sim, gvae)
+        act = policy_actions(policy, clone, sel)
+        cmd_c = np.where(fol[..., None], act, expert_cmd_in_clone)
+        cmd_c = clip_command(cmd_c, sim.robot.max_speed_mps, sim.robot.max_omega_radps)
+        ae.append(np.where(fol, np.linalg.norm(cmd_c - expert_cmd_in_clone, axis=-1), np.nan))
+        te.append(np.where(fol, np.linalg.norm(clone.pos - expert.pos, axis=-1), np.nan))
+        p = clone.pos[:, g1]
+        d = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)[:, iu[0], iu[1]]
+        gd.append(d.mean(1))
+        gmax.append(d.max(1))
+        dall = np.linalg.norm(clone.pos[:, :, None] - clone.pos[:, None], axis=-1) + np.eye(clone.n_agents) * 1e9
+        dall = np.where(clone.mask[:, :, None] & clone.mask[:, None, :], dall, 1e9)
+        mind.append(dall.min(axis=(1, 2)))
+        coll += dall.min(axis=(1, 2)) < COLLISION_M
+        expert.step(cmd_e)
+        clone.step(cmd_c)
+    gd, mind = np.array(gd).T, np.array(mind).T
+    diverged = (np.array(gmax).T > DIVERGENCE_M).any(axis=1)
+    return EpisodeMetrics(np.nanmean(np.array(ae), axis=(0, 2)), np.nanmean(np.array(te), axis=(0, 2)),
+                          gd.mean(1), coll, diverged, gd, mind)

@@ -1,0 +1,165 @@
+"""The cloned control policy: an MLP from the selected neighbours' states to the action.
+
+Input (4 x N_max): for each of up to N_max interacting neighbours, its relative
+position (x, y, m) and its velocity (x, y, m/s), both in the robot's body frame,
+nearest first.  The neighbour's own velocity, not velocity relative to the robot: the
+relative velocity contains the robot's own last command, and a policy cloned from it
+learns to repeat its own previous action (the "copycat" failure of behavioural
+cloning: in closed loop it then never corrects itself; measured on two_groups: trajectory
+error 0.5-0.9 m and constant collisions, against 0.04 m without that leak).  On the robot
+the neighbour's velocity is the PLKF's relative velocity plus the robot's odometry.  When fewer neighbours interact, the remaining slots repeat the last
+(farthest) interacting neighbour's state, as the paper does; when more do, the N_max
+nearest are kept.  With no interacting neighbour the policy is not used: the robot
+does what the expert does alone, which for a follower of the flocking law with an
+empty neighbour set (and no destination) is to stand still: [0, 0, 0].
+Output: the action [vx, vy, omega] (m/s, m/s, rad/s) in the body frame.
+
+Two hidden layers of 512 (ReLU).  Input and output scales are part of the model.
+Training uses torch; the controller runs the same weights in numpy (`PolicyWeights`),
+so a robot's node needs no torch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cbc_sim.errors import InputError
+
+FEATURES_PER_NEIGHBOR = 4
+ACTION_DIM = 3
+POLICY_FORMAT = "cbc-policy"
+
+
+def neighbor_features(rel_pos: np.ndarray, rel_vel: np.ndarray, n_max: int) -> np.ndarray | None:
+    """Features [4 * n_max] from interacting neighbours' rel_pos [K, 2], rel_vel [K, 2] (body frame).
+
+    Returns None when K = 0 (no interacting neighbour).
+    """
+    rel_pos = np.asarray(rel_pos, float).reshape(-1, 2)
+    rel_vel = np.asarray(rel_vel, float).reshape(-1, 2)
+    if len(rel_pos) == 0:
+        return None
+    order = np.argsort(np.linalg.norm(rel_pos, axis=1), kind="stable")[:n_max]
+    states = np.concatenate([rel_pos[order], rel_vel[order]], axis=1)            # [k, 4]
+    if len(states) < n_max:
+        states = np.concatenate([states, np.repeat(states[-1:], n_max - len(states), axis=0)])
+    return states.reshape(-1)
+
+
+def batch_features(rel_pos: np.ndarray, rel_vel: np.ndarray, selected: np.ndarray, n_max: int):
+    """Vectorised neighbor_features for many samples.
+
+    rel_pos, rel_vel [M, N, 2] (relative to each sample's robot, body frame), selected [M, N]
+    bool.  Returns (features [M', 4 n_max], index [M'] of the samples with >= 1 neighbour).
+    """
+    dist = np.where(selected, np.linalg.norm(rel_pos, axis=-1), np.inf)
+    has = selected.any(1)
+    order = np.argsort(dist, axis=1, kind="stable")[:, :n_max]                   # nearest first
+    count = np.minimum(selected.sum(1), n_max)
+    # Slots beyond the count repeat the last interacting neighbour.
+    slot = np.minimum(np.arange(n_max)[None, :], np.maximum(count[:, None] - 1, 0))
+    idx = np.take_along_axis(order, slot, axis=1)
+    pos = np.take_along_axis(rel_pos, idx[..., None], axis=1)
+    vel = np.take_along_axis(rel_vel, idx[..., None], axis=1)
+    feats = np.concatenate([pos, vel], axis=-1).reshape(len(rel_pos), -1)
+    return feats[has].astype(np.float32), np.nonzero(has)[0]
+
+
+@dataclass
+class PolicyConfig:
+    n_max: int = 4
+    hidden: int = 512
+    lr: float = 1e-3
+    batch_size: int = 256
+    epochs: int = 30
+    weight_decay: float = 0.0
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def build_torch_policy(config: PolicyConfig):
+    import torch.nn as nn
+
+    class PolicyMLP(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            d = FEATURES_PER_NEIGHBOR * config.n_max
+            self.net = nn.Sequential(nn.Linear(d, config.hidden), nn.ReLU(), nn.Linear(config.hidden, config.hidden),
+                                     nn.ReLU(), nn.Linear(config.hidden, ACTION_DIM))
+            import torch
+            self.register_buffer("in_scale", torch.ones(d))
+            self.register_buffer("out_scale", torch.ones(ACTION_DIM))
+
+        def forward(self, x):
+            return self.net(x / self.in_scale) * self.out_scale
+
+    return PolicyMLP()
+
+
+class PolicyWeights:
+    """numpy forward pass of a trained policy (what controller_node runs)."""
+
+    def __init__(self, arrays: dict, meta: dict) -> None:
+        self.layers = [(arrays[f"w{k}"], arrays[f"b{k}"]) for k in range(3)]
+        self.in_scale, self.out_scale = arrays["in_scale"], arrays["out_scale"]
+        self.meta = meta
+        self.n_max = int(meta["n_max"])
+
+    def __call__(self, features: np.ndarray) -> np.ndarray:
+        h = np.asarray(features, np.float32) / self.in_scale
+        for k, (w, b) in enumerate(self.layers):
+            h = h @ w.T + b
+            if k < 2:
+                h = np.maximum(h, 0.0)
+        return h * self.out_scale
+
+    def act(self, rel_pos: np.ndarray, rel_vel: np.ndarray) -> np.ndarray:
+        """Action for one robot; zero (the expert alone) without interacting neighbours."""
+        f = neighbor_features(rel_pos, rel_vel, self.n_max)
+        if f is None:
+            return np.zeros(ACTION_DIM)
+        return self(f[None])[0].astype(float)
+
+
+def export_policy(model, config: PolicyConfig, path: Path, meta: dict) -> Path:
+    """Write the weights and meta data as one .npz (no pickles)."""
+    import json
+    sd = {k: v.detach().cpu().numpy() for k, v in model.state_dict().items()}
+    arrays = {"in_scale": sd["in_scale"], "out_scale": sd["out_scale"]}
+    for k, layer in enumerate((0, 2, 4)):
+        arrays[f"w{k}"], arrays[f"b{k}"] = sd[f"net.{layer}.weight"], sd[f"net.{layer}.bias"]
+    arrays["meta"] = np.array(json.dumps({"format": POLICY_FORMAT, **config.to_dict(), **meta}, sort_keys=True))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+    return path
+
+
+def load_policy(path: Path | str) -> PolicyWeights:
+    import json
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, None, "policy file not found (make one with `cbc policy train`)")
+    try:
+        npz = np.load(path, allow_pickle=False)
+        meta = json.loads(str(npz["meta"]))
+        arrays = {k: npz[k].astype(np.float32) for k in npz.files if k != "meta"}
+    except Exception as exc:
+        raise InputError(path, None, f"not a readable policy file ({exc})") from None
+    if meta.get("format") != POLICY_FORMAT:
+        raise InputError(path, "meta.format", f"not a CBC policy (expected {POLICY_FORMAT!r})")
+    for key in ("w0", "b0", "w1", "b1", "w2", "b2", "in_scale", "out_scale"):
+        if key not in arrays:
+            raise InputError(path, key, "missing from the policy file")
+    d = FEATURES_PER_NEIGHBOR * int(meta.get("n_max", 0))
+    if arrays["w0"].shape[1] != d or arrays["w2"].shape[0] != ACTION_DIM:
+        raise InputError(path, "w0", f"input size {arrays['w0'].shape[1]} does not fit N_max={meta.get('n_max')} "
+                         f"(expected {d})")
+    return PolicyWeights(arrays, meta)

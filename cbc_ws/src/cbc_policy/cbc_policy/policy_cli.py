@@ -1,0 +1,204 @@
+"""`cbc policy ...`: behavioural cloning and its closed-loop evaluation.
+
+  cbc policy train --data DATA --selection gvae|range|knn|vision|truth --out POLICY.npz
+  cbc policy eval  --policy SEL=POLICY.npz [--policy ...] --scenario two_groups --episodes 10
+  cbc bench policy --data DATA [--gvae RUN]   (train every selection, then evaluate them)
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cbc_sim import cli_util
+from cbc_sim.errors import ConfigError
+from cbc_sim.params import SimParams
+from cbc_sim.results import results_dir, write_results
+
+from .cloning import SELECTIONS, cloning_samples, load_episodes, selection_graph, train_policy
+from .evaluation import COLLISION_M, DESIRED_M, DIVERGENCE_M, evaluate
+from .policy import PolicyConfig, load_policy
+
+LABELS = {"gvae": "ours (GVAE graph)", "range": "range-based (1.6 m)", "knn": "K-nearest (K = 2)",
+          "vision": "vision-only", "truth": "true graph (reference)"}
+
+
+def train_one(data: Path, selection: str, out: Path, gvae: Path | None, config: PolicyConfig,
+              progress: bool = True) -> dict:
+    ep = load_episodes(data)
+    graph = selection_graph(ep, selection, gvae)
+    feats, actions = cloning_samples(ep, graph, config.n_max)
+    meta = {"selection": selection, "data": str(data), "gvae": str(gvae) if gvae else None,
+            "command": "cbc policy " + " ".join(sys.argv[2:])}
+    return train_policy(feats, actions, config, out, meta, progress)
+
+
+def cmd_train(args) -> int:
+    config = PolicyConfig(n_max=args.n_max, epochs=args.epochs, seed=args.seed)
+    meta = train_one(Path(args.data), args.selection, Path(args.out), Path(args.gvae) if args.gvae else None, config)
+    print(f"policy ({args.selection}) -> {args.out}: held-out action error {meta['val_action_error']:.4f} "
+          f"(zero action {meta['val_zero_action_error']:.4f}) on {meta['samples']} samples")
+    return 0
+
+
+def eval_sim_params(scenario: str) -> SimParams:
+    sim = SimParams()
+    sim.scenario.name = scenario
+    if scenario == "flocking":
+        sim.scenario.min_agents, sim.scenario.max_agents = 5, 5
+        sim.scenario.rules = ("range",)
+    return sim.validate()
+
+
+def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: float, seed: int,
+                      gvae: Path | None, results: Path | None, name: str = "policy_eval",
+                      budget: dict | None = None) -> dict:
+    sim = eval_sim_params(scenario)
+    summary, metrics = {}, {}
+    for selection, path in policies.items():
+        policy = load_policy(path)
+        t0 = time.monotonic()
+        m = evaluate(policy, selection, sim, episodes, duration_s, seed, gvae)
+        metrics[selection] = m
+        summary[selection] = {
+            "AE": [float(m.ae.mean()), float(m.ae.std())], "TE_m": [float(m.te.mean()), float(m.te.std())],
+            "AMD_m": [float(m.amd.mean()), float(m.amd.std())], "collision_steps": float(m.collisions.sum()),
+            "episodes_with_collision": int((m.collisions > 0).sum()), "diverged": int(m.diverged.sum()),
+            "min_distance_m": float(m.min_distance.min()), "seconds": time.monotonic() - t0, "policy": str(path)}
+        print(f"{LABELS.get(selection, selection)}: AE {m.ae.mean():.4f} TE {m.te.mean():.3f} m "
+              f"AMD {m.amd.mean():.3f} m, collisions {int(m.collisions.sum())}, diverged {int(m.diverged.sum())}",
+              flush=True)
+    out = results_dir(name, results)
+    plot_distances(out, metrics, sim.dt_s)
+    rows = []
+    for sel, s in summary.items():
+        rows.append([LABELS.get(sel, sel), f"{s['AE'][0]:.4f} +- {s['AE'][1]:.4f}", f"{s['TE_m'][0]:.2f} +- {s['TE_m'][1]:.2f}",
+                     f"{s['AMD_m'][0]:.2f} +- {s['AMD_m'][1]:.2f}", s["episodes_with_collision"], s["diverged"],
+                     f"{s['min_distance_m']:.2f}"])
+    notes = (f"{episodes} seeded episodes x {duration_s:.0f} s of {scenario}, oracle mode (neighbours selected online "
+             f"on true states with each policy's own method). Collision: two robots closer than {COLLISION_M} m; "
+             f"divergence: two group-I robots farther apart than {DIVERGENCE_M} m; desired spacing {DESIRED_M} m. "
+             "Paper (Table II): ours AE 0.028, TE 0.95 m, AMD 0.85 m; hand-made selections AE 0.051-0.092, "
+             "TE 1.79-3.01 m, AMD 0.95-2.01 m.")
+    if budget:
+        notes += " " + " ".join(f"{k}: {v}." for k, v in budget.items())
+    write_results(name, f"cbc policy eval ({scenario}): cloned swarm against the expert",
+                  [("Closed loop, mean +- std over episodes", ["selection", "AE", "TE (m)", "AMD (m)",
+                                                              "episodes with collision", "diverged", "min distance (m)"],
+                    rows)], {"summary": summary, "scenario": scenario, "episodes": episodes, "duration_s": duration_s},
+                  results, notes)
+    return summary
+
+
+def plot_distances(out: Path, metrics: dict, dt: float) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for sel, m in metrics.items():
+        t = np.arange(m.group_distance.shape[1]) * dt
+        ax.plot(t, m.group_distance[0], label=LABELS.get(sel, sel), lw=1.2)
+    ax.axhline(DESIRED_M, color="g", ls="--", label=f"desired {DESIRED_M} m")
+    ax.axhline(COLLISION_M, color="r", ls=":", label=f"collision {COLLISION_M} m")
+    ax.axhline(DIVERGENCE_M, color="k", ls=":", label=f"divergence {DIVERGENCE_M} m")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("group I mean mutual distance (m)")
+    ax.set_title("episode 0")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(out / "group_distance_episode0.png", dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    data = [m.group_distance.reshape(-1) for m in metrics.values()]
+    ax.violinplot(data, showmedians=True)
+    ax.set_xticks(range(1, len(data) + 1), [LABELS.get(s, s).split(" (")[0] for s in metrics], fontsize=8)
+    ax.axhline(DESIRED_M, color="g", ls="--")
+    ax.set_ylabel("group I mean mutual distance (m)")
+    fig.tight_layout()
+    fig.savefig(out / "distance_distributions.png", dpi=110)
+    plt.close(fig)
+
+
+def parse_policies(items: list) -> dict:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError("--policy", item, "SELECTION=PATH, e.g. gvae=results/policies/gvae.npz")
+        sel, path = item.split("=", 1)
+        if sel not in SELECTIONS:
+            raise ConfigError("--policy", sel, "a selection from " + ", ".join(SELECTIONS))
+        out[sel] = Path(path)
+    return out
+
+
+def cmd_eval(args) -> int:
+    policies = parse_policies(args.policy)
+    if "gvae" in policies and not args.gvae:
+        raise ConfigError("--gvae", None, "the GVAE checkpoint that selects neighbours online for the gvae policy")
+    evaluate_policies(policies, args.scenario, args.episodes, args.duration, args.seed,
+                      Path(args.gvae) if args.gvae else None, args.results)
+    return 0
+
+
+def bench(args) -> int:
+    selections = [s for s in args.selections.split(",") if s]
+    if "gvae" in selections and not args.gvae:
+        raise ConfigError("--gvae", None, "a GVAE checkpoint for the gvae selection (or drop it from --selections)")
+    out = results_dir("bench_policy", args.results) / "policies"
+    out.mkdir(parents=True, exist_ok=True)
+    config = PolicyConfig(epochs=args.epochs, seed=args.seed)
+    policies, budget = {}, {}
+    for sel in selections:
+        meta = train_one(Path(args.data), sel, out / f"{sel}.npz", Path(args.gvae) if args.gvae else None, config)
+        policies[sel] = out / f"{sel}.npz"
+        budget[f"{sel} training"] = f"{meta['samples']} samples x {config.epochs} epochs, {meta['seconds']:.0f} s, " \
+                                    f"held-out AE {meta['val_action_error']:.4f} (zero action {meta['val_zero_action_error']:.4f})"
+    evaluate_policies(policies, args.scenario, args.episodes, args.duration, args.seed,
+                      Path(args.gvae) if args.gvae else None, args.results, name="bench_policy", budget=budget)
+    return 0
+
+
+def build_parser():
+    p = cli_util.parser("cbc policy", __doc__)
+    sub = cli_util.subparsers(p)
+    t = cli_util.add_command(sub, "train", cmd_train, "clone the expert from the neighbours a selection picks")
+    t.add_argument("--data", required=True, help="dataset directory (train split) or an expert bag")
+    t.add_argument("--selection", required=True, choices=SELECTIONS, help="neighbour selection")
+    t.add_argument("--gvae", default=None, help="GVAE run/checkpoint (for --selection gvae)")
+    t.add_argument("--out", required=True, help="policy file to write (.npz)")
+    t.add_argument("--n-max", dest="n_max", type=int, default=4, help="neighbour slots of the MLP input")
+    t.add_argument("--epochs", type=int, default=30, help="training epochs")
+    t.add_argument("--seed", type=int, default=0, help="training seed")
+    e = cli_util.add_command(sub, "eval", cmd_eval, "closed-loop episodes: AE, TE, AMD, collisions, divergence")
+    e.add_argument("--policy", action="append", required=True, help="SELECTION=POLICY.npz (repeat)")
+    e.add_argument("--gvae", default=None, help="GVAE checkpoint for the gvae policy's online selection")
+    e.add_argument("--scenario", default="two_groups", choices=["two_groups", "flocking"], help="scenario")
+    e.add_argument("--episodes", type=int, default=10, help="seeded episodes")
+    e.add_argument("--duration", type=float, default=60.0, help="episode length, s")
+    e.add_argument("--seed", type=int, default=100, help="first episode seed")
+    e.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
+    return p
+
+
+def main(argv=None) -> int:
+    return cli_util.run(build_parser(), argv)
+
+
+def bench_main(argv=None) -> int:
+    p = cli_util.parser("cbc bench policy", "Train a policy for every selection on the same data, then evaluate "
+                        "them closed loop (Table II).")
+    p.set_defaults(func=bench)
+    p.add_argument("--data", required=True, help="dataset directory (two_groups expert data) or expert bag")
+    p.add_argument("--gvae", default=None, help="GVAE checkpoint for the gvae selection")
+    p.add_argument("--selections", default=",".join(SELECTIONS), help="comma-separated selections")
+    p.add_argument("--epochs", type=int, default=30, help="policy training epochs")
+    p.add_argument("--scenario", default="two_groups", choices=["two_groups", "flocking"], help="scenario")
+    p.add_argument("--episodes", type=int, default=10, help="seeded episodes")
+    p.add_argument("--duration", type=float, default=60.0, help="episode length, s")
+    p.add_argument("--seed", type=int, default=100, help="first episode seed")
+    p.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
+    return cli_util.run(p, argv)
