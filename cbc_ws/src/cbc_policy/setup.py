@@ -22,6 +22,7 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
+            "controller_node = cbc_policy.controller_node:main",
         ],
     },
 )

@@ -1,0 +1,127 @@
+"""controller_node: the cloned policy as a 30 Hz controller.
+
+A timer on ROS time (so it follows /clock under use_sim_time) acts on the latest
+`neighbors` (cbc_msgs/NeighborArray) and publishes `cmd_vel` (geometry_msgs/Twist).
+A neighbour whose estimate is older than `estimate_timeout_s` (time since its last
+measurement plus the message's age) counts as lost.  With no usable neighbour the
+robot does what the expert does alone: it stands still (zero command).  The command
+is clamped to `max_speed_mps` and `max_omega_radps`; a neighbours message with NaN or
+inf is rejected (logged at most once a second) and never reaches the policy.
+The policy's neighbour velocity is the estimated relative velocity plus the robot's
+own velocity from `odom` (see cbc_policy.policy).
+
+lockstep:=true (with sim_node's lockstep): a tick's command waits until the
+neighbours of that tick's camera frame have arrived (at most `lockstep_timeout_s` of
+wall time), so that closed-loop runs do not depend on CPU speed.
+
+    ros2 run cbc_policy controller_node --ros-args -r __ns:=/robot_1 -p use_sim_time:=true \\
+        -p policy_file:=models/policy_cpu.npz
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from cbc_msgs.msg import NeighborArray
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from cbc_sim.errors import ConfigError
+from cbc_sim.kinematics import clip_command
+from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
+from cbc_sim.ros_convert import stamp_to_ns, twist_msg
+
+from .policy import load_policy
+
+
+class ControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("controller")
+        path = declare(self, "policy_file", "", "cloned policy (.npz from cbc policy train)")
+        self.rate_hz = declare(self, "rate_hz", 30.0, "control rate on ROS time, Hz", 1.0, 1000.0)
+        self.max_speed = declare(self, "max_speed_mps", 0.2, "speed limit of the robot, m/s", 0.0)
+        self.max_omega = declare(self, "max_omega_radps", 1.5, "yaw-rate limit, rad/s", 0.0)
+        self.timeout_s = declare(self, "estimate_timeout_s", 0.5, "estimates older than this are lost, s", 0.0)
+        self.lockstep = declare(self, "lockstep", False, "wait for the current frame's neighbours before acting")
+        self.lockstep_timeout_s = declare(self, "lockstep_timeout_s", 5.0, "wall time to wait in lockstep, s", 0.0)
+        if not path:
+            raise ConfigError("policy_file", path, "a policy file; make one with `cbc policy train`")
+        self.policy = load_policy(path)
+        self.pub = self.create_publisher(Twist, "cmd_vel", QoSProfile(depth=10))
+        self.create_subscription(NeighborArray, "neighbors", self.on_neighbors, QoSProfile(depth=10))
+        self.create_subscription(Odometry, "odom", self.on_odom, QoSProfile(depth=10))
+        self.neighbors = None
+        self.neighbors_ns = -1
+        self.own_velocity = np.zeros(2)
+        self.pending_ns = None
+        self.pending_wall = 0.0
+        self.reject_log = Throttle(1.0)
+        self.lockstep_log = Throttle(1.0)
+        self.stats = ComputeStats()
+        add_stats_reporting(self, self.stats)
+        self.create_timer(1.0 / self.rate_hz, self.on_tick)              # ROS time: follows /clock
+        if self.lockstep:
+            self.create_timer(0.002, self.try_publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f"policy {path} (N_max {self.policy.n_max}), {self.rate_hz:g} Hz, "
+                               f"lockstep {self.lockstep}")
+
+    def on_odom(self, msg: Odometry) -> None:
+        v = np.array([msg.twist.twist.linear.x, msg.twist.twist.linear.y])
+        if np.isfinite(v).all():
+            self.own_velocity = v
+
+    def on_neighbors(self, msg: NeighborArray) -> None:
+        values = [c for n in msg.neighbors for c in (n.position.x, n.position.y, n.velocity.x, n.velocity.y,
+                                                      n.time_since_update_s)]
+        if not np.isfinite(values).all():
+            if self.reject_log():
+                self.get_logger().warning("rejected a neighbors message with NaN or inf; keeping the previous one")
+            return
+        self.neighbors = msg
+        self.neighbors_ns = stamp_to_ns(msg.header.stamp)
+        self.try_publish()
+
+    def on_tick(self) -> None:
+        self.pending_ns = self.get_clock().now().nanoseconds
+        self.pending_wall = time.monotonic()
+        self.try_publish()
+
+    def try_publish(self) -> None:
+        if self.pending_ns is None:
+            return
+        if self.lockstep and self.neighbors_ns < self.pending_ns - 0.5e9 / self.rate_hz:
+            if time.monotonic() - self.pending_wall < self.lockstep_timeout_s:
+                return
+            if self.lockstep_log():
+                self.get_logger().warning(f"lockstep: no neighbours for t={self.pending_ns * 1e-9:.3f} s within "
+                                          f"{self.lockstep_timeout_s:.1f} s; acting on older estimates")
+        with Timed(self.stats):
+            cmd = self.command(self.pending_ns)
+            self.pub.publish(twist_msg(cmd))
+        self.pending_ns = None
+
+    def command(self, now_ns: int) -> np.ndarray:
+        """Clamped [vx, vy, omega] from the usable neighbours at time now_ns."""
+        rel_pos, vel = [], []
+        if self.neighbors is not None:
+            age_s = (now_ns - self.neighbors_ns) * 1e-9
+            for n in self.neighbors.neighbors:
+                if n.time_since_update_s + age_s <= self.timeout_s:
+                    rel_pos.append((n.position.x, n.position.y))
+                    vel.append((n.velocity.x + self.own_velocity[0], n.velocity.y + self.own_velocity[1]))
+        action = self.policy.act(np.array(rel_pos).reshape(-1, 2), np.array(vel).reshape(-1, 2))
+        if not np.isfinite(action).all():
+            action = np.zeros(3)
+        return clip_command(action, self.max_speed, self.max_omega)
+
+
+def main(args=None) -> int:
+    return run_nodes([ControllerNode], args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

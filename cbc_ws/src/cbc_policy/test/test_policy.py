@@ -1,0 +1,70 @@
+"""Policy features, padding, cloning on generated data, the policy file."""
+
+import numpy as np
+import pytest
+
+from cbc_sim.dataset import DatasetSpec, write_dataset
+from cbc_sim.errors import InputError
+from cbc_sim.params import SimParams
+from cbc_policy.cloning import cloning_samples, load_episodes, selection_graph, train_policy
+from cbc_policy.policy import PolicyConfig, batch_features, load_policy, neighbor_features
+
+
+def test_padding_repeats_last_neighbour_nearest_first():
+    pos = np.array([[2.0, 0.0], [0.5, 0.0], [1.0, 1.0]])
+    vel = np.array([[0.1, 0.0], [0.2, 0.0], [0.3, 0.0]])
+    f = neighbor_features(pos, vel, 5).reshape(5, 4)
+    assert np.allclose(f[0], [0.5, 0, 0.2, 0]) and np.allclose(f[1], [1, 1, 0.3, 0]) and np.allclose(f[2], [2, 0, 0.1, 0])
+    assert np.allclose(f[3], f[2]) and np.allclose(f[4], f[2])
+    f2 = neighbor_features(pos, vel, 2).reshape(2, 4)          # more neighbours than slots: nearest kept
+    assert np.allclose(f2[:, 0], [0.5, 1.0])
+    assert neighbor_features(np.zeros((0, 2)), np.zeros((0, 2)), 4) is None
+    # The vectorised version agrees.
+    feats, idx = batch_features(pos[None], vel[None], np.ones((1, 3), bool), 5)
+    assert idx.tolist() == [0] and np.allclose(feats[0], f.reshape(-1))
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bc") / "two_groups"
+    p = SimParams()
+    p.scenario.name = "two_groups"
+    write_dataset(out, p, DatasetSpec(sims=30, steps=150, stride=1, seed=3), progress=False)
+    return out
+
+
+def test_policy_learns_the_expert_law(data, tmp_path):
+    ep = load_episodes(data)
+    feats, actions = cloning_samples(ep, selection_graph(ep, "truth"), 4)
+    meta = train_policy(feats, actions, PolicyConfig(epochs=8), tmp_path / "p.npz", {"selection": "truth"}, progress=False)
+    assert meta["val_action_error"] < 0.25 * meta["val_zero_action_error"]
+    policy = load_policy(tmp_path / "p.npz")
+    assert np.allclose(policy.act(np.zeros((0, 2)), np.zeros((0, 2))), 0.0)   # alone: stand still
+    # The numpy forward pass reproduces the training data's actions.
+    err = np.linalg.norm(policy(feats[:500]) - actions[:500], axis=1).mean()
+    assert err < 0.25 * np.linalg.norm(actions[:500], axis=1).mean()
+
+
+def test_policy_file_errors(tmp_path, data):
+    with pytest.raises(InputError, match="policy file not found"):
+        load_policy(tmp_path / "none.npz")
+    np.savez(tmp_path / "bad.npz", meta=np.array('{"format": "other"}'))
+    with pytest.raises(InputError, match="not a CBC policy"):
+        load_policy(tmp_path / "bad.npz")
+    ep = load_episodes(data)
+    feats, actions = cloning_samples(ep, selection_graph(ep, "truth"), 3)
+    train_policy(feats, actions, PolicyConfig(n_max=3, epochs=1), tmp_path / "p3.npz", {}, progress=False)
+    arrays = dict(np.load(tmp_path / "p3.npz"))
+    arrays["meta"] = np.array(str(arrays["meta"]).replace('"n_max": 3', '"n_max": 4'))
+    np.savez(tmp_path / "p4.npz", **arrays)
+    with pytest.raises(InputError, match="does not fit N_max=4"):
+        load_policy(tmp_path / "p4.npz")
+
+
+def test_dataset_without_actions_is_refused(tmp_path, data):
+    from cbc_sim.dataset import write_npz
+    arrays = dict(np.load(data / "train.npz"))
+    del arrays["action"]
+    write_npz(tmp_path / "train.npz", arrays)
+    with pytest.raises(InputError, match="field 'action': missing array"):
+        load_episodes(tmp_path)

@@ -1,0 +1,70 @@
+"""controller_node as a real process on sim time: 30 Hz, clamped, drops stale estimates."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from cbc_sim.bag import BagWriter, open_bag, read_messages
+from cbc_sim.dataset import DatasetSpec, write_dataset
+from cbc_sim.params import SimParams
+from cbc_sim.ros_convert import header, odometry_msg
+from cbc_policy.cloning import cloning_samples, load_episodes, selection_graph, train_policy
+from cbc_policy.policy import PolicyConfig
+
+NEIGHBOURS_UNTIL_S = 3.0
+
+
+def make_policy(tmp_path):
+    p = SimParams()
+    p.scenario.name = "two_groups"
+    write_dataset(tmp_path / "d", p, DatasetSpec(sims=20, steps=120, stride=1, seed=1), progress=False)
+    ep = load_episodes(tmp_path / "d")
+    f, a = cloning_samples(ep, selection_graph(ep, "truth"), 4)
+    train_policy(f, a, PolicyConfig(epochs=4), tmp_path / "policy.npz", {"selection": "truth"}, progress=False)
+    return tmp_path / "policy.npz"
+
+
+def write_input_bag(path):
+    from cbc_msgs.msg import Neighbor, NeighborArray
+    with BagWriter(path) as bag:
+        for k in range(int(6.0 * 30)):
+            t_ns = int(round(k / 30 * 1e9))
+            bag.write_msg("/robot_1/odom", t_ns, odometry_msg(t_ns, "robot_1/base_link", np.zeros(2), 0.0, np.zeros(3)))
+            if k / 30 < NEIGHBOURS_UNTIL_S:
+                msg = NeighborArray(header=header(t_ns, "robot_1/base_link"))
+                n = Neighbor(header=msg.header, track_id=0)
+                n.position.x, n.position.y = 2.5, 0.3          # far: the policy wants full speed
+                if k == 30:
+                    n.position.x = float("nan")                  # must be rejected
+                msg.neighbors.append(n)
+                bag.write_msg("/robot_1/neighbors", t_ns, msg)
+
+
+def test_controller_rate_clamp_and_stale_estimates(ros_processes, tmp_path):
+    policy = make_policy(tmp_path)
+    write_input_bag(tmp_path / "input")
+    rec = ros_processes("cbc_sim", "recorder_node", {"out": str(tmp_path / "out"), "topics": ["/robot_1/cmd_vel"],
+                                                    "use_sim_time": True})
+    ctl = ros_processes("cbc_policy", "controller_node", {"policy_file": str(policy), "use_sim_time": True,
+                                                          "estimate_timeout_s": 0.5},
+                        ros_args=["-r", "__ns:=/robot_1"])
+    player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "input"), "startup_wait_s": 3.0})
+    assert player.wait(timeout=60) == 0, player.output()
+    time.sleep(0.5)
+    for p in (ctl, rec):
+        p.interrupt()
+        assert p.wait(timeout=10) == 0, p.output()
+    assert "rejected a neighbors message with NaN" in ctl.output()
+    cmds = [(t * 1e-9, np.array([m.linear.x, m.linear.y, m.angular.z]))
+            for _, t, m in read_messages(open_bag(tmp_path / "out"), ["/robot_1/cmd_vel"])]
+    times = np.array([t for t, _ in cmds])
+    in_window = ((times >= 1.0) & (times < 5.0)).sum()
+    assert abs(in_window / 4.0 - 30.0) <= 1.5, f"{in_window / 4.0:.1f} Hz of sim time"
+    speeds = np.array([np.linalg.norm(c[:2]) for _, c in cmds])
+    assert speeds.max() <= 0.2 + 1e-6
+    early = speeds[(times > 0.5) & (times < NEIGHBOURS_UNTIL_S)]
+    assert early.mean() > 0.15                      # attracted by a far neighbour, clamped at 0.2
+    late = np.array([c for t, c in cmds if t > NEIGHBOURS_UNTIL_S + 0.5 + 0.1])
+    assert len(late) > 20 and np.allclose(late, 0.0)     # estimates went stale: stand still
