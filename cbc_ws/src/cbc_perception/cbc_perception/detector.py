@@ -1,0 +1,173 @@
+"""A small one-class robot detector in plain torch (CenterNet-style, no NMS, no torchvision).
+
+Network: a strided conv backbone (stride 8) with one upsampling step back to stride 4,
+and three 1x1 heads at stride 4: a centre heatmap (sigmoid), the box size (w, h in
+input pixels, log-encoded) and the sub-cell centre offset.  Any input size that is a
+multiple of 8 works; the ONNX export fixes one (static shape).
+Labels: a Gaussian at each box centre on the stride-4 grid (sigma from the box size),
+size and offset at the centre cell.  Loss: CenterNet's focal loss on the heatmap,
+L1 on size and offset at the centres.
+Decoding (numpy, outside the graph): 3x3 local maxima of the heatmap above a score
+threshold, top-K.  Boxes are in panorama pixels.
+From a box to the PLKF's measurement: the unit bearing is the panorama direction of
+the box centre (cbc_sim.camera.Panorama.bearing) and the field angle the horizontal
+angle the box spans (width x 2 pi / width_core), i.e. the angle the robot's diameter
+subtends on the cylinder.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+STRIDE = 4
+
+
+@dataclass
+class DetectorConfig:
+    width: int = 16                 # channels of the first stage (x2, x4 deeper)
+    input_height: int = 96          # panorama rows fed to the net (resized when different)
+    input_width: int = 544
+    lr: float = 2e-3
+    batch_size: int = 16
+    epochs: int = 12
+    seed: int = 0
+    score_threshold: float = 0.3
+    max_detections: int = 16
+
+    @staticmethod
+    def profile(name: str) -> "DetectorConfig":
+        if name == "cpu":
+            return DetectorConfig()
+        if name == "paper":         # 4 x 320x640 rig: detect on the panorama at half size
+            return DetectorConfig(width=24, input_height=160, input_width=1056)
+        raise ValueError(f"unknown detector profile {name!r} (cpu | paper)")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def build_net(config: DetectorConfig):
+    import torch
+    import torch.nn as nn
+
+    def block(cin, cout, stride=1):
+        return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+    w = config.width
+
+    class CenterDetector(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.stem = nn.Sequential(block(3, w, 2), block(w, w))                 # /2
+            self.s4 = nn.Sequential(block(w, 2 * w, 2), block(2 * w, 2 * w))      # /4
+            self.s8 = nn.Sequential(block(2 * w, 4 * w, 2), block(4 * w, 4 * w), block(4 * w, 4 * w))   # /8
+            self.up = nn.Upsample(scale_factor=2, mode="nearest")
+            self.fuse = block(6 * w, 2 * w)
+            self.heat = nn.Sequential(block(2 * w, 2 * w), nn.Conv2d(2 * w, 1, 1))
+            self.box = nn.Sequential(block(2 * w, 2 * w), nn.Conv2d(2 * w, 4, 1))
+            self.heat[-1].bias.data.fill_(-2.19)        # start at p = 0.1 (CenterNet)
+
+        def forward(self, x):
+            """x [B, 3, H, W] uint8-range floats -> [B, 5, H/4, W/4]: heat logit, log w, log h, dx, dy."""
+            f4 = self.s4(self.stem(x / 255.0))
+            f = self.fuse(torch.cat([f4, self.up(self.s8(f4))], 1))
+            return torch.cat([self.heat(f), self.box(f)], 1)
+
+    return CenterDetector()
+
+
+def encode_targets(boxes_list: list, out_h: int, out_w: int) -> np.ndarray:
+    """[B, 6, h, w]: heatmap, log w, log h, dx, dy, centre mask (boxes in input pixels)."""
+    t = np.zeros((len(boxes_list), 6, out_h, out_w), np.float32)
+    yy, xx = np.mgrid[0:out_h, 0:out_w]
+    for b, boxes in enumerate(boxes_list):
+        for u0, v0, u1, v1 in boxes:
+            cx, cy = (u0 + u1) / 2 / STRIDE, (v0 + v1) / 2 / STRIDE
+            ix, iy = int(np.clip(cx, 0, out_w - 1)), int(np.clip(cy, 0, out_h - 1))
+            bw, bh = max(u1 - u0, 1.0), max(v1 - v0, 1.0)
+            sigma = max(0.5, min(bw, bh) / STRIDE / 3.0)
+            g = np.exp(-((xx - ix) ** 2 + (yy - iy) ** 2) / (2 * sigma ** 2))
+            t[b, 0] = np.maximum(t[b, 0], g)
+            t[b, 1:5, iy, ix] = [np.log(bw), np.log(bh), cx - ix, cy - iy]
+            t[b, 5, iy, ix] = 1.0
+    return t
+
+
+def detector_loss(out, target):
+    """CenterNet focal loss (alpha 2, beta 4) + L1 on size/offset at centres."""
+    import torch
+    heat = torch.sigmoid(out[:, 0]).clamp(1e-4, 1 - 1e-4)
+    gt, centre = target[:, 0], target[:, 5]
+    pos = -((1 - heat) ** 2) * torch.log(heat) * centre
+    neg = -((1 - gt) ** 4) * (heat ** 2) * torch.log(1 - heat) * (1 - centre)
+    n = centre.sum().clamp_min(1.0)
+    focal = (pos.sum() + neg.sum()) / n
+    reg = (torch.abs(out[:, 1:5] - target[:, 1:5]) * centre[:, None]).sum() / n
+    return focal + reg, {"focal": float(focal.detach()), "reg": float(reg.detach())}
+
+
+def decode(raw: np.ndarray, score_threshold: float, max_detections: int) -> list:
+    """raw [B, 5, h, w] (network output) -> per image (boxes [K, 4] input px, scores [K])."""
+    out = []
+    heat = 1.0 / (1.0 + np.exp(-raw[:, 0]))
+    for b in range(raw.shape[0]):
+        h = heat[b]
+        padded = np.pad(h, 1, constant_values=0)
+        windows = np.lib.stride_tricks.sliding_window_view(padded, (3, 3))
+        peaks = (h >= windows.max(axis=(-1, -2))) & (h >= score_threshold)
+        ys, xs = np.nonzero(peaks)
+        scores = h[ys, xs]
+        order = np.argsort(-scores)[:max_detections]
+        ys, xs, scores = ys[order], xs[order], scores[order]
+        bw, bh = np.exp(raw[b, 1, ys, xs]), np.exp(raw[b, 2, ys, xs])
+        cx, cy = (xs + raw[b, 3, ys, xs]) * STRIDE, (ys + raw[b, 4, ys, xs]) * STRIDE
+        boxes = np.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2], -1).reshape(-1, 4)
+        out.append((boxes, scores))
+    return out
+
+
+def box_measurements(boxes: np.ndarray, panorama, scale_x: float = 1.0, scale_y: float = 1.0):
+    """(unit bearings [K, 3], field angles [K] rad) of boxes given in detector-input pixels,
+    with (scale_x, scale_y) = panorama pixels per input pixel."""
+    boxes = np.asarray(boxes, float).reshape(-1, 4)
+    u = (boxes[:, 0] + boxes[:, 2]) / 2 * scale_x
+    v = (boxes[:, 1] + boxes[:, 3]) / 2 * scale_y
+    bearings = panorama.bearing(u, v).reshape(-1, 3)
+    return bearings, panorama.angle_of_width((boxes[:, 2] - boxes[:, 0]) * scale_x)
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU matrix [len(a), len(b)] of (u0, v0, u1, v1) boxes."""
+    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.prod(np.clip(rb - lt, 0, None), axis=-1)
+    area = lambda x: np.prod(np.clip(x[:, 2:] - x[:, :2], 0, None), axis=-1)
+    return inter / np.maximum(area(a)[:, None] + area(b)[None, :] - inter, 1e-9)
+
+
+def average_precision(predictions: list, truths: list, iou_threshold: float = 0.5) -> float:
+    """VOC-style AP (all-point interpolation): predictions [(boxes, scores)], truths [boxes]."""
+    records, n_true = [], sum(len(t) for t in truths)
+    for (boxes, scores), gt in zip(predictions, truths):
+        used = np.zeros(len(gt), bool)
+        iou = box_iou(boxes, gt) if len(gt) and len(boxes) else np.zeros((len(boxes), len(gt)))
+        for k in np.argsort(-scores):
+            j = int(np.argmax(iou[k])) if len(gt) else -1
+            hit = j >= 0 and iou[k, j] >= iou_threshold and not used[j]
+            if hit:
+                used[j] = True
+            records.append((scores[k], hit))
+    if n_true == 0:
+        return float("nan")
+    records.sort(key=lambda r: -r[0])
+    hits = np.array([h for _, h in records], float)
+    tp, fp = np.cumsum(hits), np.cumsum(1 - hits)
+    recall = tp / n_true
+    precision = tp / np.maximum(tp + fp, 1e-9)
+    mrec = np.concatenate([[0.0], recall, [1.0]])
+    mpre = np.concatenate([[1.0], precision, [0.0]])
+    mpre = np.maximum.accumulate(mpre[::-1])[::-1]
+    return float(np.sum((mrec[1:] - mrec[:-1]) * mpre[1:]))

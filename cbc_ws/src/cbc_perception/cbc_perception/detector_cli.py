@@ -1,0 +1,210 @@
+"""`cbc detector train|eval|export`: the robot detector, trained from scratch on rendered scenes.
+
+  cbc detector train --out RUN [--profile cpu|paper] [--scenes 3000]   -> RUN/detector.pt, .onnx, eval.json
+  cbc detector eval --model RUN/detector.onnx [--scenes 300 --seed 999]  (mAP@0.5 on held-out scenes)
+  cbc detector export --run RUN                                          (ONNX opset 17, static shape)
+
+Held-out scenes use seeds the training never saw (different worlds, looks and poses).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from cbc_sim import cli_util
+from cbc_sim.camera import load_rig
+from cbc_sim.errors import InputError
+
+from .detector import (STRIDE, DetectorConfig, average_precision, build_net, decode, detector_loss,
+                       encode_targets)
+from .scenes import random_scenes
+
+TRAIN_SEED_BASE, EVAL_SEED = 1000, 999
+
+
+def to_input(panorama: np.ndarray, config: DetectorConfig) -> np.ndarray:
+    """[3, H, W] float32 input (0-255) at the detector's size."""
+    img = panorama
+    if img.shape[:2] != (config.input_height, config.input_width):
+        img = cv2.resize(img, (config.input_width, config.input_height), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(img.transpose(2, 0, 1), np.float32)
+
+
+def scale_boxes(boxes: np.ndarray, panorama_shape: tuple, config: DetectorConfig) -> np.ndarray:
+    sx = config.input_width / panorama_shape[1]
+    sy = config.input_height / panorama_shape[0]
+    return boxes * np.array([sx, sy, sx, sy])
+
+
+def make_set(rig, config: DetectorConfig, n: int, seed: int, progress: bool):
+    from tqdm import tqdm
+    xs, boxes = [], []
+    for pano, b, _ in tqdm(random_scenes(rig, n, seed), total=n, desc="rendering scenes", disable=not progress,
+                           dynamic_ncols=True):
+        xs.append(to_input(pano, config).astype(np.uint8))
+        boxes.append(scale_boxes(b, pano.shape, config))
+    return np.stack(xs), boxes
+
+
+def train(out: Path, profile: str, scenes: int, epochs: int | None, seed: int, progress: bool = True) -> dict:
+    import torch
+    torch.set_num_threads(os.cpu_count() or 1)
+    torch.manual_seed(seed)
+    config = DetectorConfig.profile(profile)
+    if epochs is not None:
+        config.epochs = epochs
+    config.seed = seed
+    rig = load_rig(None, profile)
+    out.mkdir(parents=True, exist_ok=True)
+    x, boxes = make_set(rig, config, scenes, TRAIN_SEED_BASE + seed, progress)
+    h, w = config.input_height // STRIDE, config.input_width // STRIDE
+    targets = encode_targets(boxes, h, w)
+    net = build_net(config)
+    opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=1e-4)
+    steps = config.epochs * ((len(x) + config.batch_size - 1) // config.batch_size)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr, total_steps=steps)
+    rng = np.random.default_rng(seed)
+    t0 = time.monotonic()
+    from tqdm import tqdm
+    bar = tqdm(range(config.epochs), desc="detector epochs", disable=not progress, dynamic_ncols=True)
+    for _ in bar:
+        net.train()
+        order = rng.permutation(len(x))
+        for s in range(0, len(order), config.batch_size):
+            b = order[s:s + config.batch_size]
+            xb = torch.from_numpy(x[b].astype(np.float32))
+            tb = torch.from_numpy(targets[b])
+            if rng.random() < 0.5:      # mirror: robots look the same both ways
+                xb, tb = xb.flip(-1), _flip_targets(tb)
+            loss, parts = detector_loss(net(xb), tb)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+        bar.set_postfix(focal=f"{parts['focal']:.3f}", reg=f"{parts['reg']:.3f}")
+    seconds = time.monotonic() - t0
+    torch.save({"config": config.to_dict(), "state_dict": net.state_dict(), "profile": profile}, out / "detector.pt")
+    onnx_path = export(out)
+    result = evaluate(onnx_path, profile, 300, EVAL_SEED, progress)
+    result.update({"train_scenes": scenes, "epochs": config.epochs, "train_seconds": seconds, "profile": profile,
+                   "command": "cbc detector " + " ".join(sys.argv[2:])})
+    (out / "eval.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
+def _flip_targets(t):
+    import torch
+    t = t.flip(-1).clone()
+    t[:, 3] = torch.where(t[:, 5] > 0, -t[:, 3], t[:, 3])   # dx of a mirrored centre cell
+    return t
+
+
+def load_torch(run: Path):
+    import torch
+    path = run / "detector.pt" if run.is_dir() else run
+    if not path.is_file():
+        raise InputError(path, None, "detector checkpoint not found (cbc detector train)")
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    config = DetectorConfig(**ck["config"])
+    net = build_net(config)
+    net.load_state_dict(ck["state_dict"])
+    return net.eval(), config, ck.get("profile", "cpu")
+
+
+def export(run: Path) -> Path:
+    """ONNX (opset 17, static input shape, legacy exporter) with the config as metadata."""
+    import onnx
+    import torch
+    net, config, profile = load_torch(run)
+    dummy = torch.zeros(1, 3, config.input_height, config.input_width)
+    path = (run if run.is_dir() else run.parent) / "detector.onnx"
+    torch.onnx.export(net, dummy, str(path), opset_version=17, dynamo=False, input_names=["image"],
+                      output_names=["raw"])
+    model = onnx.load(str(path))
+    for k, v in {"cbc_model": "detector", "profile": profile, "config": json.dumps(config.to_dict())}.items():
+        model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
+    onnx.save(model, str(path))
+    return path
+
+
+class OnnxDetector:
+    """The detector as the node runs it: onnxruntime + numpy decoding."""
+
+    def __init__(self, path: Path | str, threads: int = 1) -> None:
+        from .onnx_runtime import OnnxModel
+        self.model = OnnxModel(path, threads, "cbc detector train --out models/detector")
+        if self.model.meta.get("cbc_model") != "detector":
+            raise InputError(path, "metadata", "not a CBC detector model")
+        self.config = DetectorConfig(**json.loads(self.model.meta["config"]))
+
+    def detect(self, panorama: np.ndarray):
+        """(boxes [K, 4] in panorama px, scores [K]) of one RGB panorama."""
+        x = to_input(panorama, self.config)[None]
+        boxes, scores = decode(self.model(x), self.config.score_threshold, self.config.max_detections)[0]
+        sx = panorama.shape[1] / self.config.input_width
+        sy = panorama.shape[0] / self.config.input_height
+        return boxes * np.array([sx, sy, sx, sy]), scores
+
+
+def evaluate(model_path: Path, profile: str, scenes: int, seed: int, progress: bool = True) -> dict:
+    det = OnnxDetector(model_path, threads=os.cpu_count() or 1)
+    rig = load_rig(None, profile)
+    preds, truths = [], []
+    for pano, boxes, _ in random_scenes(rig, scenes, seed):
+        det.config.score_threshold, keep = 0.05, det.config.score_threshold
+        b, s = det.detect(pano)
+        det.config.score_threshold = keep
+        preds.append((b, s))
+        truths.append(boxes)
+    ap = average_precision(preds, truths, 0.5)
+    return {"map50": ap, "eval_scenes": scenes, "eval_seed": seed, "boxes": int(sum(len(t) for t in truths))}
+
+
+def cmd_train(args) -> int:
+    r = train(Path(args.out), args.profile, args.scenes, args.epochs, args.seed, not args.quiet)
+    print(f"detector -> {args.out}: mAP@0.5 {r['map50']:.3f} on {r['eval_scenes']} held-out scenes "
+          f"({r['train_seconds']:.0f} s training)")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    r = evaluate(Path(args.model), args.profile, args.scenes, args.seed, not args.quiet)
+    print(json.dumps(r))
+    return 0
+
+
+def cmd_export(args) -> int:
+    print(f"wrote {export(Path(args.run))}")
+    return 0
+
+
+def build_parser():
+    p = cli_util.parser("cbc detector", __doc__)
+    sub = cli_util.subparsers(p)
+    t = cli_util.add_command(sub, "train", cmd_train, "train on rendered scenes, export ONNX, report mAP@0.5")
+    t.add_argument("--out", required=True, help="run directory")
+    t.add_argument("--profile", default="cpu", choices=["cpu", "paper"], help="camera/detector profile")
+    t.add_argument("--scenes", type=int, default=3000, help="training scenes")
+    t.add_argument("--epochs", type=int, default=None, help="override the profile's epochs")
+    t.add_argument("--seed", type=int, default=0, help="seed (scenes and training)")
+    t.add_argument("--quiet", action="store_true", help="no progress bars")
+    e = cli_util.add_command(sub, "eval", cmd_eval, "mAP@0.5 on held-out rendered scenes (onnxruntime)")
+    e.add_argument("--model", required=True, help="detector.onnx")
+    e.add_argument("--profile", default="cpu", choices=["cpu", "paper"], help="camera profile of the scenes")
+    e.add_argument("--scenes", type=int, default=300, help="held-out scenes")
+    e.add_argument("--seed", type=int, default=EVAL_SEED, help="scene seed (training uses 1000 + seed)")
+    e.add_argument("--quiet", action="store_true", help="no progress bars")
+    x = cli_util.add_command(sub, "export", cmd_export, "export RUN/detector.pt to RUN/detector.onnx")
+    x.add_argument("--run", required=True, help="run directory")
+    return p
+
+
+def main(argv=None) -> int:
+    return cli_util.run(build_parser(), argv)

@@ -1,0 +1,98 @@
+"""Stitching four fixed cameras into one cylindrical panorama with a precomputed remap.
+
+Built once from the camera rig (intrinsics and mounting, cbc_sim/config/cameras.yaml):
+for every output pixel, the body-frame ray of the panorama geometry (cbc_sim.camera.Panorama)
+is sent to the camera whose optical axis is nearest in yaw and projected into it; the
+source pixel indexes the four frames stacked vertically (frame k occupies rows
+k*H .. k*H+H-1).  Output pixels no camera sees stay black.  Per frame it is then one
+`cv2.remap` (bilinear, fixed-point maps).  The panorama carries `wrap` extra columns of
+360-degree content on each side, so a robot on the seam appears whole.
+
+The attention-net input is a second, smaller output over the same angles: its pixel
+(u, v) is the panorama's continuous coordinate (u * sx, v * sy) with sx = W / w,
+sy = H / h.  The frames are first downscaled with INTER_AREA by the integer factor
+that brings them nearest that resolution (no aliasing from sampling full-size frames).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from cbc_sim.camera import CameraRig
+from cbc_sim.errors import InputError
+
+
+@dataclass
+class Remap:
+    map1: np.ndarray
+    map2: np.ndarray
+    size: tuple               # (height, width) of the output
+    frame_scale: int          # input frames are downscaled by this integer factor first
+    camera_of_column: np.ndarray   # [width] camera index seen at the horizon row
+
+    def apply(self, stacked: np.ndarray) -> np.ndarray:
+        return cv2.remap(stacked, self.map1, self.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
+def build_remap(rig: CameraRig, size: tuple | None = None) -> Remap:
+    """Remap of the panorama (size None) or of a (height, width) view over the same angles."""
+    pano = rig.panorama
+    cam0 = rig.cameras[0]
+    if any((c.width_px, c.height_px) != (cam0.width_px, cam0.height_px) for c in rig.cameras):
+        raise InputError(rig.source, "cameras", "all cameras must share one image size to be stacked")
+    H, W = pano.height_px, pano.width_px
+    h, w = size or (H, W)
+    sx, sy = W / w, H / h
+    scale = max(1, int(round(min(sx, sy)))) if size else 1
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64) + 0.5
+    rays = pano.bearing(u * sx, v * sy)                                      # [h, w, 3]
+    axes = np.stack([c.axes()[2] for c in rig.cameras])                     # [K, 3] optical axes
+    best = np.argmax(rays @ axes.T, axis=-1)                                # nearest camera in yaw
+    map_x = np.full((h, w), -1.0, np.float32)
+    map_y = np.full((h, w), -1.0, np.float32)
+    for k, cam in enumerate(rig.cameras):
+        sel = best == k
+        cu, cv_, depth = cam.project(cam.mount_xyz_m + rays[sel])
+        ok = (depth > 0) & (cu >= 0) & (cu < cam.width_px) & (cv_ >= 0) & (cv_ < cam.height_px)
+        xs = np.where(ok, cu / scale - 0.5, -1.0)
+        ys = np.where(ok, cv_ / scale - 0.5 + k * (cam.height_px // scale), -1.0)
+        map_x[sel], map_y[sel] = xs, ys
+    m1, m2 = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
+    return Remap(m1, m2, (h, w), scale, best[h // 2])
+
+
+class Stitcher:
+    """Four camera frames -> (panorama, attention input), both RGB uint8."""
+
+    def __init__(self, rig: CameraRig) -> None:
+        self.rig = rig
+        cam = rig.cameras[0]
+        self.frame_shape = (cam.height_px, cam.width_px)
+        self.panorama_map = build_remap(rig)
+        self.attention_map = build_remap(rig, rig.attention_size)
+
+    def check(self, frames) -> None:
+        if len(frames) != len(self.rig.cameras):
+            raise InputError("frames", "count", f"expected {len(self.rig.cameras)} frames, got {len(frames)}")
+        for k, f in enumerate(frames):
+            if f.shape[:2] != self.frame_shape or f.ndim != 3 or f.shape[2] != 3:
+                raise InputError(f"camera_{k}", "size", f"expected {self.frame_shape[1]}x{self.frame_shape[0]} rgb8, "
+                                 f"got {f.shape[1]}x{f.shape[0]}" + ("" if f.ndim == 3 else " (not 3 channels)"))
+
+    def stitch(self, frames) -> tuple[np.ndarray, np.ndarray]:
+        self.check(frames)
+        stacked = np.concatenate(frames, axis=0)
+        panorama = self.panorama_map.apply(stacked)
+        s = self.attention_map.frame_scale
+        small = stacked if s == 1 else cv2.resize(stacked, (stacked.shape[1] // s, stacked.shape[0] // s),
+                                                  interpolation=cv2.INTER_AREA)
+        return panorama, self.attention_map.apply(small)
+
+    def stitch_ids(self, id_frames) -> np.ndarray:
+        """Panorama of the renderer's id buffers (nearest, so ids stay ids)."""
+        stacked = np.concatenate(list(id_frames), axis=0)
+        return cv2.remap(stacked, self.panorama_map.map1, self.panorama_map.map2, cv2.INTER_NEAREST,
+                         borderMode=cv2.BORDER_CONSTANT)
