@@ -22,6 +22,9 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
+            "stitcher_node = cbc_perception.stitcher_node:main",
+            "detector_node = cbc_perception.detector_node:main",
+            "attention_node = cbc_perception.attention_node:main",
         ],
     },
 )

@@ -23,6 +23,7 @@ setup(
     entry_points={
         "console_scripts": [
             "controller_node = cbc_policy.controller_node:main",
+            "robot_stack = cbc_policy.robot_stack:main",
         ],
     },
 )

@@ -1,0 +1,203 @@
+"""`cbc bench perception`: per-module latency and attention selection quality.
+
+Latency (onnxruntime, this CPU): stitching 4 frames, detection and attention at the
+paper's shapes (4 x 320x640 cameras, 320x2112 panorama, attention 48x416) and at the
+cpu profile's, median and p95 over repeats, next to the paper's Jetson Xavier NX
+figures (stitch 4.3 ms, detection 10.9 ms, attention 14.4 ms).  The paper-profile nets
+are timed with untrained weights (latency does not depend on the weights).  FLOPs of
+each net (2 x MACs of its convolutions) are compared with the measured fp32 matmul
+ceiling of this machine.
+
+Selection (needs trained models and a held-out expert bag with its graph bag): for
+every follower frame, the detections the attention selects are matched to robots (the
+robot whose projected centre lies in the box) and compared with the neighbours of the
+true graph and of the GVAE graph: precision and recall of "selected" against
+"interacting".
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cbc_sim import cli_util
+from cbc_sim.camera import load_rig
+from cbc_sim.results import results_dir, write_results
+
+PAPER_MS = {"stitch": 4.3, "detect": 10.9, "attention": 14.4}
+
+
+def timeit(fn, repeats: int) -> tuple[float, float]:
+    fn()
+    ms = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ms.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(ms)), float(np.percentile(ms, 95))
+
+
+def conv_flops(net, shape) -> float:
+    """2 x multiply-accumulates of every Conv2d for one input of `shape` (forward hooks)."""
+    import torch
+    total = [0.0]
+
+    def hook(mod, inp, out):
+        k = mod.kernel_size[0] * mod.kernel_size[1] * (mod.in_channels // mod.groups)
+        total[0] += 2.0 * k * out.numel()
+
+    hs = [m.register_forward_hook(hook) for m in net.modules() if isinstance(m, torch.nn.Conv2d)]
+    with torch.no_grad():
+        net.eval()(torch.zeros(1, *shape))
+    for h in hs:
+        h.remove()
+    return total[0]
+
+
+def matmul_ceiling_gflops(threads: int) -> float:
+    import torch
+    torch.set_num_threads(threads)
+    a, b = torch.randn(1024, 1024), torch.randn(1024, 1024)
+    med, _ = timeit(lambda: a @ b, 20)
+    return 2 * 1024 ** 3 / (med * 1e-3) / 1e9
+
+
+def export_untrained(kind: str, profile: str, out: Path) -> tuple[Path, float]:
+    import json
+
+    import onnx
+    import torch
+
+    from .attention import AttentionConfig, build_unet
+    from .detector import DetectorConfig, build_net
+    if kind == "detector":
+        cfg = DetectorConfig.profile(profile)
+        net, shape = build_net(cfg), (3, cfg.input_height, cfg.input_width)
+    else:
+        cfg = AttentionConfig.profile(profile)
+        net, shape = build_unet(cfg), (3, cfg.input_height, cfg.input_width)
+    path = out / f"{kind}_{profile}_untrained.onnx"
+    torch.onnx.export(net.eval(), torch.zeros(1, *shape), str(path), opset_version=17, dynamo=False,
+                      input_names=["image"], output_names=["out"])
+    model = onnx.load(str(path))
+    model.metadata_props.append(onnx.StringStringEntryProto(key="cbc_model", value=kind))
+    model.metadata_props.append(onnx.StringStringEntryProto(key="config", value=json.dumps(cfg.to_dict())))
+    onnx.save(model, str(path))
+    return path, conv_flops(net, shape)
+
+
+def latency(profile: str, threads: int, repeats: int, out: Path) -> list:
+    from cbc_sim.params import RobotParams
+    from cbc_sim.render import Renderer
+
+    from .onnx_runtime import OnnxModel
+    from .stitch import Stitcher
+    rig = load_rig(None, profile)
+    frames, _, _ = Renderer(rig, RobotParams()).render(np.zeros(2), 0.0, np.array([[1.0, 0.2], [-1.0, 1.0]]))
+    st = Stitcher(rig)
+    rows = []
+    med, p95 = timeit(lambda: st.stitch(list(frames)), repeats)
+    rows.append(("stitch", f"4 x {rig.cameras[0].height_px}x{rig.cameras[0].width_px}", med, p95, None))
+    for kind in ("detector", "attention"):
+        path, flops = export_untrained(kind, profile, out)
+        model = OnnxModel(path, threads)
+        x = np.random.default_rng(0).uniform(0, 255, [d if isinstance(d, int) else 1 for d in model.input_shape]).astype(np.float32)
+        med, p95 = timeit(lambda: model(x), repeats)
+        rows.append(("detect" if kind == "detector" else "attention", "x".join(str(d) for d in model.input_shape[1:]),
+                     med, p95, flops))
+    return rows
+
+
+def selection(detector: Path, attention: Path, bag: Path, graph_bag: Path) -> dict:
+    """Selection precision / recall against the true and the GVAE graph on a held-out bag."""
+    from cbc_sim.bag import open_bag, read_messages
+    from cbc_sim.params import RobotParams
+    from cbc_sim.ros_convert import graph_arrays, image_array, swarm_state_arrays
+
+    from .attention import OnnxAttention, box_attention
+    from .detector_cli import OnnxDetector
+    from .labels import IMAGE, frame_rig, project_neighbours
+    from .stitch import Stitcher
+    det, att = OnnxDetector(detector), OnnxAttention(attention)
+    reader = open_bag(bag)
+    states = {t: swarm_state_arrays(m) for _, t, m in read_messages(reader, ["/swarm/ground_truth"])}
+    frames = {}
+    topics = [c.topic for c in reader.connections if IMAGE.match(c.topic)]
+    for topic, t, msg in read_messages(reader, topics):
+        i, k = (int(x) for x in IMAGE.match(topic).groups())
+        frames.setdefault((t, i), {})[k] = msg
+    reader.close()
+    graphs = {t: graph_arrays(m)[2] for _, t, m in read_messages(open_bag(graph_bag), ["/swarm/inferred_graph"])}
+    gtimes = np.array(sorted(graphs))
+    first = next(iter(next(iter(frames.values())).values()))
+    rig = frame_rig(first.width, first.height)
+    stitcher = Stitcher(rig)
+    counts = {"truth": [0, 0, 0], "gvae": [0, 0, 0]}         # tp, fp, fn
+    for (t, i), cams in sorted(frames.items()):
+        st = states.get(t)
+        if st is None or st["adj"] is None or not st["adj"][i].any():
+            continue                                           # followers only
+        imgs = [image_array(cams[k]) for k in range(len(rig.cameras))]
+        pano, small = stitcher.stitch(imgs)
+        boxes, _ = det.detect(pano)
+        amap = att(small)
+        keep = box_attention(amap, boxes, pano.shape[:2]) >= 0.3 if len(boxes) else np.zeros(0, bool)
+        sx = rig.panorama.width_px / rig.attention_size[1]
+        sy = rig.panorama.height_px / rig.attention_size[0]
+        # Each other robot's projected centre (and wrap copies), in panorama pixels.
+        centres = {j: [(u * sx, v * sy) for u, v, _ in project_neighbours(rig, st["pos"][i], st["yaw"][i],
+                                                                         st["pos"][[j]], RobotParams())]
+                   for j in range(len(st["ids"])) if j != i}
+        selected = {j for b in boxes[keep] for j, cs in centres.items()
+                    if any(b[0] <= u <= b[2] and b[1] <= v <= b[3] for u, v in cs)}
+        g = graphs[gtimes[max(0, np.searchsorted(gtimes, t, side="right") - 1)]]
+        for name, nb in (("truth", set(np.nonzero(st["adj"][i])[0])), ("gvae", set(np.nonzero(g[i])[0]) if g is not None else set())):
+            c = counts[name]
+            c[0] += len(selected & nb)
+            c[1] += len(selected - nb)
+            c[2] += len(nb - selected)
+    out = {}
+    for name, (tp, fp, fn) in counts.items():
+        out[name] = {"precision": tp / max(tp + fp, 1), "recall": tp / max(tp + fn, 1), "tp": tp, "fp": fp, "fn": fn}
+    return out
+
+
+def run(args) -> int:
+    out = results_dir("bench_perception", args.results)
+    ceiling = matmul_ceiling_gflops(args.threads)
+    rows, figures = [], {"matmul_ceiling_gflops": ceiling, "threads": args.threads}
+    for profile in ("cpu", "paper"):
+        for name, shape, med, p95, flops in latency(profile, args.threads, args.repeats, out):
+            gf = flops / 1e9 if flops else None
+            achieved = (flops / (med * 1e-3) / 1e9) if flops else None
+            rows.append([profile, name, shape, med, p95, PAPER_MS[name], f"{med / PAPER_MS[name]:.2f}x",
+                         f"{gf:.2f}" if gf else "-", f"{achieved:.1f}" if achieved else "-",
+                         f"{ceiling / achieved:.1f}x" if achieved else "-"])
+            figures[f"{profile}_{name}"] = {"median_ms": med, "p95_ms": p95, "gflop": gf, "achieved_gflops": achieved}
+    sections = [("Latency per module (onnxruntime / OpenCV, this CPU)",
+                 ["profile", "module", "input", "median ms", "p95 ms", "paper Jetson ms", "vs Jetson", "GFLOP",
+                  "achieved GFLOP/s", "ceiling / achieved"], rows)]
+    if args.detector and args.attention and args.bag and args.graph:
+        sel = selection(Path(args.detector), Path(args.attention), Path(args.bag), Path(args.graph))
+        figures["selection"] = sel
+        sections.append(("Attention selection on a held-out bag (followers)", ["against", "precision", "recall", "tp", "fp", "fn"],
+                         [[k, v["precision"], v["recall"], v["tp"], v["fp"], v["fn"]] for k, v in sel.items()]))
+    notes = (f"Matmul ceiling (fp32, {args.threads} threads, 1024^3): {ceiling:.1f} GFLOP/s. Goals: each cpu-profile "
+             "module within 2x of the paper's Jetson time; the paper profile within 1.5x of the FLOP ceiling.")
+    write_results("bench_perception", "cbc bench perception", sections, figures, args.results, notes)
+    return 0
+
+
+def main(argv=None) -> int:
+    p = cli_util.parser("cbc bench perception", __doc__)
+    p.set_defaults(func=run)
+    p.add_argument("--threads", type=int, default=2, help="onnxruntime / torch threads")
+    p.add_argument("--repeats", type=int, default=30, help="timed runs per module")
+    p.add_argument("--detector", default=None, help="trained detector.onnx (for the selection table)")
+    p.add_argument("--attention", default=None, help="trained attention.onnx")
+    p.add_argument("--bag", default=None, help="held-out expert bag with frames")
+    p.add_argument("--graph", default=None, help="its graph bag (cbc gvae infer)")
+    p.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
+    return cli_util.run(p, argv)

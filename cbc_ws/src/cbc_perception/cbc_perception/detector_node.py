@@ -1,0 +1,66 @@
+"""detector_node: robots in the `panorama` -> `detections` (cbc_msgs/DetectionArray).
+
+Runs the exported detector with onnxruntime; every detection carries its box (panorama
+pixels), score, unit bearing and field angle (see cbc_perception.detector).  One
+DetectionArray per panorama, stamped like it (empty when no robot is seen).
+
+    ros2 run cbc_perception detector_node --ros-args -r __ns:=/robot_1 -p model:=models/detector_cpu.onnx
+"""
+
+from __future__ import annotations
+
+from cbc_msgs.msg import DetectionArray
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import Image
+
+from cbc_sim.camera import load_rig
+from cbc_sim.errors import ConfigError, InputError
+from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
+from cbc_sim.ros_convert import detection_array_msg, image_array, stamp_to_ns
+
+from .detector import box_measurements
+from .detector_cli import OnnxDetector
+
+
+class DetectorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("detector")
+        model = declare(self, "model", "", "detector.onnx (cbc detector train)")
+        threads = declare(self, "threads", 1, "onnxruntime intra-op threads", 1, 64)
+        camera_file = declare(self, "camera_file", "", "camera YAML; empty = cbc_sim's config/cameras.yaml")
+        profile = declare(self, "camera_profile", "cpu", "profile of the camera YAML (cpu | paper)")
+        score = declare(self, "score_threshold", -1.0, "minimum detection score; < 0 = the model's own", -1.0, 1.0)
+        if not model:
+            raise ConfigError("model", model, "a detector.onnx; make one with `cbc detector train --out DIR`")
+        self.detector = OnnxDetector(model, threads)
+        if score >= 0:
+            self.detector.config.score_threshold = score
+        self.panorama = load_rig(camera_file or None, profile).panorama
+        self.pub = self.create_publisher(DetectionArray, "detections", QoSProfile(depth=10))
+        self.create_subscription(Image, "panorama", self.on_panorama, qos_profile_sensor_data)
+        self.bad_log = Throttle(1.0)
+        self.stats = ComputeStats()
+        add_stats_reporting(self, self.stats)
+
+    def on_panorama(self, msg: Image) -> None:
+        try:
+            img = image_array(msg, (self.panorama.height_px, self.panorama.width_px), "rgb8")
+        except InputError as exc:
+            if self.bad_log():
+                self.get_logger().warning(f"panorama: dropped a frame: {exc.problem}")
+            return
+        with Timed(self.stats):
+            boxes, scores = self.detector.detect(img)
+            bearings, angles = box_measurements(boxes, self.panorama)
+            out = detection_array_msg(stamp_to_ns(msg.header.stamp), msg.header.frame_id, boxes, scores, bearings,
+                                      angles, None, img.shape[:2])
+            self.pub.publish(out)
+
+
+def main(args=None) -> int:
+    return run_nodes([DetectorNode], args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

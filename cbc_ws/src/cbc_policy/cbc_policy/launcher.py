@@ -1,0 +1,301 @@
+"""`cbc launch`: bring up the simulator and every robot's five nodes (there is no ros2 launch here).
+
+    cbc launch --robots 3 --scenario two_groups --mode cloned --duration 20
+    cbc launch --robot-id 1 --camera-file my_rig.yaml          # robot mode: one robot, no sim
+
+Each node is its own OS process by default, started from the colcon install tree
+(`install/<pkg>/lib/<pkg>/<exe>`, what `ros2 run` starts) under namespace robot_<i>
+with parameters from config/launch/<node>.yaml (plus common.yaml: `/**` values such as
+use_sim_time) and a few per-run overrides.  --single-process runs one process per
+robot with all five nodes in one executor (robot_stack).  Logs go to a new run folder,
+one file per process.  SIGINT/SIGTERM stop everything: SIGINT to every process group,
+SIGKILL to what is left after 5 s.  A node that dies is reported with the tail of its
+log and restarted up to --max-restarts times; then the launch stops with exit code 1.
+The launch ends when sim_node reaches --duration (exit 0).
+
+Mode `expert`: the robots move with the expert (for recording); no robot nodes.
+Mode `cloned`: followers are driven by controller_node through the full perception
+chain (stitcher -> detector -> attention -> estimator -> controller).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cbc_sim import cli_util
+from cbc_sim.errors import ConfigError
+
+REPO = Path(os.environ.get("CBC_ROOT", Path(__file__).resolve().parents[4]))
+CONFIG = REPO / "config" / "launch"
+MODELS = REPO / "models"
+ROBOT_NODES = (("cbc_perception", "stitcher_node", "stitcher"), ("cbc_perception", "detector_node", "detector"),
+               ("cbc_perception", "attention_node", "attention"), ("cbc_estimation", "estimator_node", "estimator"),
+               ("cbc_policy", "controller_node", "controller"))
+
+
+def install_dir() -> Path:
+    return REPO / "cbc_ws" / "install"
+
+
+def executable(pkg: str, exe: str) -> Path:
+    path = install_dir() / pkg / "lib" / pkg / exe
+    if not path.exists():
+        raise ConfigError("workspace", str(path), "a built workspace: run `make setup`")
+    return path
+
+
+def default_models(profile: str) -> dict:
+    return {"detector": MODELS / f"detector_{profile}.onnx", "attention": MODELS / f"attention_{profile}.onnx",
+            "policy": MODELS / f"policy_{profile}.npz"}
+
+
+MAKE_COMMANDS = {"detector": "cbc detector train --out RUN, then copy RUN/detector.onnx",
+                 "attention": "cbc attention train --labels DIR --out RUN, then copy RUN/attention.onnx",
+                 "policy": "cbc policy train --data DATA --selection gvae --out FILE"}
+
+
+@dataclass
+class Proc:
+    name: str
+    cmd: list
+    log: Path
+    restarts: int = 0
+    popen: subprocess.Popen | None = None
+    required: bool = True
+    ended_ok: bool = False
+
+    def start(self, env: dict) -> None:
+        fh = open(self.log, "a")
+        fh.write(f"\n===== start: {' '.join(self.cmd)}\n")
+        fh.flush()
+        self.popen = subprocess.Popen(self.cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        fh.close()
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            return "\n".join(self.log.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+@dataclass
+class LaunchPlan:
+    procs: list = field(default_factory=list)
+    run_dir: Path = Path(".")
+
+
+def params_args(node_key: str, overrides: dict) -> list:
+    args = ["--ros-args", "--params-file", str(CONFIG / "common.yaml")]
+    own = CONFIG / f"{node_key}.yaml"
+    if own.exists():
+        args += ["--params-file", str(own)]
+    for k, v in overrides.items():
+        v = ("true" if v else "false") if isinstance(v, bool) else v
+        args += ["-p", f"{k}:={v}"]
+    return args
+
+
+def new_run_dir(base: Path | None) -> Path:
+    base = Path(base) if base else REPO / "runs"
+    base.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%d_%H%M%S")
+    for k in range(1000):
+        d = base / (f"launch_{stamp}" + (f"_{k}" if k else ""))
+        try:
+            d.mkdir()
+            return d
+        except FileExistsError:
+            continue
+    raise ConfigError("--run-dir", str(base), "a folder where a new run folder can be made")
+
+
+def robots_driven(scenario: str, robots: int) -> list:
+    """Robots whose controller drives them in cloned mode: the followers."""
+    if scenario == "two_groups":
+        return [1, 2]
+    return list(range(1, robots))
+
+
+def plan(args) -> LaunchPlan:
+    if args.scenario not in ("two_groups", "flocking"):
+        raise ConfigError("--scenario", args.scenario, "two_groups or flocking")
+    if args.profile not in ("cpu", "paper"):
+        raise ConfigError("--profile", args.profile, "cpu or paper")
+    if args.mode not in ("expert", "cloned"):
+        raise ConfigError("--mode", args.mode, "expert or cloned")
+    if args.scenario == "two_groups" and not 3 <= args.robots <= 5:
+        raise ConfigError("--robots", args.robots, "3-5 for two_groups (group I of 3 + 0-2 walkers)")
+    models = default_models(args.profile)
+    for key in ("detector", "attention", "policy"):
+        if getattr(args, key):
+            models[key] = Path(getattr(args, key))
+    robot_mode = args.robot_id is not None
+    driven = [args.robot_id] if robot_mode else (robots_driven(args.scenario, args.robots) if args.mode == "cloned" else [])
+    if driven:
+        missing = [f"{k}: {p} (make it with: {MAKE_COMMANDS[k]})" for k, p in models.items() if not p.is_file()]
+        if missing:
+            raise ConfigError("models", "; ".join(missing), "existing model files")
+        from .policy import load_policy
+        load_policy(models["policy"])          # refuse a broken policy before anything starts
+    run_dir = new_run_dir(args.run_dir)
+    (run_dir / "logs").mkdir()
+    lp = LaunchPlan(run_dir=run_dir)
+    camera = {"camera_profile": args.profile}
+    if args.camera_file:
+        camera["camera_file"] = args.camera_file
+    if not robot_mode:
+        sim_over = {"scenario": args.scenario, "robots": args.robots, "seed": args.seed, "duration_s": args.duration,
+                    "mode": "closed_loop" if args.mode == "cloned" else "expert", "lockstep": args.lockstep,
+                    "use_sim_time": False, "render": args.mode == "cloned" or args.record is not None, **camera}
+        lp.procs.append(Proc("sim", [str(executable("cbc_sim", "sim_node"))] + params_args("sim", sim_over),
+                             run_dir / "logs" / "sim.log"))
+        if args.record:
+            rec_over = {"out": str(Path(args.record).resolve()), "use_sim_time": True}
+            lp.procs.append(Proc("recorder", [str(executable("cbc_sim", "recorder_node"))] +
+                                 params_args("recorder", rec_over) + ["-p", "topics:=['/swarm/*','/robot_*']"],
+                                 run_dir / "logs" / "recorder.log", required=False))
+    per_node = {"detector": {"model": str(models["detector"]), **camera}, "attention": {"model": str(models["attention"])},
+                "stitcher": dict(camera), "estimator": {},
+                "controller": {"policy_file": str(models["policy"]), "lockstep": args.lockstep}}
+    if robot_mode:
+        for over in per_node.values():
+            over["use_sim_time"] = False
+    for i in driven:
+        ns = ["-r", f"__ns:=/robot_{i}"]
+        if args.single_process:
+            cmd = [str(executable("cbc_policy", "robot_stack")), "--ros-args", "--params-file", str(CONFIG / "common.yaml")]
+            for _, _, key in ROBOT_NODES:
+                cmd += ["--params-file", str(CONFIG / f"{key}.yaml")]
+            cmd += ["--params-file", str(write_node_params(run_dir / f"robot_{i}_params.yaml", i, per_node))]
+            lp.procs.append(Proc(f"robot_{i}", cmd + ns, run_dir / "logs" / f"robot_{i}.log"))
+        else:
+            for pkg, exe, key in ROBOT_NODES:
+                lp.procs.append(Proc(f"robot_{i}_{key}", [str(executable(pkg, exe))] + params_args(key, per_node[key]) + ns,
+                                     run_dir / "logs" / f"robot_{i}_{key}.log"))
+    return lp
+
+
+def write_node_params(path: Path, robot: int, per_node: dict) -> Path:
+    """A params file with one section per node of robot `robot` (for robot_stack)."""
+    import yaml
+    doc = {f"/robot_{robot}/{key}": {"ros__parameters": values} for key, values in per_node.items()}
+    path.write_text(yaml.safe_dump(doc, sort_keys=True))
+    return path
+
+
+class Launcher:
+    def __init__(self, lp: LaunchPlan, max_restarts: int, sim_name: str | None = "sim") -> None:
+        self.lp, self.max_restarts, self.sim_name = lp, max_restarts, sim_name
+        self.stop_requested = False
+
+    def _signal(self, signum, _frame) -> None:
+        self.stop_requested = True
+
+    def run(self) -> int:
+        old = {s: signal.signal(s, self._signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        env = dict(os.environ)
+        try:
+            # Robot nodes first, the simulator last: its startup wait then covers discovery.
+            for p in sorted(self.lp.procs, key=lambda p: p.name == self.sim_name):
+                p.start(env)
+            print(f"launched {len(self.lp.procs)} processes; logs in {self.lp.run_dir / 'logs'}", flush=True)
+            code = self.supervise(env)
+        finally:
+            self.shutdown()
+            for s, h in old.items():
+                signal.signal(s, h)
+        return code
+
+    def supervise(self, env: dict) -> int:
+        while not self.stop_requested:
+            time.sleep(0.2)
+            for p in self.lp.procs:
+                rc = p.popen.poll() if p.popen else None
+                if rc is None or p.ended_ok:
+                    continue
+                if p.name == self.sim_name and rc == 0:
+                    print("simulation reached its duration; stopping", flush=True)
+                    p.ended_ok = True
+                    return 0
+                if not p.required and rc == 0:
+                    p.ended_ok = True
+                    continue
+                print(f"process {p.name} exited with {rc}; last lines of {p.log}:\n{p.tail()}", flush=True)
+                if p.restarts >= self.max_restarts:
+                    print(f"{p.name} crashed {p.restarts + 1} times (limit {self.max_restarts} restarts); stopping",
+                          flush=True)
+                    return 1
+                p.restarts += 1
+                print(f"restarting {p.name} ({p.restarts}/{self.max_restarts})", flush=True)
+                p.start(env)
+        print("stop requested; shutting down", flush=True)
+        return 0
+
+    def shutdown(self, grace_s: float = 5.0) -> None:
+        live = [p for p in self.lp.procs if p.popen and p.popen.poll() is None]
+        for p in live:
+            try:
+                os.killpg(p.popen.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + grace_s
+        for p in live:
+            try:
+                p.popen.wait(max(0.05, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        for p in self.lp.procs:
+            if p.popen is None:
+                continue
+            try:
+                os.killpg(p.popen.pid, signal.SIGKILL)      # whatever is left, children included
+            except ProcessLookupError:
+                pass
+            try:
+                p.popen.wait(2)
+            except subprocess.TimeoutExpired:
+                pass
+
+
+def run(args) -> int:
+    lp = plan(args)
+    print(f"run folder: {lp.run_dir}", flush=True)
+    return Launcher(lp, args.max_restarts, None if args.robot_id is not None else "sim").run()
+
+
+def build_parser():
+    p = cli_util.parser("cbc launch", __doc__)
+    p.set_defaults(func=run)
+    p.add_argument("--robots", type=int, default=5, help="robots in the simulation")
+    p.add_argument("--scenario", default="two_groups", help="two_groups | flocking")
+    p.add_argument("--mode", default="cloned", help="expert (sim only) | cloned (full chain on the followers)")
+    p.add_argument("--selection", default="gvae", help="which policy selection the models come from (label only)")
+    p.add_argument("--profile", default="cpu", help="cpu | paper (camera rig and model profile)")
+    p.add_argument("--duration", type=float, default=0.0, help="sim time to run, s (0 = until stopped)")
+    p.add_argument("--seed", type=int, default=0, help="world seed")
+    p.add_argument("--record", default=None, help="record /swarm/* and /robot_* topics into this bag")
+    p.add_argument("--lockstep", action="store_true", help="sim waits for every controller each step")
+    p.add_argument("--single-process", dest="single_process", action="store_true",
+                   help="one process per robot with all five nodes in one executor")
+    p.add_argument("--robot-id", dest="robot_id", type=int, default=None, help="robot mode: only this robot's nodes")
+    p.add_argument("--camera-file", dest="camera_file", default=None, help="camera YAML (robot mode: real topics)")
+    p.add_argument("--detector", default=None, help="detector.onnx (default models/detector_<profile>.onnx)")
+    p.add_argument("--attention", default=None, help="attention.onnx (default models/attention_<profile>.onnx)")
+    p.add_argument("--policy", default=None, help="policy .npz (default models/policy_<profile>.npz)")
+    p.add_argument("--max-restarts", dest="max_restarts", type=int, default=2, help="restarts per crashed node")
+    p.add_argument("--run-dir", dest="run_dir", default=None, help="folder for run folders (default runs/)")
+    return p
+
+
+def main(argv=None) -> int:
+    return cli_util.run(build_parser(), argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,303 @@
+"""`cbc demo`: the whole collective-behavioural-cloning pipeline on the embedded default.
+
+Stages (each prints its progress and time; each can be rerun alone with the command it
+prints, from its inputs; a stage whose inputs are unchanged reuses its cached output):
+  1. expert bag      cbc sim record (two_groups, frames at 5 Hz)
+  2. graph           cbc sim dataset (flocking) + cbc gvae train, then cbc gvae infer on the bag;
+                     graph F1 on the dataset's test split beside two baselines
+  3. labels          cbc labels (GVAE graph and true graph)
+  4. models          cbc detector train, cbc attention train (GVAE labels), cbc policy train
+                     (two_groups expert data, GVAE selection)
+  5. closed loop     cbc launch --mode cloned --lockstep --record (full perception chain)
+  6. evaluation      oracle AE/TE/AMD of every selection (cbc bench policy), closed-loop metrics
+  7. report          tables, plots, bags, per-node compute statistics, report.html
+Everything goes to a new run folder results/demo_<time>/ (never overwritten); models are
+cached in results/demo_cache/ by a hash of their inputs and settings.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import html
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cbc_sim import cli_util
+from cbc_sim.results import machine_info, markdown_table
+
+REPO = Path(os.environ.get("CBC_ROOT", Path(__file__).resolve().parents[4]))
+
+DEFAULT = {
+    "seed": 0, "bag_duration_s": 90.0, "graph_sims": 1000, "gvae_epochs": 6, "detector_scenes": 1500,
+    "detector_epochs": 8, "attention_epochs": 20, "policy_sims": 60, "policy_epochs": 15,
+    "closed_loop_s": 30.0, "eval_episodes": 5, "eval_duration_s": 30.0,
+}
+
+
+def digest(*parts) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        if isinstance(p, Path) and p.exists():
+            files = [p] if p.is_file() else sorted(q for q in p.rglob("*") if q.is_file())
+            for f in files:
+                h.update(f.name.encode())
+                h.update(hashlib.sha256(f.read_bytes()).digest())
+        else:
+            h.update(json.dumps(p, sort_keys=True, default=str).encode())
+    return h.hexdigest()[:12]
+
+
+class Pipeline:
+    def __init__(self, out: Path, cache: Path, settings: dict) -> None:
+        self.out, self.cache, self.s = out, cache, settings
+        self.stages = []
+        self.commands = []
+
+    def sh(self, args: list, log: str) -> None:
+        """Run one cbc command (its output to a log file); stop the demo on failure."""
+        self.commands.append("cbc " + " ".join(str(a) for a in args))
+        path = self.out / "logs" / f"{log}.log"
+        with open(path, "w") as fh:
+            rc = subprocess.run(["cbc", *map(str, args)], stdout=fh, stderr=subprocess.STDOUT).returncode
+        if rc != 0:
+            tail = "\n".join(path.read_text(errors="replace").splitlines()[-20:])
+            raise RuntimeError(f"stage command failed (exit {rc}): cbc {' '.join(map(str, args))}\n{tail}\nlog: {path}")
+
+    def stage(self, name: str, func) -> None:
+        print(f"[demo] {name} ...", flush=True)
+        t0 = time.monotonic()
+        note = func() or ""
+        secs = time.monotonic() - t0
+        self.stages.append((name, secs, note))
+        print(f"[demo] {name}: {secs:.0f} s {note}", flush=True)
+
+    def cached(self, name: str, key: str, make) -> Path:
+        path = self.cache / f"{name}_{key}"
+        if not path.exists():
+            tmp = path.with_name(path.name + ".partial")
+            shutil.rmtree(tmp, ignore_errors=True)
+            make(tmp)
+            os.replace(tmp, path)
+        return path
+
+    # --- stages ------------------------------------------------------------------------------
+    def record(self):
+        s = self.s
+        self.bag = self.out / "bags" / "expert"
+        self.sh(["sim", "record", "--scenario", "two_groups", "--duration", s["bag_duration_s"], "--frame-rate", 5,
+                 "--seed", s["seed"] + 11, "--out", self.bag, "--quiet"], "record")
+        return f"-> {self.bag}"
+
+    def graph(self):
+        s = self.s
+        key = digest("gvae", s["graph_sims"], s["gvae_epochs"], s["seed"], REPO / "cbc_ws/src/cbc_policy/cbc_policy/gvae.py")
+
+        def make(tmp: Path):
+            tmp.mkdir(parents=True)
+            self.sh(["sim", "dataset", "--out", tmp / "data", "--sims", s["graph_sims"], "--seed", s["seed"],
+                     "--workers", 2, "--quiet"], "gvae_dataset")
+            self.sh(["gvae", "train", "--data", tmp / "data", "--out", tmp / "run", "--epochs", s["gvae_epochs"],
+                     "--seed", s["seed"]], "gvae_train")
+        self.gvae_dir = self.cached("gvae", key, make)
+        self.gvae = self.gvae_dir / "run" / "best.pt"
+        self.graph_bag = self.out / "bags" / "graph"
+        self.sh(["gvae", "infer", "--ckpt", self.gvae, "--bag", self.bag, "--out", self.graph_bag], "gvae_infer")
+        self.graph_table = graph_table(self.gvae, self.gvae_dir / "data")
+        return f"(cache {self.gvae_dir.name})"
+
+    def labels(self):
+        self.labels_dir = self.out / "labels"
+        self.sh(["labels", "--bag", self.bag, "--graph", self.graph_bag, "--out", self.labels_dir, "--quiet"], "labels")
+
+    def models(self):
+        s = self.s
+        dkey = digest("detector", s["detector_scenes"], s["detector_epochs"], s["seed"],
+                      REPO / "cbc_ws/src/cbc_perception/cbc_perception/detector.py")
+        self.detector_dir = self.cached("detector", dkey, lambda tmp: self.sh(
+            ["detector", "train", "--out", tmp, "--scenes", s["detector_scenes"], "--epochs", s["detector_epochs"],
+             "--seed", s["seed"], "--quiet"], "detector_train"))
+        akey = digest("attention", self.labels_dir / "labels.npz", s["attention_epochs"], s["seed"])
+        self.attention_dir = self.cached("attention", akey, lambda tmp: self.sh(
+            ["attention", "train", "--labels", self.labels_dir, "--out", tmp, "--use", "graph",
+             "--epochs", s["attention_epochs"], "--seed", s["seed"], "--quiet"], "attention_train"))
+        pkey = digest("policy", s["policy_sims"], s["policy_epochs"], s["seed"], self.gvae)
+
+        def make_policy(tmp: Path):
+            tmp.mkdir(parents=True)
+            self.sh(["sim", "dataset", "--scenario", "two_groups", "--sims", s["policy_sims"], "--steps", 300,
+                     "--stride", 1, "--seed", s["seed"] + 5, "--out", tmp / "data", "--workers", 2, "--quiet"], "policy_data")
+            self.sh(["policy", "train", "--data", tmp / "data", "--selection", "gvae", "--gvae", self.gvae,
+                     "--out", tmp / "policy.npz", "--epochs", s["policy_epochs"]], "policy_train")
+        self.policy_dir = self.cached("policy", pkey, make_policy)
+        det = json.loads((self.detector_dir / "eval.json").read_text())
+        return f"(detector mAP@0.5 {det['map50']:.3f})"
+
+    def closed_loop(self):
+        s = self.s
+        self.loop_bag = self.out / "bags" / "closed_loop"
+        self.sh(["launch", "--robots", 5, "--scenario", "two_groups", "--mode", "cloned", "--lockstep",
+                 "--duration", s["closed_loop_s"], "--record", self.loop_bag, "--run-dir", self.out / "launch",
+                 "--detector", self.detector_dir / "detector.onnx", "--attention", self.attention_dir / "attention.onnx",
+                 "--policy", self.policy_dir / "policy.npz", "--seed", s["seed"] + 3], "closed_loop")
+        self.loop = closed_loop_metrics(self.loop_bag)
+        return f"(AMD {self.loop['amd_m']:.2f} m, min distance {self.loop['min_distance_m']:.2f} m)"
+
+    def evaluate(self):
+        s = self.s
+        self.sh(["bench", "policy", "--data", self.policy_dir / "data", "--gvae", self.gvae, "--epochs", s["policy_epochs"],
+                 "--episodes", s["eval_episodes"], "--duration", s["eval_duration_s"], "--results", self.out], "policy_eval")
+        self.policy_table = json.loads((self.out / "bench_policy" / "bench_policy.json").read_text())
+
+    def report(self):
+        write_report(self)
+
+
+def graph_table(ckpt: Path, data: Path) -> list:
+    from cbc_sim.dataset import load_dataset
+
+    from .baselines import distance_scores, velocity_correlation_scores
+    from .edge_metric import best_threshold, count_edges
+    from .graph_training import model_from_checkpoint, predict_edges
+    d = load_dataset(data)
+    model, _ = model_from_checkpoint(ckpt)
+    rows = []
+    c = count_edges(predict_edges(model, d["test"]) > 0.5, d["test"].adj, d["test"].mask)
+    rows.append(["GVAE (ours, demo budget)", c.precision, c.recall, c.f1])
+    for name, fn in (("velocity correlation", lambda t: velocity_correlation_scores(t.vel, t.mask)),
+                     ("distance oracle (range upper bound)", lambda t: distance_scores(t.pos, t.mask))):
+        th = best_threshold(fn(d["val"]), d["val"].adj, d["val"].mask)
+        c = count_edges(fn(d["test"]) > th, d["test"].adj, d["test"].mask)
+        rows.append([name, c.precision, c.recall, c.f1])
+    allp = count_edges(np.ones_like(d["test"].adj), d["test"].adj, d["test"].mask)
+    rows.append(["all positive", allp.precision, allp.recall, allp.f1])
+    return rows
+
+
+def closed_loop_metrics(bag: Path) -> dict:
+    from cbc_sim.bag import open_bag, read_messages
+    from cbc_sim.ros_convert import swarm_state_arrays
+    from .evaluation import COLLISION_M, DIVERGENCE_M
+    reader = open_bag(bag)
+    pos, group = [], None
+    for _, _, m in read_messages(reader, ["/swarm/ground_truth"]):
+        a = swarm_state_arrays(m)
+        pos.append(a["pos"])
+        group = a["group"]
+    stats = {}
+    conns = [c for c in reader.connections if c.topic.endswith("/node_stats")]
+    for conn, _, raw in reader.messages(connections=conns):
+        msg = reader.deserialize(raw, conn.msgtype)
+        stats[msg.node_name] = (msg.compute_median_ms, msg.compute_p95_ms, msg.cpu_share, msg.count)
+    reader.close()
+    pos = np.array(pos)
+    g1 = group == 1
+    p = pos[:, g1]
+    iu = np.triu_indices(int(g1.sum()), 1)
+    d = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)[:, iu[0], iu[1]]
+    dall = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1) + np.eye(pos.shape[1]) * 1e9
+    return {"amd_m": float(d.mean()), "min_distance_m": float(dall.min()), "max_group_spread_m": float(d.max()),
+            "collision": bool(dall.min() < COLLISION_M), "diverged": bool(d.max() > DIVERGENCE_M),
+            "group_distance": d.mean(1).tolist(), "node_stats": stats}
+
+
+def write_report(p: Pipeline) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    out = p.out
+    t = np.arange(len(p.loop["group_distance"])) / 30.0
+    fig, ax = plt.subplots(figsize=(7, 3))
+    ax.plot(t, p.loop["group_distance"], label="cloned swarm, full perception chain")
+    ax.axhline(0.8, color="g", ls="--", label="desired 0.8 m")
+    ax.axhline(0.3, color="r", ls=":", label="collision 0.3 m")
+    ax.axhline(3.0, color="k", ls=":", label="divergence 3 m")
+    ax.set_xlabel("sim time (s)")
+    ax.set_ylabel("group I mean mutual distance (m)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "closed_loop_distance.png", dpi=110)
+    plt.close(fig)
+    slowest = max(p.stages, key=lambda s: s[1])
+    stage_rows = [[n, f"{s:.0f}", note] for n, s, note in p.stages]
+    stats_rows = [[n, f"{v[0]:.2f}", f"{v[1]:.2f}", f"{v[2]:.2f}", v[3]] for n, v in sorted(p.loop["node_stats"].items())]
+    pol = p.policy_table["figures"]["summary"]
+    pol_rows = [[k, f"{v['AE'][0]:.4f}", f"{v['TE_m'][0]:.2f}", f"{v['AMD_m'][0]:.2f}", v["episodes_with_collision"],
+                 v["diverged"]] for k, v in pol.items()]
+    loop = p.loop
+    sections = [
+        ("Stages", ["stage", "seconds", "note"], stage_rows),
+        ("Graph inference (flocking test split)", ["method", "precision", "recall", "F1"], p.graph_table),
+        ("Cloned policies in closed loop (oracle neighbours)", ["selection", "AE", "TE (m)", "AMD (m)",
+                                                               "episodes with collision", "diverged"], pol_rows),
+        ("Cloned swarm with the full perception chain (two_groups, lockstep)",
+         ["AMD (m)", "min distance (m)", "max group-I spread (m)", "collision", "diverged"],
+         [[f"{loop['amd_m']:.2f}", f"{loop['min_distance_m']:.2f}", f"{loop['max_group_spread_m']:.2f}",
+           loop["collision"], loop["diverged"]]]),
+        ("Per-node compute (closed loop)", ["node", "median ms", "p95 ms", "CPU share", "callbacks"], stats_rows),
+    ]
+    info = machine_info()
+    md = [f"# CBC demo report", "", f"Machine: {info['cpu']}, {info['cores']} cores; commit {info['git_commit']}; {info['date']}.",
+          f"Total {sum(s[1] for s in p.stages):.0f} s; slowest stage: {slowest[0]} ({slowest[1]:.0f} s).", ""]
+    body = [f"<h1>CBC demo report</h1><p>{html.escape(md[2])}<br>{html.escape(md[3])}</p>"]
+    for head, cols, rows in sections:
+        table = markdown_table(cols, rows)
+        md += [f"## {head}", "", table, ""]
+        body.append(f"<h2>{html.escape(head)}</h2><table border=1 cellpadding=3><tr>" +
+                    "".join(f"<th>{html.escape(str(c))}</th>" for c in cols) + "</tr>" +
+                    "".join("<tr>" + "".join(f"<td>{html.escape(f'{c:.3f}' if isinstance(c, float) else str(c))}</td>"
+                                             for c in r) + "</tr>" for r in rows) + "</table>")
+    for png in ("closed_loop_distance.png", "bench_policy/group_distance_episode0.png",
+                "bench_policy/distance_distributions.png"):
+        if (out / png).exists():
+            md.append(f"![{png}]({png})")
+            body.append(f"<p><img src='{png}' style='max-width:800px'></p>")
+    md += ["## Commands", ""] + [f"    {c}" for c in p.commands]
+    body.append("<h2>Commands</h2><pre>" + html.escape("\n".join(p.commands)) + "</pre>")
+    body.append(f"<p>Bags: {html.escape(str(out / 'bags'))}</p>")
+    (out / "report.md").write_text("\n".join(md) + "\n")
+    (out / "report.html").write_text("<html><body style='font-family:sans-serif'>" + "\n".join(body) + "</body></html>\n")
+    (out / "report.json").write_text(json.dumps({"stages": p.stages, "graph": p.graph_table, "policies": pol,
+                                                 "closed_loop": {k: v for k, v in loop.items() if k != "group_distance"}},
+                                                indent=1, default=str))
+
+
+def run(args) -> int:
+    settings = dict(DEFAULT, seed=args.seed)
+    base = Path(args.results) if args.results else REPO / "results"
+    out = base / f"demo_{time.strftime('%Y%m%d_%H%M%S')}"
+    k = 0
+    while out.exists():
+        k += 1
+        out = base / f"demo_{time.strftime('%Y%m%d_%H%M%S')}_{k}"
+    (out / "logs").mkdir(parents=True)
+    (out / "bags").mkdir()
+    cache = base / "demo_cache"
+    cache.mkdir(parents=True, exist_ok=True)
+    p = Pipeline(out, cache, settings)
+    t0 = time.monotonic()
+    try:
+        for name, func in (("1 record expert bag", p.record), ("2 infer the graph (GVAE)", p.graph),
+                           ("3 attention labels", p.labels), ("4 train detector, attention, policy", p.models),
+                           ("5 cloned swarm, full perception chain", p.closed_loop),
+                           ("6 closed-loop evaluation of every selection", p.evaluate), ("7 report", p.report)):
+            p.stage(name, func)
+    except RuntimeError as exc:
+        sys.stderr.write(f"cbc demo: {exc}\n")
+        return 1
+    print(f"\ncbc demo done in {time.monotonic() - t0:.0f} s; report: {out / 'report.html'}")
+    return 0
+
+
+def main(argv=None) -> int:
+    p = cli_util.parser("cbc demo", __doc__)
+    p.set_defaults(func=run)
+    p.add_argument("--seed", type=int, default=0, help="seed of every stage")
+    p.add_argument("--results", default=None, help="results root (default ./results)")
+    return cli_util.run(p, argv)

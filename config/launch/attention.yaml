@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    threads: 1
+    threshold: 0.3

@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    threads: 1
+    score_threshold: -1.0

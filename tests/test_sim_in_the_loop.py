@@ -1,0 +1,51 @@
+"""The whole chain in closed loop on sim time (issue 8): sim_node + per follower stitcher ->
+detector -> attention -> estimator -> controller, launched by `cbc launch`, lockstep,
+with the committed cpu-profile models."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+
+DURATION_S = 20.0
+COLLISION_M = 0.3
+DIVERGENCE_M = 3.0
+
+
+@pytest.mark.slow
+def test_three_robots_full_chain_lockstep(tmp_path):
+    bag = tmp_path / "run_bag"
+    cmd = ["cbc", "launch", "--robots", "3", "--scenario", "two_groups", "--mode", "cloned", "--lockstep",
+           "--duration", str(DURATION_S), "--record", str(bag), "--run-dir", str(tmp_path / "runs"), "--seed", "3"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    logs = sorted((tmp_path / "runs").rglob("*.log"))
+    detail = "\n".join(f"--- {p.name}\n" + "\n".join(p.read_text(errors="replace").splitlines()[-8:]) for p in logs)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:] + detail
+    assert "simulation reached its duration" in proc.stdout
+    # Every process has exited: no process of this run is left.
+    left = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True).stdout.split()
+    assert left == [], f"orphan processes: {left}"
+    from cbc_sim.bag import open_bag, read_messages
+    from cbc_sim.ros_convert import swarm_state_arrays
+    reader = open_bag(bag)
+    cmd_times = {1: [], 2: []}
+    for topic, t, _ in read_messages(reader, ["/robot_1/cmd_vel", "/robot_2/cmd_vel"]):
+        cmd_times[int(topic.split("/")[1][-1])].append(t * 1e-9)
+    states = [swarm_state_arrays(m)["pos"] for _, _, m in read_messages(reader, ["/swarm/ground_truth"])]
+    reader.close()
+    for robot, times in cmd_times.items():
+        times = np.array(times)
+        window = (times >= 2.0) & (times < DURATION_S - 1.0)
+        rate = window.sum() / (DURATION_S - 3.0)
+        assert abs(rate - 30.0) <= 1.5, f"robot_{robot} controller at {rate:.1f} Hz of sim time"
+    pos = np.array(states)
+    assert len(pos) >= 0.9 * DURATION_S * 30
+    d = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)[:, [0, 0, 1], [1, 2, 2]]
+    assert d.min() > COLLISION_M, f"robots came {d.min():.2f} m close"
+    assert d.max() < DIVERGENCE_M, f"group I spread to {d.max():.2f} m"
