@@ -118,7 +118,7 @@ def kl_loss(logits, target):
 
 
 def train_attention(labels_path: Path, out: Path, profile: str, use: str = "graph", epochs: int | None = None,
-                    seed: int = 0, progress: bool = True) -> dict:
+                    seed: int = 0, progress: bool = True, command: str = "") -> dict:
     import torch
     torch.set_num_threads(os.cpu_count() or 1)
     torch.manual_seed(seed)
@@ -171,7 +171,7 @@ def train_attention(labels_path: Path, out: Path, profile: str, use: str = "grap
                out / "attention.pt")
     export_attention(out)
     meta = {"val_kl": val_kl, "train_frames": int(len(tr)), "seconds": time.monotonic() - t0, "labels": use,
-            "profile": profile, "epochs": config.epochs}
+            "profile": profile, "epochs": config.epochs, "seed": seed, "command": command}
     (out / "train.json").write_text(json.dumps(meta, indent=1))
     return meta
 

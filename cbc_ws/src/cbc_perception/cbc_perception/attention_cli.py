@@ -28,7 +28,8 @@ def cmd_labels(args) -> int:
 
 
 def cmd_train(args) -> int:
-    r = train_attention(Path(args.labels), Path(args.out), args.profile, args.use, args.epochs, args.seed, not args.quiet)
+    r = train_attention(Path(args.labels), Path(args.out), args.profile, args.use, args.epochs, args.seed, not args.quiet,
+                         cli_util.command_line("cbc attention"))
     print(f"attention -> {args.out}: validation KL {r['val_kl']:.3f} on {r['labels']} labels ({r['seconds']:.0f} s)")
     return 0
 

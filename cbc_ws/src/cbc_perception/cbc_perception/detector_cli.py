@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -53,7 +52,8 @@ def make_set(rig, config: DetectorConfig, n: int, seed: int, progress: bool):
     return np.stack(xs), boxes
 
 
-def train(out: Path, profile: str, scenes: int, epochs: int | None, seed: int, progress: bool = True) -> dict:
+def train(out: Path, profile: str, scenes: int, epochs: int | None, seed: int, progress: bool = True,
+          eval_scenes: int = 300) -> dict:
     import torch
     torch.set_num_threads(os.cpu_count() or 1)
     torch.manual_seed(seed)
@@ -92,9 +92,9 @@ def train(out: Path, profile: str, scenes: int, epochs: int | None, seed: int, p
     seconds = time.monotonic() - t0
     torch.save({"config": config.to_dict(), "state_dict": net.state_dict(), "profile": profile}, out / "detector.pt")
     onnx_path = export(out)
-    result = evaluate(onnx_path, profile, 300, EVAL_SEED, progress)
+    result = evaluate(onnx_path, profile, eval_scenes, EVAL_SEED, progress)
     result.update({"train_scenes": scenes, "epochs": config.epochs, "train_seconds": seconds, "profile": profile,
-                   "command": "cbc detector " + " ".join(sys.argv[2:])})
+                   "command": cli_util.command_line("cbc detector")})
     (out / "eval.json").write_text(json.dumps(result, indent=1))
     return result
 
@@ -168,7 +168,7 @@ def evaluate(model_path: Path, profile: str, scenes: int, seed: int, progress: b
 
 
 def cmd_train(args) -> int:
-    r = train(Path(args.out), args.profile, args.scenes, args.epochs, args.seed, not args.quiet)
+    r = train(Path(args.out), args.profile, args.scenes, args.epochs, args.seed, not args.quiet, args.eval_scenes)
     print(f"detector -> {args.out}: mAP@0.5 {r['map50']:.3f} on {r['eval_scenes']} held-out scenes "
           f"({r['train_seconds']:.0f} s training)")
     return 0
@@ -194,6 +194,7 @@ def build_parser():
     t.add_argument("--scenes", type=int, default=3000, help="training scenes")
     t.add_argument("--epochs", type=int, default=None, help="override the profile's epochs")
     t.add_argument("--seed", type=int, default=0, help="seed (scenes and training)")
+    t.add_argument("--eval-scenes", dest="eval_scenes", type=int, default=300, help="held-out scenes for mAP")
     t.add_argument("--quiet", action="store_true", help="no progress bars")
     e = cli_util.add_command(sub, "eval", cmd_eval, "mAP@0.5 on held-out rendered scenes (onnxruntime)")
     e.add_argument("--model", required=True, help="detector.onnx")

@@ -10,7 +10,8 @@ inf is rejected (logged at most once a second) and never reaches the policy.
 The policy's neighbour velocity is the estimated relative velocity plus the robot's
 own velocity from `odom` (see cbc_policy.policy).
 
-lockstep:=true (with sim_node's lockstep): a tick's command waits until the
+lockstep:=true (with sim_node's lockstep): ticks follow the ROS clock exactly (see
+cbc_policy.tick_schedule) and a tick's command waits until the
 neighbours of that tick's camera frame have arrived (at most `lockstep_timeout_s` of
 wall time), so that closed-loop runs do not depend on CPU speed.
 
@@ -36,6 +37,7 @@ from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_report
 from cbc_sim.ros_convert import stamp_to_ns, twist_msg
 
 from .policy import load_policy
+from .tick_schedule import TickSchedule
 
 
 class ControllerNode(Node):
@@ -57,20 +59,25 @@ class ControllerNode(Node):
         self.neighbors = None
         self.neighbors_ns = -1
         self.own_velocity = np.zeros(2)
+        self.odom_seen = False
         self.pending_ns = None
         self.pending_wall = 0.0
         self.reject_log = Throttle(1.0)
         self.lockstep_log = Throttle(1.0)
         self.stats = ComputeStats()
         add_stats_reporting(self, self.stats)
-        self.create_timer(1.0 / self.rate_hz, self.on_tick)              # ROS time: follows /clock
         if self.lockstep:
-            self.create_timer(0.002, self.try_publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            # Poll the ROS clock instead of a ROS timer: see cbc_policy.tick_schedule.
+            self.schedule = TickSchedule(self.rate_hz)
+            self.create_timer(0.002, self.on_poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        else:
+            self.create_timer(1.0 / self.rate_hz, self.on_tick)          # ROS time: follows /clock
         self.get_logger().info(f"policy {path} (N_max {self.policy.n_max}), {self.rate_hz:g} Hz, "
                                f"lockstep {self.lockstep}")
 
     def on_odom(self, msg: Odometry) -> None:
         v = np.array([msg.twist.twist.linear.x, msg.twist.twist.linear.y])
+        self.odom_seen = True
         if np.isfinite(v).all():
             self.own_velocity = v
 
@@ -90,10 +97,21 @@ class ControllerNode(Node):
         self.pending_wall = time.monotonic()
         self.try_publish()
 
-    def try_publish(self) -> None:
+    def on_poll(self) -> None:
+        if not self.odom_seen:
+            return       # before the sim's first step ROS time reads 0 without meaning it
+        tick_ns = self.schedule.due(self.get_clock().now().nanoseconds)
+        if tick_ns is not None:
+            if self.pending_ns is not None:
+                self.try_publish(force=True)       # the clock moved on: act on what we have
+            self.pending_ns = tick_ns
+            self.pending_wall = time.monotonic()
+        self.try_publish()
+
+    def try_publish(self, force: bool = False) -> None:
         if self.pending_ns is None:
             return
-        if self.lockstep and self.neighbors_ns < self.pending_ns - 0.5e9 / self.rate_hz:
+        if self.lockstep and not force and self.neighbors_ns < self.pending_ns - 0.5e9 / self.rate_hz:
             if time.monotonic() - self.pending_wall < self.lockstep_timeout_s:
                 return
             if self.lockstep_log():

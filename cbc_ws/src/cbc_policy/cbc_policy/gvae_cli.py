@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +38,7 @@ def cmd_train(args) -> int:
     model = build_model("gvae", config.to_dict())
     meta = {"max_agents": int(data["train"].n_agents), "dt_s": data["train"].dt, "data": str(args.data),
             "data_fingerprint": data_fingerprint(data["train"]), "preset": args.preset,
-            "command": "cbc gvae " + " ".join(sys.argv[2:])}
+            "command": cli_util.command_line("cbc gvae")}
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     result = train(model, config, data["train"], data["val"], Path(args.out), device=device, resume=args.resume,
                    meta=meta)

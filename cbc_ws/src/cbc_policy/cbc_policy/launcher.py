@@ -157,8 +157,9 @@ def plan(args) -> LaunchPlan:
                              run_dir / "logs" / "sim.log"))
         if args.record:
             rec_over = {"out": str(Path(args.record).resolve()), "use_sim_time": True}
+            record_topics = "[" + ",".join(f"'{t.strip()}'" for t in args.record_topics.split(",") if t.strip()) + "]"
             lp.procs.append(Proc("recorder", [str(executable("cbc_sim", "recorder_node"))] +
-                                 params_args("recorder", rec_over) + ["-p", "topics:=['/swarm/*','/robot_*']"],
+                                 params_args("recorder", rec_over) + ["-p", f"topics:={record_topics}"],
                                  run_dir / "logs" / "recorder.log", required=False))
     per_node = {"detector": {"model": str(models["detector"]), **camera}, "attention": {"model": str(models["attention"])},
                 "stitcher": dict(camera), "estimator": {},
@@ -280,6 +281,8 @@ def build_parser():
     p.add_argument("--duration", type=float, default=0.0, help="sim time to run, s (0 = until stopped)")
     p.add_argument("--seed", type=int, default=0, help="world seed")
     p.add_argument("--record", default=None, help="record /swarm/* and /robot_* topics into this bag")
+    p.add_argument("--record-topics", dest="record_topics", default="/swarm/*,/robot_*",
+                   help="comma-separated topics or prefixes ending in '*' to record (default: all of the run)")
     p.add_argument("--lockstep", action="store_true", help="sim waits for every controller each step")
     p.add_argument("--single-process", dest="single_process", action="store_true",
                    help="one process per robot with all five nodes in one executor")

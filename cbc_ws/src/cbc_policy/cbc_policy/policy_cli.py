@@ -8,7 +8,6 @@
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -33,7 +32,7 @@ def train_one(data: Path, selection: str, out: Path, gvae: Path | None, config: 
     graph = selection_graph(ep, selection, gvae)
     feats, actions = cloning_samples(ep, graph, config.n_max)
     meta = {"selection": selection, "data": str(data), "gvae": str(gvae) if gvae else None,
-            "command": "cbc policy " + " ".join(sys.argv[2:])}
+            "command": cli_util.command_line("cbc policy")}
     return train_policy(feats, actions, config, out, meta, progress)
 
 

@@ -45,3 +45,10 @@ def run(p: argparse.ArgumentParser, argv: list | None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write(f"{p.prog}: interrupted\n")
         return 130
+
+
+def command_line(program: str) -> str:
+    """How this process was invoked, as `program sub --flag ...` (recorded in model metadata)."""
+    import shlex
+    import sys
+    return " ".join([program] + [shlex.quote(a) for a in sys.argv[2:]])

@@ -2,8 +2,9 @@
 
 Publishes every message of the chosen topics (empty = all) as recorded (CDR bytes,
 no deserialisation) in time order, with /clock following the bag timestamps, at
-`rate` times real time; waits `startup_wait_s` first so that subscribers connect;
-exits 0 at the end of the bag.
+`rate` times real time; waits `startup_wait_s` first so that subscribers connect
+(and, with `wait_for_subscribers`, until every played topic has a subscriber, at
+most `subscriber_timeout_s`); exits 0 at the end of the bag.
 
     ros2 run cbc_sim player_node --ros-args -p bag:=bags/sample_two_groups -p rate:=1.0
 """
@@ -30,6 +31,10 @@ class PlayerNode(Node):
         topics = [t for t in declare(self, "topics", [""], "topics to play; [''] = all") if t]
         self.rate = declare(self, "rate", 1.0, "playback speed, multiple of real time", 1e-3)
         wait = declare(self, "startup_wait_s", 2.0, "wall time before the first message, s", 0.0)
+        self.wait_for_subscribers = declare(self, "wait_for_subscribers", False,
+                                            "also wait until every played topic has a subscriber")
+        self.subscriber_deadline = time.monotonic() + declare(
+            self, "subscriber_timeout_s", 30.0, "longest wait for subscribers, s", 0.0)
         self.finished = False
         if not bag:
             raise ConfigError("bag", bag, "a bag path, e.g. -p bag:=bags/sample_two_groups")
@@ -52,6 +57,10 @@ class PlayerNode(Node):
         now = time.monotonic()
         if now < self.t0_wall:
             return
+        if self.t0_bag is None and self.wait_for_subscribers and now < self.subscriber_deadline:
+            if any(pub.get_subscription_count() == 0 for pub in self.pubs.values()):
+                self.t0_wall = now + 0.5      # re-check; start 0.5 s after the last one matched
+                return
         while True:
             if self.pending is None:
                 try:

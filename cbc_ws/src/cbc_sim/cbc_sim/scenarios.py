@@ -199,7 +199,8 @@ def _make_two_groups(params: SimParams, n_sims: int, rng: np.random.Generator) -
     half = np.asarray(sc.walker_area_half_m, float)
     # Walker k gets the k-th of n_walkers side-by-side cells of group II's area.
     cell_half = np.array([half[0] / max(n_walkers, 1), half[1]])
-    cell_center = np.array([[center[0] - half[0] + (2 * k + 1) * cell_half[0], center[1]] for k in range(n_walkers)])
+    cell_center = np.array([[center[0] - half[0] + (2 * k + 1) * cell_half[0], center[1]]
+                            for k in range(n_walkers)], float).reshape(-1, 2)
     pos[:, 3:] = cell_center + rng.uniform(-1, 1, (n_sims, n_walkers, 2)) * cell_half * 0.5
     yaw = rng.uniform(-np.pi, np.pi, (n_sims, n))          # followers start facing anywhere
     yaw[:, 0] = np.arctan2(fwd[:, 1], fwd[:, 0])

@@ -5,7 +5,9 @@ commands, camera frames) and /clock.  mode:=expert moves every robot with the
 expert; mode:=closed_loop moves the followers with their robot_<i>/cmd_vel
 (leaders keep their path, walkers wander).  lockstep:=true waits, after
 publishing step k, for one new command from every driven robot before stepping,
-so a closed-loop result does not depend on CPU speed.
+so a closed-loop result does not depend on CPU speed; before the first step it
+waits until every `lockstep_ready_topics` topic of every driven robot has a
+publisher and a subscriber (the launcher lists the whole perception chain).
 
     ros2 run cbc_sim sim_node --ros-args -p scenario:=two_groups -p mode:=closed_loop -p lockstep:=true
 """
@@ -29,6 +31,8 @@ from .params import SimParams
 from .render import RenderOptions
 from .sim_world import SimWorld, robot_ns
 
+CLOCK_REPEAT_S = 0.1      # wall time between repeats of /clock while lockstep waits
+
 
 class SimNode(Node):
     def __init__(self) -> None:
@@ -49,6 +53,11 @@ class SimNode(Node):
                                         "in lockstep; 0 = as fast as possible", 0.0)
         self.startup_wait_s = declare(self, "startup_wait_s", 0.0, "wall time to wait before the first step "
                                       "(lets subscribers connect), s", 0.0)
+        self.ready_topics = [t for t in declare(
+            self, "lockstep_ready_topics", ["cmd_vel"], "lockstep: topics (relative to robot_<i>) that need a "
+            "publisher and a subscriber for every driven robot before the first step") if t]
+        self.ready_timeout_s = declare(self, "lockstep_ready_timeout_s", 60.0, "longest wait for those "
+                                       "topics before starting anyway, s", 0.0)
         render = declare(self, "render", True, "render and publish camera frames")
         profile = declare(self, "camera_profile", "cpu", "profile of the camera YAML (cpu | paper)")
         camera_file = declare(self, "camera_file", "", "camera YAML; empty = cbc_sim's config/cameras.yaml")
@@ -83,6 +92,7 @@ class SimNode(Node):
         self.commands = np.zeros((n, 3))
         self.fresh = np.zeros(n, bool)
         self.bad_cmd_log = Throttle(1.0)
+        self.ready_log = Throttle(2.0)
         for i in np.nonzero(self.driven)[0]:
             self.create_subscription(Twist, f"/{robot_ns(i)}/cmd_vel",
                                      lambda msg, i=int(i): self.on_cmd(i, msg), QoSProfile(depth=10))
@@ -91,6 +101,7 @@ class SimNode(Node):
         self.wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.t_start = time.monotonic() + self.startup_wait_s
         self.wait_started = None
+        self.clock_sent = 0.0
         self.published_step = -1
         period = 0.001 if (self.lockstep or self.real_time_factor == 0) else params.dt_s / self.real_time_factor
         self.timer = self.create_timer(period, self.tick, clock=self.wall)
@@ -109,7 +120,7 @@ class SimNode(Node):
     def publish_state(self) -> None:
         with Timed(self.stats):
             out = self.world.outputs()
-            self.clock_pub.publish(ClockMsg(clock=rc.ns_to_stamp(self.world.stamp_ns)))
+            self.publish_clock()
             for topic, msg in out.state:
                 self._publisher(topic, msg, QoSProfile(depth=10)).publish(msg)
             for topic, msg in out.images:
@@ -118,15 +129,38 @@ class SimNode(Node):
         self.fresh[:] = False
         self.wait_started = time.monotonic()
 
+    def publish_clock(self) -> None:
+        self.clock_pub.publish(ClockMsg(clock=rc.ns_to_stamp(self.world.stamp_ns)))
+        self.clock_sent = time.monotonic()
+
     def _publisher(self, topic: str, msg, qos):
         pub = self.pubs.get(topic)
         if pub is None:
             pub = self.pubs[topic] = self.create_publisher(type(msg), topic, qos)
         return pub
 
+    def robots_not_ready(self) -> list[str]:
+        """Topics of driven robots that still lack a publisher or a subscriber."""
+        missing = []
+        for i in np.nonzero(self.driven)[0]:
+            for rel in self.ready_topics:
+                topic = f"/{robot_ns(int(i))}/{rel}"
+                if self.count_publishers(topic) == 0 or self.count_subscribers(topic) == 0:
+                    missing.append(topic)
+        return missing
+
     def tick(self) -> None:
         if self.finished or time.monotonic() < self.t_start:
             return
+        if self.published_step < 0 and self.lockstep and self.driven.any():
+            missing = self.robots_not_ready()
+            if missing and time.monotonic() < self.t_start + self.ready_timeout_s:
+                if self.ready_log():
+                    self.get_logger().info(f"lockstep: waiting for {', '.join(missing[:4])}"
+                                           f"{' ...' if len(missing) > 4 else ''}")
+                return
+            if missing:
+                self.get_logger().warning(f"lockstep: starting without {', '.join(missing)}")
         if self.published_step < self.world.step_index:
             self.publish_state()
             return
@@ -137,7 +171,12 @@ class SimNode(Node):
         if self.lockstep and self.driven.any():
             waiting = self.driven & ~self.fresh
             if waiting.any():
-                if time.monotonic() - self.wait_started < self.lockstep_timeout_s:
+                now = time.monotonic()
+                if now - self.wait_started < self.lockstep_timeout_s:
+                    # rclpy's time source takes /clock best-effort: a lost clock message would
+                    # stall the controllers, so repeat the current time while waiting.
+                    if now - self.clock_sent > CLOCK_REPEAT_S:
+                        self.publish_clock()
                     return
                 silent = ", ".join(f"robot_{i}" for i in np.nonzero(waiting)[0])
                 self.get_logger().warning(f"lockstep: no cmd_vel from {silent} for step {self.world.step_index} "

@@ -87,3 +87,16 @@ def test_impossible_configurations_name_the_parameter(change, parameter):
         p.validate()
     assert err.value.parameter == parameter
     assert "expected" in str(err.value)
+
+
+@pytest.mark.parametrize("walkers", [0, 1, 2])
+def test_two_groups_with_three_to_five_robots(walkers):
+    params = SimParams()
+    params.scenario.name = "two_groups"
+    params.scenario.two_groups_walkers = walkers
+    sw = make_swarm(params.validate(), 3, np.random.default_rng(1))
+    assert sw.n_agents == 3 + walkers and (sw.group[0] == 1).sum() == 3
+    for _ in range(60):
+        cmd, _ = sw.expert_command()
+        sw.step(cmd)
+    assert np.isfinite(sw.pos).all()

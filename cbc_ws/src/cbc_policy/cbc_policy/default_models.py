@@ -1,0 +1,269 @@
+"""The committed default models (models/*_cpu.*) and the record of how they were made.
+
+`models/MANIFEST.json` holds, for each model: its file hash, the exact commands that made
+it (seed included), the hashes of their input files, the quality it reached, and a *tiny*
+recipe: the same commands on tiny inputs with the quality they gave when the manifest was
+written.  `cbc models check` reruns every tiny recipe and fails when a command no longer
+runs, makes a model of another shape, or lands outside the recorded quality band
+(tests/test_default_models.py).  `cbc models manifest` rewrites the manifest from the run
+folders under results/ (it needs those inputs; a fresh clone only checks).
+
+Commands are strings with `{tmp}` standing for a scratch folder; they are run through the
+`cbc` dispatcher from the repository root.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shlex
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cbc_sim import cli_util
+from cbc_sim.errors import InputError
+
+from .pipeline import REPO
+
+MANIFEST = REPO / "models" / "MANIFEST.json"
+
+
+@dataclass
+class Metric:
+    """Where a run writes its quality figure: kind json | history (best epoch) | npz_meta, a file, a key."""
+    kind: str
+    path: str
+    key: str
+    higher_is_better: bool
+    tolerance: float            # allowed |reproduced - recorded| for the tiny recipe
+    relative: bool = False      # tolerance as a fraction of the recorded value
+
+    def allowed(self, recorded: float) -> float:
+        return self.tolerance * abs(recorded) if self.relative else self.tolerance
+
+    def read(self, tmp: Path) -> float:
+        path = Path(self.path.format(tmp=tmp))
+        if not path.exists():
+            raise InputError(path, None, "missing: the recipe's commands should have written it")
+        if self.kind == "json":
+            return float(json.loads(path.read_text())[self.key])
+        if self.kind == "history":       # the epoch kept as best.pt (lowest validation loss)
+            history = json.loads(path.read_text())
+            return float(min(history, key=lambda h: h["val_loss"])[self.key])
+        if self.kind == "npz_meta":
+            return float(json.loads(str(np.load(path)["meta"]))[self.key])
+        raise ValueError(f"unknown metric kind {self.kind!r}")
+
+
+@dataclass
+class Recipe:
+    model: str                      # file under models/
+    commands: list[str]             # as they were run (paths relative to the repository)
+    artifact: str                   # the file the last command wrote, copied to models/
+    seed: int
+    inputs: list[str]               # files or folders hashed as the commands' inputs
+    quality: Metric                 # the full run's figure, read from its run folder ({tmp} unused)
+    tiny_commands: list[str]
+    tiny_artifact: str
+    tiny_metric: Metric
+    note: str = ""
+    reconstructed: bool = False     # True: the run predates command recording; commands rebuilt from its files
+    extra: dict = field(default_factory=dict)
+
+
+RECIPES = [
+    Recipe(
+        model="detector_cpu.onnx",
+        commands=["cbc detector train --out results/models/detector_cpu --scenes 3000 --quiet"],
+        artifact="results/models/detector_cpu/detector.onnx", seed=0, inputs=[],
+        quality=Metric("json", "results/models/detector_cpu/eval.json", "map50", True, 0.0),
+        tiny_commands=["cbc detector train --out {tmp}/detector --scenes 400 --epochs 4 --eval-scenes 40 --seed 0 --quiet"],
+        tiny_artifact="{tmp}/detector/detector.onnx",
+        tiny_metric=Metric("json", "{tmp}/detector/eval.json", "map50", True, 0.1),
+        note="scenes are rendered from the seed (no input files); mAP@0.5 on 300 held-out scenes, seed 999"),
+    Recipe(
+        model="attention_cpu.onnx",
+        commands=["cbc sim record --scenario two_groups --duration 90 --frame-rate 5 --seed 11 "
+                  "--out results/pipeline/expert_bag --quiet",
+                  "cbc labels --bag results/pipeline/expert_bag --graph results/pipeline/graph_bag "
+                  "--out results/pipeline/labels --quiet",
+                  "cbc attention train --labels results/pipeline/labels --use truth --epochs 30 --seed 0 "
+                  "--out results/models/attention_truth_cpu --quiet"],
+        artifact="results/models/attention_truth_cpu/attention.onnx", seed=0,
+        inputs=["results/pipeline/labels/labels.npz"],
+        quality=Metric("json", "results/models/attention_truth_cpu/train.json", "val_kl", False, 0.0),
+        tiny_commands=["cbc labels --bag bags/sample_two_groups --out {tmp}/labels --quiet",
+                       "cbc attention train --labels {tmp}/labels --use truth --epochs 10 --seed 0 "
+                       "--out {tmp}/attention --quiet"],
+        tiny_artifact="{tmp}/attention/attention.onnx",
+        tiny_metric=Metric("json", "{tmp}/attention/train.json", "val_kl", False, 0.1),
+        reconstructed=True,
+        note="imitates the TRUE-graph labels, not the GVAE's (the GVAE graph on this bag is near empty, issue 4)"),
+    Recipe(
+        model="gvae_cpu.pt",
+        commands=["cbc sim dataset --out results/data/flocking_2k --sims 2000 --steps 50 --seed 0 --workers 2 --quiet",
+                  "cbc bench graph --data results/data/flocking_2k --seeds 3 --reuse"],
+        artifact="results/bench_graph/runs/gvae_seed0/best.pt", seed=0,
+        inputs=["results/data/flocking_2k/train.npz", "results/data/flocking_2k/val.npz"],
+        quality=Metric("history", "results/bench_graph/runs/gvae_seed0/history.json", "val_f1", True, 0.0),
+        tiny_commands=["cbc sim dataset --out {tmp}/flocking --sims 100 --steps 50 --seed 0 --workers 1 --quiet",
+                       "cbc gvae train --data {tmp}/flocking --preset cpu --epochs 6 --seed 0 --threads 1 "
+                       "--out {tmp}/gvae"],
+        tiny_artifact="{tmp}/gvae/best.pt",
+        # reconstruction loss: on tiny data the edge F1 stays at 0 and would check nothing
+        tiny_metric=Metric("history", "{tmp}/gvae/history.json", "val_loss", False, 0.1, relative=True),
+        reconstructed=True,
+        note="the seed-0 run of cbc bench graph (same training as `cbc gvae train --preset cpu --seed 0`); "
+             "the dataset was written with expert.yaw_gain 2.0, before the default became 0 "
+             "(headings only: positions and velocities, the GVAE's input, do not depend on it)"),
+    Recipe(
+        model="policy_cpu.npz",
+        commands=["cbc sim dataset --scenario two_groups --sims 100 --steps 300 --stride 1 --seed 5 "
+                  "--out results/data/two_groups_policy --workers 2 --quiet --overwrite",
+                  "cbc policy train --data results/data/two_groups_policy --selection truth "
+                  "--out models/policy_cpu.npz --epochs 15"],
+        artifact="models/policy_cpu.npz", seed=0,
+        inputs=["results/data/two_groups_policy/train.npz", "results/data/two_groups_policy/val.npz"],
+        quality=Metric("npz_meta", "models/policy_cpu.npz", "val_action_error", False, 0.0),
+        tiny_commands=["cbc sim dataset --scenario two_groups --sims 10 --steps 300 --stride 1 --seed 5 "
+                       "--out {tmp}/two_groups --workers 1 --quiet",
+                       "cbc policy train --data {tmp}/two_groups --selection truth --out {tmp}/policy.npz --epochs 3"],
+        tiny_artifact="{tmp}/policy.npz",
+        tiny_metric=Metric("npz_meta", "{tmp}/policy.npz", "val_action_error", False, 0.01),
+        note="trained on the true graph; `--selection gvae` is what `cbc demo` trains"),
+]
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def model_signature(path: Path) -> dict:
+    """What must match between a committed model and its tiny reproduction: the model's shape."""
+    path = Path(path)
+    if path.suffix == ".onnx":
+        import onnx
+        m = onnx.load(str(path))
+        dims = lambda vs: [[d.dim_value for d in v.type.tensor_type.shape.dim] for v in vs]
+        return {"inputs": dims(m.graph.input), "outputs": dims(m.graph.output)}
+    if path.suffix == ".npz":
+        z = np.load(path)
+        return {k: list(z[k].shape) for k in z.files if k != "meta"}
+    if path.suffix == ".pt":
+        import torch
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        return {"method": ck["method"], "parameters": {k: list(v.shape) for k, v in ck["state_dict"].items()}}
+    raise ValueError(f"no signature for {path}")
+
+
+def run_commands(commands: list[str], tmp: Path, log: Path) -> None:
+    with open(log, "a") as fh:
+        for c in commands:
+            line = c.format(tmp=tmp)
+            fh.write(f"$ {line}\n")
+            fh.flush()
+            rc = subprocess.run(shlex.split(line), cwd=REPO, stdout=fh, stderr=subprocess.STDOUT).returncode
+            if rc != 0:
+                tail = "\n".join(log.read_text(errors="replace").splitlines()[-15:])
+                raise RuntimeError(f"`{line}` failed with exit {rc}:\n{tail}")
+
+
+def run_tiny(recipe: Recipe, tmp: Path) -> tuple[float, dict, float]:
+    """Run the tiny recipe in tmp: (quality, model signature, seconds)."""
+    t0 = time.monotonic()
+    run_commands(recipe.tiny_commands, tmp, tmp / "commands.log")
+    value = recipe.tiny_metric.read(tmp)
+    return value, model_signature(Path(recipe.tiny_artifact.format(tmp=tmp))), time.monotonic() - t0
+
+
+def write_manifest(out: Path = MANIFEST) -> dict:
+    models = {}
+    for r in RECIPES:
+        artifact, model = REPO / r.artifact, REPO / "models" / r.model
+        missing = [p for p in [artifact, *(REPO / i for i in r.inputs)] if not p.exists()]
+        if missing:
+            raise InputError(missing[0], None, f"missing: an input of {r.model}; run its commands first: {r.commands}")
+        if sha256(artifact) != sha256(model):
+            raise InputError(model, None, f"differs from {r.artifact}; copy the artifact to models/ first")
+        with tempfile.TemporaryDirectory(prefix=f"cbc_tiny_{Path(r.model).stem}_") as tmp:
+            value, signature, secs = run_tiny(r, Path(tmp))
+        if signature != model_signature(model):
+            raise RuntimeError(f"the tiny recipe of {r.model} makes a model of another shape: {signature}")
+        models[r.model] = {
+            "sha256": sha256(model), "bytes": model.stat().st_size, "commands": r.commands, "seed": r.seed,
+            "inputs": {i: sha256(REPO / i) for i in r.inputs}, "reconstructed_commands": r.reconstructed,
+            "quality": {r.quality.key: r.quality.read(Path("."))}, "note": r.note,
+            "tiny": {"commands": r.tiny_commands, "metric": r.tiny_metric.key, "value": value,
+                     "tolerance": r.tiny_metric.allowed(value), "seconds": round(secs, 1)}}
+        print(f"{r.model}: {r.quality.key} {models[r.model]['quality'][r.quality.key]:.4f}; tiny "
+              f"{r.tiny_metric.key} {value:.4f} in {secs:.0f} s", flush=True)
+    from cbc_sim.results import machine_info
+    doc = {"format": "cbc-model-manifest", "version": 1, "machine": machine_info(), "models": models}
+    tmp_out = out.with_suffix(".json.partial")
+    tmp_out.write_text(json.dumps(doc, indent=1) + "\n")
+    tmp_out.replace(out)
+    return doc
+
+
+def load_manifest(path: Path = MANIFEST) -> dict:
+    if not path.exists():
+        raise InputError(path, None, "missing: the model manifest (cbc models manifest writes it)")
+    doc = json.loads(path.read_text())
+    if doc.get("format") != "cbc-model-manifest":
+        raise InputError(path, "format", f"expected 'cbc-model-manifest', got {doc.get('format')!r}")
+    return doc
+
+
+def check_model(name: str, manifest: dict, tmp: Path) -> dict:
+    """Verify one committed model against the manifest and rerun its tiny recipe."""
+    entry = manifest["models"][name]
+    model = REPO / "models" / name
+    if not model.exists():
+        raise InputError(model, None, f"missing: a committed model listed in {MANIFEST.name}")
+    if sha256(model) != entry["sha256"]:
+        raise InputError(model, "sha256", f"expected {entry['sha256']} as recorded in {MANIFEST.name}; "
+                         "the file changed without a new manifest (cbc models manifest)")
+    recipe = next(r for r in RECIPES if r.model == name)
+    if recipe.tiny_commands != entry["tiny"]["commands"]:
+        raise InputError(MANIFEST, f"models.{name}.tiny.commands",
+                         "expected the tiny commands of cbc_policy.default_models.RECIPES; rewrite the manifest")
+    value, signature, secs = run_tiny(recipe, tmp)
+    return {"model": name, "value": value, "recorded": entry["tiny"]["value"], "tolerance": entry["tiny"]["tolerance"],
+            "same_shape": signature == model_signature(model), "seconds": secs,
+            "ok": signature == model_signature(model) and abs(value - entry["tiny"]["value"]) <= entry["tiny"]["tolerance"]}
+
+
+def cmd_manifest(args) -> int:
+    write_manifest()
+    print(f"wrote {MANIFEST}")
+    return 0
+
+
+def cmd_check(args) -> int:
+    manifest = load_manifest()
+    failed = 0
+    for name in args.models or list(manifest["models"]):
+        with tempfile.TemporaryDirectory(prefix="cbc_check_") as tmp:
+            r = check_model(name, manifest, Path(tmp))
+        failed += not r["ok"]
+        print(f"{'ok  ' if r['ok'] else 'FAIL'} {name}: tiny {r['value']:.4f} (recorded {r['recorded']:.4f} "
+              f"+- {r['tolerance']}), same shape {r['same_shape']}, {r['seconds']:.0f} s", flush=True)
+    return 1 if failed else 0
+
+
+def main(argv=None) -> int:
+    p = cli_util.parser("cbc models", __doc__)
+    sub = cli_util.subparsers(p)
+    cli_util.add_command(sub, "manifest", cmd_manifest, "rewrite models/MANIFEST.json from the run folders")
+    c = cli_util.add_command(sub, "check", cmd_check, "rerun every tiny recipe against the manifest")
+    c.add_argument("models", nargs="*", help="model files to check (default: all)")
+    return cli_util.run(p, argv)
