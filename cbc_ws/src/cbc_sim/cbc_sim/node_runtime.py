@@ -5,6 +5,7 @@ and log throttling.  Imported by node modules only (it imports rclpy).
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import time
 from collections import deque
@@ -14,6 +15,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from .errors import CbcError
 
@@ -111,10 +113,19 @@ def add_stats_reporting(node: Node, stats: ComputeStats, period_s: float = 2.0) 
     node._cbc_stats = stats
 
 
+def _raise_keyboard_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def run_nodes(factories, args=None) -> int:
     """Create the nodes, spin them in one executor until shutdown or until a node sets
     `finished`, then destroy them and shut down cleanly.  Returns the exit code."""
-    rclpy.init(args=args if args is not None else sys.argv)
+    # rclpy's own signal handler shuts the context down at once, so a callback that is
+    # publishing at that moment dies with "context is invalid".  Instead SIGINT and
+    # SIGTERM raise KeyboardInterrupt here, between callbacks, and we shut down in order.
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    signal.signal(signal.SIGINT, _raise_keyboard_interrupt)
     nodes, code = [], 0
     try:
         executor = SingleThreadedExecutor()
