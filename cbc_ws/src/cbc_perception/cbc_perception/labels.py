@@ -84,13 +84,12 @@ def make_labels(bag: Path, graph_bag: Path | None, out: Path, lam: float = 20.0,
     reader = open_bag(bag)
     topics = {c.topic for c in reader.connections}
     image_topics = sorted(t for t in topics if IMAGE.match(t))
-    needed = {GROUND_TRUTH: "robot poses and the true graph"}
+    missing = [] if GROUND_TRUTH in topics else [f"{GROUND_TRUTH} (robot poses and the true graph)"]
     if not image_topics:
-        needed["/robot_<i>/camera_<k>/image_raw"] = "camera frames"
-    require_topics(reader, bag, {t: why for t, why in needed.items() if "<" not in t})
-    if not image_topics:
-        raise InputError(bag, "topics", "missing /robot_<i>/camera_<k>/image_raw (camera frames); "
-                         f"the bag has: {', '.join(sorted(topics))}")
+        missing.append("/robot_<i>/camera_<k>/image_raw (camera frames)")
+    if missing:
+        reader.close()
+        raise InputError(bag, "topics", f"missing {'; '.join(missing)} (the bag has: {', '.join(sorted(topics))})")
     graphs = {}
     if graph_bag is not None:
         greader = open_bag(graph_bag)

@@ -34,10 +34,11 @@ from cbc_sim.results import machine_info, markdown_table
 
 REPO = Path(os.environ.get("CBC_ROOT", Path(__file__).resolve().parents[4]))
 
+# The embedded default, sized to finish in under 20 minutes on a 2-core CPU.
 DEFAULT = {
-    "seed": 0, "bag_duration_s": 90.0, "graph_sims": 1000, "gvae_epochs": 6, "detector_scenes": 1500,
-    "detector_epochs": 8, "attention_epochs": 20, "policy_sims": 60, "policy_epochs": 15,
-    "closed_loop_s": 30.0, "eval_episodes": 5, "eval_duration_s": 30.0,
+    "seed": 0, "bag_duration_s": 60.0, "graph_sims": 1000, "gvae_epochs": 6, "detector_scenes": 1000,
+    "detector_epochs": 5, "attention_epochs": 15, "policy_sims": 40, "policy_epochs": 15,
+    "closed_loop_s": 30.0, "eval_episodes": 5, "eval_duration_s": 30.0, "graph": "gvae",
 }
 
 
@@ -123,17 +124,18 @@ class Pipeline:
         self.detector_dir = self.cached("detector", dkey, lambda tmp: self.sh(
             ["detector", "train", "--out", tmp, "--scenes", s["detector_scenes"], "--epochs", s["detector_epochs"],
              "--seed", s["seed"], "--quiet"], "detector_train"))
-        akey = digest("attention", self.labels_dir / "labels.npz", s["attention_epochs"], s["seed"])
+        akey = digest("attention", self.labels_dir / "labels.npz", s["attention_epochs"], s["seed"], s["graph"])
         self.attention_dir = self.cached("attention", akey, lambda tmp: self.sh(
-            ["attention", "train", "--labels", self.labels_dir, "--out", tmp, "--use", "graph",
+            ["attention", "train", "--labels", self.labels_dir, "--out", tmp,
+             "--use", "graph" if s["graph"] == "gvae" else "truth",
              "--epochs", s["attention_epochs"], "--seed", s["seed"], "--quiet"], "attention_train"))
-        pkey = digest("policy", s["policy_sims"], s["policy_epochs"], s["seed"], self.gvae)
+        pkey = digest("policy", s["policy_sims"], s["policy_epochs"], s["seed"], self.gvae, s["graph"])
 
         def make_policy(tmp: Path):
             tmp.mkdir(parents=True)
             self.sh(["sim", "dataset", "--scenario", "two_groups", "--sims", s["policy_sims"], "--steps", 300,
                      "--stride", 1, "--seed", s["seed"] + 5, "--out", tmp / "data", "--workers", 2, "--quiet"], "policy_data")
-            self.sh(["policy", "train", "--data", tmp / "data", "--selection", "gvae", "--gvae", self.gvae,
+            self.sh(["policy", "train", "--data", tmp / "data", "--selection", s["graph"], "--gvae", self.gvae,
                      "--out", tmp / "policy.npz", "--epochs", s["policy_epochs"]], "policy_train")
         self.policy_dir = self.cached("policy", pkey, make_policy)
         det = json.loads((self.detector_dir / "eval.json").read_text())
@@ -144,6 +146,8 @@ class Pipeline:
         self.loop_bag = self.out / "bags" / "closed_loop"
         self.sh(["launch", "--robots", 5, "--scenario", "two_groups", "--mode", "cloned", "--lockstep",
                  "--duration", s["closed_loop_s"], "--record", self.loop_bag, "--run-dir", self.out / "launch",
+                 "--record-topics", "/swarm/*,/robot_*/odom,/robot_*/cmd_vel,/robot_*/neighbors,/robot_*/selected,"
+                 "/robot_*/node_stats",
                  "--detector", self.detector_dir / "detector.onnx", "--attention", self.attention_dir / "attention.onnx",
                  "--policy", self.policy_dir / "policy.npz", "--seed", s["seed"] + 3], "closed_loop")
         self.loop = closed_loop_metrics(self.loop_bag)
@@ -269,7 +273,7 @@ def write_report(p: Pipeline) -> None:
 
 
 def run(args) -> int:
-    settings = dict(DEFAULT, seed=args.seed)
+    settings = dict(DEFAULT, seed=args.seed, graph=args.graph)
     base = Path(args.results) if args.results else REPO / "results"
     out = base / f"demo_{time.strftime('%Y%m%d_%H%M%S')}"
     k = 0
@@ -300,4 +304,7 @@ def main(argv=None) -> int:
     p.set_defaults(func=run)
     p.add_argument("--seed", type=int, default=0, help="seed of every stage")
     p.add_argument("--results", default=None, help="results root (default ./results)")
+    p.add_argument("--graph", default="gvae", choices=["gvae", "truth"],
+                   help="interaction graph the attention labels and the policy imitate: the GVAE's (CBC) or, "
+                        "for comparison, the simulator's true graph")
     return cli_util.run(p, argv)

@@ -1,0 +1,144 @@
+"""cbc_perception core: stitching geometry, ONNX parity, detection bearings, attention labels,
+and the errors for bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cbc_perception.attention import AttentionConfig, OnnxAttention, build_unet, export_attention
+from cbc_perception.detector import DetectorConfig, build_net
+from cbc_perception.detector_cli import OnnxDetector, export, to_input
+from cbc_perception.labels import gaussian_heatmap, make_labels, project_neighbours
+from cbc_perception.stitch import Stitcher
+from cbc_sim.bag import BagWriter
+from cbc_sim.camera import load_rig
+from cbc_sim.errors import InputError
+from cbc_sim.params import RobotParams
+from cbc_sim.render import Renderer, RenderOptions
+from cbc_sim.ros_convert import odometry_msg
+
+REPO = Path(__file__).resolve().parents[4]
+
+
+def spot_frames(rig, direction_body: np.ndarray) -> list:
+    """Black frames with a 3x3 white spot wherever each camera sees the given direction."""
+    frames = []
+    for cam in rig.cameras:
+        img = np.zeros((cam.height_px, cam.width_px, 3), np.uint8)
+        u, v, depth = cam.project(cam.mount_xyz_m + direction_body[None])
+        if depth[0] > 0 and 1 <= u[0] < cam.width_px - 1 and 1 <= v[0] < cam.height_px - 1:
+            img[int(v[0]) - 1:int(v[0]) + 2, int(u[0]) - 1:int(u[0]) + 2] = 255
+        frames.append(img)
+    return frames
+
+
+@pytest.mark.parametrize("profile", ["cpu", "paper"])
+def test_a_known_ray_lands_on_its_panorama_column_across_every_seam(profile):
+    rig = load_rig(None, profile)
+    stitcher = Stitcher(rig)
+    pano = rig.panorama
+    seams = [np.arctan2(np.sin(c.yaw_rad + d), np.cos(c.yaw_rad + d)) for c in rig.cameras for d in (np.pi / 4,)]
+    azimuths = [a + e for a in seams for e in (-0.03, -0.01, 0.01, 0.03)] + [c.yaw_rad for c in rig.cameras]
+    for az in azimuths:
+        direction = np.array([np.cos(az), np.sin(az), -0.05])
+        panorama, _ = stitcher.stitch(spot_frames(rig, direction))
+        cols = np.nonzero(panorama.max(axis=(0, 2)) > 60)[0]
+        assert len(cols), f"azimuth {np.degrees(az):.1f} deg: the spot is lost in the panorama"
+        # the spot shows in the core and maybe again in a wrap column: compare azimuths modulo 2 pi
+        diff = np.angle(np.exp(1j * (pano.azimuth(cols + 0.5) - az)))
+        err_px = np.abs(diff).min() / pano.rad_per_px
+        assert err_px <= 2.0, f"azimuth {np.degrees(az):.1f} deg: spot at columns {cols}, {err_px:.1f} px off"
+
+
+def test_stitcher_refuses_frames_of_the_wrong_size_naming_the_camera():
+    rig = load_rig(None, "cpu")
+    cam = rig.cameras[0]
+    frames = [np.zeros((cam.height_px, cam.width_px, 3), np.uint8) for _ in rig.cameras]
+    frames[2] = np.zeros((cam.height_px + 1, cam.width_px, 3), np.uint8)
+    with pytest.raises(InputError, match=rf"camera_2, field 'size': expected {cam.width_px}x{cam.height_px} rgb8"):
+        Stitcher(rig).stitch(frames)
+
+
+def test_detector_and_attention_onnx_agree_with_torch(tmp_path):
+    import torch
+    torch.manual_seed(0)
+    config = DetectorConfig.profile("cpu")
+    net = build_net(config).eval()
+    torch.save({"config": config.to_dict(), "state_dict": net.state_dict(), "profile": "cpu"}, tmp_path / "detector.pt")
+    det = OnnxDetector(export(tmp_path))
+    x = np.random.default_rng(0).uniform(0, 255, (1, 3, config.input_height, config.input_width)).astype(np.float32)
+    with torch.no_grad():
+        ref = net(torch.from_numpy(x)).numpy()
+    assert np.allclose(det.model(x), ref, atol=1e-3 * max(1.0, np.abs(ref).max()))
+
+    acfg = AttentionConfig.profile("cpu")
+    unet = build_unet(acfg).eval()
+    (tmp_path / "att").mkdir()
+    torch.save({"config": acfg.to_dict(), "state_dict": unet.state_dict(), "profile": "cpu", "labels": "truth"},
+               tmp_path / "att" / "attention.pt")
+    att = OnnxAttention(export_attention(tmp_path / "att"))
+    xa = np.random.default_rng(1).uniform(0, 255, (1, 3, acfg.input_height, acfg.input_width)).astype(np.float32)
+    with torch.no_grad():
+        ref = unet(torch.from_numpy(xa)).numpy()
+    assert np.allclose(att.model(xa), ref, atol=1e-3 * max(1.0, np.abs(ref).max()))
+
+
+@pytest.mark.parametrize("rel_xy", [(1.5, 0.4), (-1.0, -1.2), (0.3, 1.8), (-2.2, 0.05)])
+def test_a_rendered_robot_is_detected_within_two_degrees_of_its_bearing(rel_xy):
+    rig = load_rig(None, "cpu")
+    robot = RobotParams()
+    renderer = Renderer(rig, robot, 0, RenderOptions(randomize=False, noise_std=2.0))
+    images, _, _ = renderer.render(np.zeros(2), 0.0, np.array([rel_xy]))
+    panorama, _ = Stitcher(rig).stitch(list(images))
+    det = OnnxDetector(REPO / "models" / "detector_cpu.onnx")
+    boxes, scores = det.detect(panorama)
+    assert len(boxes) >= 1, "the committed detector missed a lone robot"
+    from cbc_perception.detector import box_measurements
+    bearings, angles = box_measurements(boxes[:1], rig.panorama)
+    truth = np.array([rel_xy[0], rel_xy[1], robot.height_m / 2 - rig.camera_height_m])
+    truth /= np.linalg.norm(truth)
+    err_deg = np.degrees(np.arccos(np.clip(bearings[0] @ truth, -1, 1)))
+    assert err_deg < 2.0, f"bearing off by {err_deg:.2f} deg"
+    expected_angle = robot.diameter_m / np.linalg.norm(rel_xy)
+    assert 0.5 * expected_angle < angles[0] < 1.6 * expected_angle
+
+
+def test_detector_input_is_resized_to_the_model_size():
+    config = DetectorConfig.profile("cpu")
+    x = to_input(np.zeros((config.input_height * 2, config.input_width * 2, 3), np.uint8), config)
+    assert x.shape == (3, config.input_height, config.input_width) and x.dtype == np.float32
+
+
+def test_label_heatmap_peaks_at_the_projected_pixel_with_width_lambda_over_distance():
+    rig = load_rig(None, "cpu")
+    h, w = rig.attention_size
+    robot = RobotParams()
+    for d in (0.8, 1.6, 2.5):
+        (u, v, dist), *_ = project_neighbours(rig, np.zeros(2), 0.0, np.array([[d, 0.0]]), robot)
+        assert dist == pytest.approx(d)
+        assert u == pytest.approx(w / 2, abs=0.6)           # straight ahead: the middle column
+        heat = gaussian_heatmap((h, w), [(u, v, dist)], lam=20.0)
+        r, c = np.unravel_index(np.argmax(heat), heat.shape)
+        assert abs(c + 0.5 - u) <= 0.5 and abs(r + 0.5 - v) <= 0.5
+        sigma = 20.0 / d / 6.0
+        row = heat[r]
+        above_half = (row > 0.5).sum()
+        assert abs(above_half - 2.355 * sigma) <= 1.5      # full width at half maximum, in pixels
+
+
+def test_labels_for_a_bag_without_camera_frames_list_what_is_missing(tmp_path):
+    with BagWriter(tmp_path / "odom_only") as bag:
+        bag.write_msg("/robot_0/odom", 0, odometry_msg(0, "robot_0/base_link", np.zeros(2), 0.0, np.zeros(3)))
+    with pytest.raises(InputError, match=r"field 'topics': missing /swarm/ground_truth .*; /robot_<i>/camera_<k>/image_raw"):
+        make_labels(tmp_path / "odom_only", None, tmp_path / "labels", progress=False)
+    assert not (tmp_path / "labels").exists()
+
+
+def test_a_missing_model_file_names_the_command_that_makes_it(tmp_path):
+    with pytest.raises(InputError, match=r"model file not found; make it with `cbc detector train"):
+        OnnxDetector(tmp_path / "none.onnx")
+    with pytest.raises(InputError, match=r"model file not found; make it with `cbc attention train"):
+        OnnxAttention(tmp_path / "none.onnx")

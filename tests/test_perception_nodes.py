@@ -1,0 +1,101 @@
+"""stitcher_node -> detector_node -> attention_node as real processes on a short recorded bag
+of rendered camera frames (with one frame of the wrong size, which must be dropped)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from cbc_sim.bag import BagWriter, open_bag, read_messages
+from cbc_sim.camera import load_rig
+from cbc_sim.kinematics import rotate
+from cbc_sim.params import SimParams
+from cbc_sim.render import Renderer, RenderOptions
+from cbc_sim.ros_convert import image_msg, stamp_to_ns
+from cbc_sim.scenarios import make_swarm
+
+from conftest import REPO
+
+OBSERVER = 1
+FRAMES = 15
+BAD_FRAME = 7            # camera_2 of this frame has the wrong size
+FRAME_PERIOD_NS = 200_000_000
+
+
+def write_camera_bag(path) -> dict:
+    """Frames of robot_1's four cameras at 5 Hz; returns stamp -> true azimuths (rad, body frame) of the others."""
+    sim = SimParams()
+    sim.scenario.name = "two_groups"
+    swarm = make_swarm(sim.validate(), 1, np.random.default_rng(4))
+    rig = load_rig(None, "cpu")
+    renderer = Renderer(rig, sim.robot, 0, RenderOptions(noise_std=2.0))
+    truth = {}
+    with BagWriter(path) as bag:
+        for k in range(FRAMES):
+            t_ns = k * FRAME_PERIOD_NS
+            pos, yaw = swarm.pos[0], swarm.yaw[0]
+            others = [j for j in range(swarm.n_agents) if j != OBSERVER]
+            images, _, _ = renderer.render(pos[OBSERVER], yaw[OBSERVER], pos[others], np.array(others))
+            rel = rotate(pos[others] - pos[OBSERVER], -yaw[OBSERVER])
+            truth[t_ns] = np.arctan2(rel[:, 1], rel[:, 0])
+            for cam, img in zip(rig.cameras, images):
+                if k == BAD_FRAME and cam.name.endswith("2"):
+                    img = img[:-4]
+                bag.write_msg(f"/robot_{OBSERVER}/{cam.topic}", t_ns,
+                              image_msg(img, t_ns, f"robot_{OBSERVER}/camera_{cam.name[-1]}"))
+            for _ in range(6):                   # 6 sim steps of 1/30 s per frame
+                cmd, _ = swarm.expert_command()
+                swarm.step(cmd)
+    return truth
+
+
+def test_stitcher_detector_attention_nodes_on_a_bag(ros_processes, tmp_path):
+    truth = write_camera_bag(tmp_path / "frames")
+    ns = f"/robot_{OBSERVER}"
+    topics = [f"{ns}/panorama", f"{ns}/detections", f"{ns}/attention", f"{ns}/selected"]
+    rec = ros_processes("cbc_sim", "recorder_node", {"out": str(tmp_path / "out"), "topics": topics,
+                                                    "use_sim_time": True})
+    common = {"use_sim_time": True}
+    ros = ["-r", f"__ns:={ns}"]
+    stitcher = ros_processes("cbc_perception", "stitcher_node", common, ros_args=ros)
+    detector = ros_processes("cbc_perception", "detector_node",
+                             {**common, "model": str(REPO / "models" / "detector_cpu.onnx")}, ros_args=ros)
+    attention = ros_processes("cbc_perception", "attention_node",
+                              {**common, "model": str(REPO / "models" / "attention_cpu.onnx")}, ros_args=ros)
+    player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "frames"), "startup_wait_s": 3.0,
+                                                      "wait_for_subscribers": True})
+    assert player.wait(timeout=90) == 0, player.output()
+    time.sleep(1.5)
+    for p in (stitcher, detector, attention, rec):
+        p.interrupt()
+        assert p.wait(timeout=10) == 0, p.output()
+    assert "camera_2/image_raw: dropped a frame" in stitcher.output()
+
+    reader = open_bag(tmp_path / "out")
+    got = {t: [] for t in topics}
+    for topic, _, msg in read_messages(reader, topics):
+        got[topic].append(msg)
+    reader.close()
+    panoramas = {stamp_to_ns(m.header.stamp): m for m in got[f"{ns}/panorama"]}
+    # frames become panoramas with the frames' stamp; allowed losses: the broken frame and, since
+    # images travel best-effort, the first ones while the chain's connections come up
+    assert set(panoramas) <= set(truth) and len(panoramas) >= FRAMES - 3
+    assert all(m.encoding == "rgb8" and m.header.frame_id == f"robot_{OBSERVER}/base_link" for m in panoramas.values())
+    detections = {stamp_to_ns(m.header.stamp): m for m in got[f"{ns}/detections"]}
+    assert set(detections) == set(panoramas)            # one DetectionArray per panorama, stamped like it
+    errors = []
+    for t, m in detections.items():
+        for d in m.detections:
+            az = np.arctan2(d.bearing.y, d.bearing.x)
+            assert abs(np.linalg.norm([d.bearing.x, d.bearing.y, d.bearing.z]) - 1) < 1e-6 and d.field_angle_rad > 0
+            errors.append(np.degrees(np.abs(np.angle(np.exp(1j * (truth[t] - az)))).min()))
+    assert errors and np.median(errors) < 3.0, f"detection bearings off by {np.median(errors):.1f} deg (median)"
+    maps = {stamp_to_ns(m.header.stamp): m for m in got[f"{ns}/attention"]}
+    assert set(maps) == set(panoramas) and all(m.encoding == "32FC1" for m in maps.values())
+    selected = {stamp_to_ns(m.header.stamp): m for m in got[f"{ns}/selected"]}
+    assert set(selected) == set(detections)
+    for t, m in selected.items():
+        boxes = {(d.u_min_px, d.v_min_px) for d in detections[t].detections}
+        assert all((d.u_min_px, d.v_min_px) in boxes for d in m.detections)   # a subset of that frame's detections
+    assert sum(len(m.detections) for m in selected.values()) > 0
