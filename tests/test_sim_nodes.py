@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import time
@@ -26,8 +27,8 @@ def run_lockstep(ros_processes, tmp_path, name: str) -> dict:
         assert sim.wait(timeout=90) == 0, sim.output()
         assert "lockstep: no cmd_vel" not in sim.output(), sim.output()
     finally:
-        cmdr.terminate()
-        cmdr.wait(10)
+        cmdr.send_signal(signal.SIGINT)
+        assert cmdr.wait(10) == 0
     time.sleep(0.5)
     rec.interrupt()
     assert rec.wait(timeout=10) == 0, rec.output()

@@ -8,12 +8,12 @@ frame, and a constant yaw rate.  Its output is a pure function of the sim's stat
 import sys
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+
+from cbc_sim.node_runtime import run_nodes
 
 
 class ScriptedCommander(Node):
@@ -39,16 +39,9 @@ class ScriptedCommander(Node):
 
 def main():
     robots = [int(a) for a in sys.argv[1].split(",")]
-    rclpy.init()
-    node = ScriptedCommander(robots)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    # the project's node runner: SIGINT/SIGTERM stop it between callbacks, exit 0
+    return run_nodes([lambda: ScriptedCommander(robots)], sys.argv[:1])
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
