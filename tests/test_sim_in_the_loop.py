@@ -23,7 +23,7 @@ def test_three_robots_full_chain_lockstep(tmp_path):
     bag = tmp_path / "run_bag"
     cmd = ["cbc", "launch", "--robots", "3", "--scenario", "two_groups", "--mode", "cloned", "--lockstep",
            "--duration", str(DURATION_S), "--record", str(bag),
-           "--record-topics", "/swarm/ground_truth,/robot_1/cmd_vel,/robot_2/cmd_vel", "--run-dir", str(tmp_path / "runs"), "--seed", "3"]
+           "--record-topics", "/swarm/ground_truth,/robot_*/cmd_vel", "--run-dir", str(tmp_path / "runs"), "--seed", "3"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     logs = sorted((tmp_path / "runs").rglob("*.log"))
     detail = "\n".join(f"--- {p.name}\n" + "\n".join(p.read_text(errors="replace").splitlines()[-8:]) for p in logs)

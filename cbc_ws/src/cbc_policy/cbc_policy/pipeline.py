@@ -196,7 +196,7 @@ def closed_loop_metrics(bag: Path) -> dict:
         group = a["group"]
     stats = {}
     conns = [c for c in reader.connections if c.topic.endswith("/node_stats")]
-    for conn, _, raw in reader.messages(connections=conns):
+    for conn, _, raw in (reader.messages(connections=conns) if conns else []):   # [] would mean every topic
         msg = reader.deserialize(raw, conn.msgtype)
         stats[msg.node_name] = (msg.compute_median_ms, msg.compute_p95_ms, msg.cpu_share, msg.count)
     reader.close()

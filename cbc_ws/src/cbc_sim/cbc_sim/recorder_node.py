@@ -1,7 +1,8 @@
 """recorder_node: record live topics into a rosbag2 MCAP bag (there is no `ros2 bag` here).
 
 Subscribes raw (CDR bytes, no deserialisation) to every topic whose name matches
-one of `topics` (exact names or prefixes ending in '*'; empty = every topic),
+one of `topics` (shell-style patterns: '*' matches any run of characters, '/'
+included, e.g. '/robot_*/odom'; empty = every topic),
 discovering new topics as they appear, and writes them stamped with the node's
 clock (sim time under use_sim_time).  The bag is renamed into place on shutdown.
 
@@ -10,6 +11,7 @@ clock (sim time under use_sim_time).  The bag is renamed into place on shutdown.
 
 from __future__ import annotations
 
+import fnmatch
 import importlib
 
 import rclpy.logging
@@ -31,7 +33,7 @@ class RecorderNode(Node):
     def __init__(self) -> None:
         super().__init__("recorder")
         out = declare(self, "out", "", "bag directory to write (must not exist)")
-        self.patterns = list(declare(self, "topics", [""], "topic names or prefixes ending in '*'; [''] = all"))
+        self.patterns = list(declare(self, "topics", [""], "topic names or shell-style patterns ('/robot_*/odom'); [''] = all"))
         self.patterns = [p for p in self.patterns if p]
         self.finished = False
         if not out:
@@ -45,7 +47,7 @@ class RecorderNode(Node):
     def wanted(self, topic: str) -> bool:
         if not self.patterns:
             return topic not in ("/rosout", "/parameter_events")
-        return any(topic == p or (p.endswith("*") and topic.startswith(p[:-1])) for p in self.patterns)
+        return any(fnmatch.fnmatchcase(topic, p) for p in self.patterns)
 
     def discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
