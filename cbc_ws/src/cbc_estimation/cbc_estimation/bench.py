@@ -27,7 +27,7 @@ from scipy.stats import chi2
 
 from cbc_sim import cli_util
 from cbc_sim.graphs import vision_graph
-from cbc_sim.kinematics import rotate
+from cbc_sim.kinematics import rotate, wrap_angle
 from cbc_sim.params import SimParams
 from cbc_sim.results import results_dir, write_results
 from cbc_sim.scenarios import make_swarm
@@ -72,7 +72,8 @@ def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_rang
             truths = {j: relative_truth(pos, yaw, vel, i, j, center_dz) for j in sources}
             dets = [noisy_detection(truths[j][0], params, rng) for j in sources]
             tr = trackers[i]
-            tr.set_odometry(cmd[i, :2], cmd[i, 2])
+            # odometry measures the rotation that happened (heading disturbance included)
+            tr.set_odometry(cmd[i, :2], float(wrap_angle(yaw[i] - prev_yaw[i])) / dt if k else 0.0)
             tr.step(t, [Detection(g, th) for g, th in dets])
             for track in tr.tracks:
                 if track.detection_index < 0:
@@ -86,7 +87,10 @@ def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_rang
                 out["plkf_pos"].append(np.linalg.norm(err[:3]))
                 out["plkf_vel"].append(np.linalg.norm(err[3:5]))
                 out["plkf_conv"].append(conv)
-                out["plkf_nees"].append(float(err @ np.linalg.solve(track.filter.covariance, err)))
+                P = track.filter.covariance
+                out["plkf_nees"].append(float(err @ np.linalg.solve(P, err)))
+                out["plkf_nees_pos"].append(float(err[:3] @ np.linalg.solve(P[:3, :3], err[:3])))
+                out["plkf_nees_vel"].append(float(err[3:] @ np.linalg.solve(P[3:, 3:], err[3:])))
             # bearing-only EKF, associated by the true source (an easier task than the PLKF's)
             dyaw = float(yaw[i] - prev_yaw[i])
             bo = bearing_only[i]
@@ -134,7 +138,7 @@ def stats(values, mask=None) -> tuple[float, float, int]:
 
 
 def run(args) -> int:
-    params = PLKFParams().validate()
+    params = PLKFParams(sigma_p2=args.sigma_p2, sigma_v2=args.sigma_v2).validate()
     t0 = time.monotonic()
     merged = defaultdict(list)
     for e in range(args.episodes):
@@ -152,11 +156,19 @@ def run(args) -> int:
     vm, vs, _ = stats(merged["raw_vel"])
     rows.append(["raw triangulation", "all", pm, ps, vm, vs, cnt])
     figures["raw"] = {"pos_mean_m": pm, "pos_std_m": ps, "vel_mean_mps": vm, "vel_std_mps": vs, "n": cnt}
-    nees = np.asarray(merged["plkf_nees"])
     conv = np.asarray(merged["plkf_conv"], bool)
-    anees, anees_conv = float(nees.mean()), float(nees[conv].mean())
-    k = len(nees)
-    band = (float(chi2.ppf(0.025, 6 * k) / k), float(chi2.ppf(0.975, 6 * k) / k))
+    consistency = []
+    for key, dof, label in (("plkf_nees", 6, "state (6-D)"), ("plkf_nees_pos", 3, "position (3-D)"),
+                            ("plkf_nees_vel", 3, "velocity (3-D)")):
+        values = np.asarray(merged[key])
+        k = len(values)
+        lo, hi = float(chi2.ppf(0.025, dof * k) / k), float(chi2.ppf(0.975, dof * k) / k)
+        consistency.append([label, float(values.mean()), float(values[conv].mean()), float(np.median(values)),
+                            lo, hi, dof])
+    anees, anees_conv, band = consistency[0][1], consistency[0][2], tuple(consistency[0][4:6])
+    k = len(merged["plkf_nees"])
+    figures["nees"] = {row[0]: dict(zip(["average", "average_converged", "median", "band_low", "band_high", "dof"],
+                                        row[1:])) for row in consistency}
     figures.update({"anees": anees, "anees_converged": anees_conv, "nees_band_95": band,
                     "rejections": sum(merged["rejections"]), "tracks_started": sum(merged["tracks_started"]),
                     "episodes": args.episodes, "duration_s": args.duration, "seconds": seconds,
@@ -170,8 +182,8 @@ def run(args) -> int:
     write_results("bench_plkf", "cbc bench plkf: neighbour estimation from synthetic detections (paper noise levels)",
                   [("Errors within 3 m", ["method", "samples", "pos mean (m)", "pos std (m)", "vel mean (m/s)",
                                           "vel std (m/s)", "n"], rows),
-                   ("PLKF consistency", ["average NEES", "average NEES (converged)", "95% band low", "95% band high"],
-                    [[anees, anees_conv, band[0], band[1]]])], figures, args.results, notes)
+                   ("PLKF consistency (NEES)", ["part", "average", "average (converged)", "median", "95% band low",
+                                                "95% band high", "dof"], consistency)], figures, args.results, notes)
     return 0
 
 
@@ -199,5 +211,9 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=40.0, help="episode length, s of sim time")
     p.add_argument("--range", type=float, default=3.0, help="detection range, m")
     p.add_argument("--seed", type=int, default=0, help="first episode seed")
+    p.add_argument("--sigma-p2", dest="sigma_p2", type=float, default=PLKFParams.sigma_p2,
+                   help="PLKF position process noise density, m^2/s (default: the paper's)")
+    p.add_argument("--sigma-v2", dest="sigma_v2", type=float, default=PLKFParams.sigma_v2,
+                   help="PLKF velocity process noise density, m^2/s^3 (default: the paper's)")
     p.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
     return cli_util.run(p, argv)

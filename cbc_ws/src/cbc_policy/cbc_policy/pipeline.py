@@ -80,12 +80,20 @@ class Pipeline:
         print(f"[demo] {name}: {secs:.0f} s {note}", flush=True)
 
     def cached(self, name: str, key: str, make) -> Path:
+        """The cache folder of one model, made by make(tmp) unless it exists; the commands that
+        made it are kept beside it and listed in the report either way (with their cache paths)."""
         path = self.cache / f"{name}_{key}"
         if not path.exists():
             tmp = path.with_name(path.name + ".partial")
             shutil.rmtree(tmp, ignore_errors=True)
+            first = len(self.commands)
             make(tmp)
+            made_by = [c.replace(str(tmp), str(path)) for c in self.commands[first:]]
+            (tmp / "commands.json").write_text(json.dumps(made_by, indent=1))
+            self.commands[first:] = made_by
             os.replace(tmp, path)
+        elif (path / "commands.json").exists():
+            self.commands += [f"{c}    # cached" for c in json.loads((path / "commands.json").read_text())]
         return path
 
     # --- stages ------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import ros_convert as rc
 from .camera import CameraRig
-from .kinematics import clip_command
+from .kinematics import clip_command, rotate, wrap_angle
 from .params import SimParams
 from .render import Renderer, RenderOptions
 from .scenarios import make_swarm
@@ -55,6 +55,7 @@ class SimWorld:
         self.frame_every = max(1, int(frame_every))
         self.renderer = Renderer(rig, params.robot, seed, render_options) if rig is not None else None
         self.last_cmd = np.zeros((self.n_robots, 3))
+        self.measured_twist = np.zeros((self.n_robots, 3))   # odometry [vx, vy, omega], body frame
         self._expert_cmd, self._adj = self.swarm.expert_command()
 
     @property
@@ -86,7 +87,8 @@ class SimWorld:
                                                          sw.group[0], self.adjacency.astype(np.uint8)))]
         for i in ids:
             state.append((f"/{robot_ns(i)}/odom",
-                          rc.odometry_msg(t, robot_frame(i), sw.pos[0, i], float(sw.yaw[0, i]), cmd[i])))
+                          rc.odometry_msg(t, robot_frame(i), sw.pos[0, i], float(sw.yaw[0, i]),
+                                          self.measured_twist[i])))
             state.append((f"/{robot_ns(i)}/expert_cmd", rc.twist_msg(self.expert_cmd[i])))
         images = []
         if with_images and self.frame_due():
@@ -110,8 +112,13 @@ class SimWorld:
             cmd[use] = np.asarray(commands, float).reshape(self.n_robots, 3)[use]
         p = self.params.robot
         self.last_cmd = clip_command(cmd, p.max_speed_mps, p.max_omega_radps)
+        yaw_before = self.swarm.yaw[0].copy()
         self.swarm.step(self.last_cmd[None])
         self.step_index += 1
+        # What odometry measures: the motion that happened, heading disturbance included
+        # (a gyro sees it), in the body frame at the end of the step.
+        yaw_rate = wrap_angle(self.swarm.yaw[0] - yaw_before) / self.params.dt_s
+        self.measured_twist = np.c_[rotate(self.swarm.vel[0], -self.swarm.yaw[0]), yaw_rate]
         self._expert_cmd, self._adj = self.swarm.expert_command()
 
     def followers(self) -> np.ndarray:

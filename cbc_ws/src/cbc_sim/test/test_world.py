@@ -100,3 +100,20 @@ def test_two_groups_with_three_to_five_robots(walkers):
         cmd, _ = sw.expert_command()
         sw.step(cmd)
     assert np.isfinite(sw.pos).all()
+
+
+def test_odometry_reports_the_rotation_that_happened_heading_disturbance_included():
+    from cbc_sim.kinematics import wrap_angle
+    from cbc_sim.sim_world import SimWorld
+    params = SimParams()
+    params.scenario.name = "two_groups"
+    params.robot.yaw_disturbance_std = 0.3
+    world = SimWorld(params.validate(), 3, None)
+    for _ in range(5):
+        yaw_before = world.swarm.yaw[0].copy()
+        world.step()
+        measured = wrap_angle(world.swarm.yaw[0] - yaw_before) / params.dt_s
+        assert np.allclose(world.measured_twist[:, 2], measured)
+    assert not np.allclose(world.measured_twist[:, 2], world.last_cmd[:, 2])   # the disturbance shows
+    speed = np.linalg.norm(world.measured_twist[:, :2], axis=1)
+    assert np.allclose(speed, np.linalg.norm(world.swarm.vel[0], axis=1))
