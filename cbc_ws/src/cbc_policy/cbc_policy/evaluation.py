@@ -13,7 +13,9 @@ identically in both runs.  Per episode:
        and the expert swarm;
   AMD  average mutual distance within group I (m; desired 0.8 m);
   collisions  steps at which any two robots are closer than COLLISION_M (their
-       diameter, 0.3 m: bodies touch);
+       diameter, 0.3 m: bodies touch); also counted inside group I alone and, as a
+       reference, for the expert swarm itself (nobody avoids the other group, so the
+       expert's group I and walkers can touch too);
   divergence  whether two members of group I are ever farther apart than DIVERGENCE_M
        (3 m, the detection range: beyond it they can no longer see each other).
 """
@@ -41,10 +43,18 @@ class EpisodeMetrics:
     ae: np.ndarray            # [E]
     te: np.ndarray            # [E]
     amd: np.ndarray           # [E]
-    collisions: np.ndarray    # [E] steps with a collision
+    collisions: np.ndarray    # [E] steps with a collision (any two robots)
+    collisions_group_one: np.ndarray  # [E] steps with a collision inside group I
+    expert_collisions: np.ndarray     # [E] the same count for the expert swarm from the same start
     diverged: np.ndarray      # [E] bool
     group_distance: np.ndarray  # [E, T] mean pairwise distance in group I over time
     min_distance: np.ndarray  # [E, T] smallest pairwise distance over time
+
+
+def closest_pair_m(swarm) -> np.ndarray:
+    """[B] smallest distance between two present robots, m."""
+    d = np.linalg.norm(swarm.pos[:, :, None] - swarm.pos[:, None], axis=-1) + np.eye(swarm.n_agents) * 1e9
+    return np.where(swarm.mask[:, :, None] & swarm.mask[:, None, :], d, 1e9).min(axis=(1, 2))
 
 
 def online_selection(swarm, selection: str, sim: SimParams, gvae=None) -> np.ndarray:
@@ -126,7 +136,8 @@ def evaluate(policy: PolicyWeights, selection: str, sim: SimParams, episodes: in
     g1 = group_one(clone)
     iu = np.triu_indices(int(g1.sum()), 1)
     steps = int(round(duration_s / sim.dt_s))
-    ae, te, gd, gmax, mind, coll = [], [], [], [], [], np.zeros(episodes)
+    ae, te, gd, gmax, mind = [], [], [], [], []
+    coll, coll_g1, coll_expert = np.zeros(episodes), np.zeros(episodes), np.zeros(episodes)
     for _ in range(steps):
         cmd_e, _ = expert.expert_command()
         expert_cmd_in_clone, _ = clone.expert_command()
@@ -142,13 +153,14 @@ def evaluate(policy: PolicyWeights, selection: str, sim: SimParams, episodes: in
         d = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)[:, iu[0], iu[1]]
         gd.append(d.mean(1))
         gmax.append(d.max(1))
-        dall = np.linalg.norm(clone.pos[:, :, None] - clone.pos[:, None], axis=-1) + np.eye(clone.n_agents) * 1e9
-        dall = np.where(clone.mask[:, :, None] & clone.mask[:, None, :], dall, 1e9)
-        mind.append(dall.min(axis=(1, 2)))
-        coll += dall.min(axis=(1, 2)) < COLLISION_M
+        closest = closest_pair_m(clone)
+        mind.append(closest)
+        coll += closest < COLLISION_M
+        coll_g1 += d.min(1) < COLLISION_M
+        coll_expert += closest_pair_m(expert) < COLLISION_M
         expert.step(cmd_e)
         clone.step(cmd_c)
     gd, mind = np.array(gd).T, np.array(mind).T
     diverged = (np.array(gmax).T > DIVERGENCE_M).any(axis=1)
     return EpisodeMetrics(np.nanmean(np.array(ae), axis=(0, 2)), np.nanmean(np.array(te), axis=(0, 2)),
-                          gd.mean(1), coll, diverged, gd, mind)
+                          gd.mean(1), coll, coll_g1, coll_expert, diverged, gd, mind)

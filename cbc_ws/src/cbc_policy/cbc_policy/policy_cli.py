@@ -67,6 +67,8 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
             "AE": [float(m.ae.mean()), float(m.ae.std())], "TE_m": [float(m.te.mean()), float(m.te.std())],
             "AMD_m": [float(m.amd.mean()), float(m.amd.std())], "collision_steps": float(m.collisions.sum()),
             "episodes_with_collision": int((m.collisions > 0).sum()), "diverged": int(m.diverged.sum()),
+            "episodes_with_collision_group_one": int((m.collisions_group_one > 0).sum()),
+            "expert_episodes_with_collision": int((m.expert_collisions > 0).sum()),
             "min_distance_m": float(m.min_distance.min()), "seconds": time.monotonic() - t0, "policy": str(path)}
         print(f"{LABELS.get(selection, selection)}: AE {m.ae.mean():.4f} TE {m.te.mean():.3f} m "
               f"AMD {m.amd.mean():.3f} m, collisions {int(m.collisions.sum())}, diverged {int(m.diverged.sum())}",
@@ -76,18 +78,22 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
     rows = []
     for sel, s in summary.items():
         rows.append([LABELS.get(sel, sel), f"{s['AE'][0]:.4f} +- {s['AE'][1]:.4f}", f"{s['TE_m'][0]:.2f} +- {s['TE_m'][1]:.2f}",
-                     f"{s['AMD_m'][0]:.2f} +- {s['AMD_m'][1]:.2f}", s["episodes_with_collision"], s["diverged"],
-                     f"{s['min_distance_m']:.2f}"])
+                     f"{s['AMD_m'][0]:.2f} +- {s['AMD_m'][1]:.2f}", s["episodes_with_collision"],
+                     s["episodes_with_collision_group_one"], s["diverged"], f"{s['min_distance_m']:.2f}"])
+    expert_coll = next(iter(summary.values()))["expert_episodes_with_collision"] if summary else 0
     notes = (f"{episodes} seeded episodes x {duration_s:.0f} s of {scenario}, oracle mode (neighbours selected online "
              f"on true states with each policy's own method). Collision: two robots closer than {COLLISION_M} m; "
              f"divergence: two group-I robots farther apart than {DIVERGENCE_M} m; desired spacing {DESIRED_M} m. "
+             f"The expert swarm itself, from the same starts, has a collision (any two robots) in {expert_coll} of "
+             f"{episodes} episodes. "
              "Paper (Table II): ours AE 0.028, TE 0.95 m, AMD 0.85 m; hand-made selections AE 0.051-0.092, "
              "TE 1.79-3.01 m, AMD 0.95-2.01 m.")
     if budget:
         notes += " " + " ".join(f"{k}: {v}." for k, v in budget.items())
     write_results(name, f"cbc policy eval ({scenario}): cloned swarm against the expert",
                   [("Closed loop, mean +- std over episodes", ["selection", "AE", "TE (m)", "AMD (m)",
-                                                              "episodes with collision", "diverged", "min distance (m)"],
+                                                              "episodes with collision", "of them inside group I",
+                                                              "diverged", "min distance (m)"],
                     rows)], {"summary": summary, "scenario": scenario, "episodes": episodes, "duration_s": duration_s},
                   results, notes)
     return summary

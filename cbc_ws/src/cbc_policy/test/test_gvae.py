@@ -182,3 +182,24 @@ def test_infer_writes_graph_bag_from_sample(tmp_path):
     bad = subprocess.run(["cbc", "gvae", "infer", "--ckpt", str(tmp_path / "m.pt"), "--bag", str(tmp_path / "nobag"),
                           "--out", str(tmp_path / "g2")], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "bag not found" in bad.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="known defect (issue 4): on the flocking benchmark the GVAE's edge F1 "
+                   "(~0.29) is below predicting every edge (~0.46); a small run shows the same")
+def test_beats_all_positive_on_a_small_dataset_within_two_minutes(tmp_path):
+    import time
+    write_dataset(tmp_path / "d", SimParams(), DatasetSpec(sims=200, steps=50, seed=3), progress=False)
+    d = load_dataset(tmp_path / "d")
+    config = GVAEConfig.preset("cpu")
+    config.epochs = 3
+    torch.manual_seed(0)
+    t0 = time.monotonic()
+    model = build_model("gvae", config.to_dict())
+    train(model, config, d["train"], d["val"], tmp_path / "run", progress=False, meta={"max_agents": 9})
+    assert time.monotonic() - t0 < 120
+    model, _ = model_from_checkpoint(tmp_path / "run" / "best.pt")
+    test = d["test"]
+    gvae_f1 = count_edges(predict_edges(model, test) > 0.5, test.adj, test.mask).f1
+    all_positive_f1 = count_edges(np.ones_like(test.adj, bool), test.adj, test.mask).f1
+    assert gvae_f1 > all_positive_f1, f"GVAE F1 {gvae_f1:.3f} vs all positive {all_positive_f1:.3f}"
