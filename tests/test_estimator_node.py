@@ -52,7 +52,7 @@ def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path):
     est = ros_processes("cbc_estimation", "estimator_node", {"use_sim_time": True},
                         ros_args=["-r", f"__ns:=/robot_{OBSERVER}"])
     player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "detections"), "startup_wait_s": 3.0,
-                                                "wait_for_subscribers": True})
+                                                "wait_for_subscribers": True, "rate": 0.5})
     assert player.wait(timeout=60) == 0, player.output()
     import time
     time.sleep(1.0)

@@ -3,7 +3,9 @@
 Subscribes `selected` (cbc_msgs/DetectionArray) and `odom` (nav_msgs/Odometry);
 publishes `neighbors` (cbc_msgs/NeighborArray: body-frame relative position and
 velocity, 6x6 covariance, attention, time since the last measurement) once per
-detection frame, stamped with the frame's stamp.  Bad measurements (theta <= 0,
+detection frame, stamped with the frame's stamp, with the tracks that have at least
+`min_hits` measurements (tentative tracks of one-off false detections stay internal).
+Bad measurements (theta <= 0,
 NaN/inf, zero bearing) and frames older than the previous one are rejected, counted
 and logged at most once a second; no filter state is touched by them.
 
@@ -38,6 +40,8 @@ class EstimatorNode(Node):
             sigma_v0=declare(self, "sigma_v0", d.sigma_v0, "initial velocity std of a new track, m/s", 0.0))
         timeout = declare(self, "track_timeout_s", 1.0, "delete a track not measured for this long, s", 0.0)
         gate = declare(self, "gate_probability", 0.99, "chi-square(3) gate of the association", 0.5, 0.99999)
+        self.min_hits = declare(self, "min_hits", 3, "publish a track once it has this many measurements "
+                                "(a false detection seldom repeats)", 1, 1000)
         self.frame_id = declare(self, "frame_id", "", "frame of the output; empty = the detections' frame")
         self.tracker = Tracker(params, timeout_s=timeout, gate_probability=gate)
         self.pub = self.create_publisher(NeighborArray, "neighbors", QoSProfile(depth=10))
@@ -61,7 +65,7 @@ class EstimatorNode(Node):
             out = NeighborArray()
             out.header.stamp = msg.header.stamp
             out.header.frame_id = self.frame_id or msg.header.frame_id
-            for tr in tracks:
+            for tr in (tr for tr in tracks if tr.hits >= self.min_hits):
                 p, v, P = tr.filter.position, tr.filter.velocity, tr.filter.covariance
                 n = Neighbor()
                 n.header = out.header

@@ -37,6 +37,10 @@ def boxes_from_ids(id_panorama: np.ndarray, min_pixels: int = MIN_VISIBLE_PX) ->
     return np.array(boxes, float).reshape(-1, 4), np.array(owners, int)
 
 
+CLOSE_SCENE_FRACTION = 0.3
+CLOSE_RANGE_M = (0.32, 0.7)     # centre distance; 0.3 m is contact
+
+
 def random_scenes(rig: CameraRig, n: int, seed: int, randomize: bool = True):
     """Yield (panorama uint8 [H, W, 3], boxes [K, 4], owners [K]) for n scenes."""
     rng = np.random.default_rng(seed)
@@ -56,6 +60,11 @@ def random_scenes(rig: CameraRig, n: int, seed: int, randomize: bool = True):
         present = np.nonzero(swarm.mask[0])[0]
         i = int(rng.choice(present))
         others = np.array([j for j in present if j != i])
+        if rng.random() < CLOSE_SCENE_FRACTION:
+            # Closed-loop runs bring robots nearly into contact, where a robot overflows the
+            # panorama's height; the swarm's own states rarely show that, so place one there.
+            d, az = rng.uniform(CLOSE_RANGE_M[0], CLOSE_RANGE_M[1]), rng.uniform(-np.pi, np.pi)
+            swarm.pos[0, int(rng.choice(others))] = swarm.pos[0, i] + d * np.array([np.cos(az), np.sin(az)])
         if k % 8 == 0:
             renderer.new_episode()
         renderer.options.noise_std = float(rng.uniform(0, 8)) if randomize else 0.0

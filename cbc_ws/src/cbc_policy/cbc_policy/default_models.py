@@ -79,13 +79,14 @@ class Recipe:
 RECIPES = [
     Recipe(
         model="detector_cpu.onnx",
-        commands=["cbc detector train --out results/models/detector_cpu --scenes 3000 --quiet"],
-        artifact="results/models/detector_cpu/detector.onnx", seed=0, inputs=[],
-        quality=Metric("json", "results/models/detector_cpu/eval.json", "map50", True, 0.0),
+        commands=["cbc detector train --out results/models/detector_cpu_v2 --scenes 2000 --epochs 8 --quiet"],
+        artifact="results/models/detector_cpu_v2/detector.onnx", seed=0, inputs=[],
+        quality=Metric("json", "results/models/detector_cpu_v2/eval.json", "map50", True, 0.0),
         tiny_commands=["cbc detector train --out {tmp}/detector --scenes 400 --epochs 4 --eval-scenes 40 --seed 0 --quiet"],
         tiny_artifact="{tmp}/detector/detector.onnx",
         tiny_metric=Metric("json", "{tmp}/detector/eval.json", "map50", True, 0.1),
-        note="scenes are rendered from the seed (no input files); mAP@0.5 on 300 held-out scenes, seed 999"),
+        note="scenes are rendered from the seed (no input files), 30% of them with a robot 0.32-0.7 m away; "
+             "mAP@0.5 on 300 held-out scenes, seed 999"),
     Recipe(
         model="attention_cpu.onnx",
         commands=["cbc sim record --scenario two_groups --duration 90 --frame-rate 5 --seed 11 "

@@ -194,14 +194,16 @@ def graph_table(ckpt: Path, data: Path) -> list:
 
 def closed_loop_metrics(bag: Path) -> dict:
     from cbc_sim.bag import open_bag, read_messages
-    from cbc_sim.ros_convert import swarm_state_arrays
+    from cbc_sim.ros_convert import stamp_to_ns, swarm_state_arrays
     from .evaluation import COLLISION_M, DIVERGENCE_M
     reader = open_bag(bag)
-    pos, group = [], None
+    pos, group, truth_at = [], None, {}
     for _, _, m in read_messages(reader, ["/swarm/ground_truth"]):
         a = swarm_state_arrays(m)
         pos.append(a["pos"])
         group = a["group"]
+        truth_at[stamp_to_ns(m.header.stamp)] = a
+    estimation = neighbour_errors(reader, truth_at)
     stats = {}
     conns = [c for c in reader.connections if c.topic.endswith("/node_stats")]
     for conn, _, raw in (reader.messages(connections=conns) if conns else []):   # [] would mean every topic
@@ -216,7 +218,34 @@ def closed_loop_metrics(bag: Path) -> dict:
     dall = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1) + np.eye(pos.shape[1]) * 1e9
     return {"amd_m": float(d.mean()), "min_distance_m": float(dall.min()), "max_group_spread_m": float(d.max()),
             "collision": bool(dall.min() < COLLISION_M), "diverged": bool(d.max() > DIVERGENCE_M),
-            "group_distance": d.mean(1).tolist(), "node_stats": stats}
+            "group_distance": d.mean(1).tolist(), "node_stats": stats, "estimation": estimation}
+
+
+def neighbour_errors(reader, truth_at: dict, range_m: float = 3.0) -> dict:
+    """Position error (m) of every estimated neighbour against the nearest true robot, in the
+    observer's body frame at the estimate's stamp: the PLKF fed by the real detector and
+    attention (a wrongly selected robot still counts as matched to the robot it tracks)."""
+    from cbc_sim.bag import read_messages
+    from cbc_sim.kinematics import rotate
+    from cbc_sim.ros_convert import stamp_to_ns
+    errors = []
+    topics = sorted({c.topic for c in reader.connections if c.topic.endswith("/neighbors")})
+    for topic, _, msg in read_messages(reader, topics) if topics else []:
+        truth = truth_at.get(stamp_to_ns(msg.header.stamp))
+        if truth is None:
+            continue
+        i = int(np.nonzero(truth["ids"] == int(topic.split("/")[1].split("_")[1]))[0][0])
+        others = np.delete(np.arange(len(truth["ids"])), i)
+        rel = rotate(truth["pos"][others] - truth["pos"][i], -truth["yaw"][i])
+        for n in msg.neighbors:
+            est = np.array([n.position.x, n.position.y])
+            d = np.linalg.norm(rel - est, axis=1)
+            if np.linalg.norm(rel[np.argmin(d)]) <= range_m:
+                errors.append(float(d.min()))
+    e = np.array(errors)
+    return {"neighbours": int(len(e)), "pos_error_mean_m": float(e.mean()) if len(e) else float("nan"),
+            "pos_error_std_m": float(e.std()) if len(e) else float("nan"),
+            "pos_error_median_m": float(np.median(e)) if len(e) else float("nan")}
 
 
 def write_report(p: Pipeline) -> None:
@@ -252,6 +281,10 @@ def write_report(p: Pipeline) -> None:
          ["AMD (m)", "min distance (m)", "max group-I spread (m)", "collision", "diverged"],
          [[f"{loop['amd_m']:.2f}", f"{loop['min_distance_m']:.2f}", f"{loop['max_group_spread_m']:.2f}",
            loop["collision"], loop["diverged"]]]),
+        ("Neighbour estimation in the loop (real detector + attention + PLKF, within 3 m, planar)",
+         ["estimates", "position error mean (m)", "std (m)", "median (m)"],
+         [[loop["estimation"]["neighbours"], f"{loop['estimation']['pos_error_mean_m']:.3f}",
+           f"{loop['estimation']['pos_error_std_m']:.3f}", f"{loop['estimation']['pos_error_median_m']:.3f}"]]),
         ("Per-node compute (closed loop)", ["node", "median ms", "p95 ms", "CPU share", "callbacks"], stats_rows),
     ]
     info = machine_info()
