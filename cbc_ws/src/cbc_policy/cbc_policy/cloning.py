@@ -179,6 +179,9 @@ def train_policy(features: np.ndarray, actions: np.ndarray, config: PolicyConfig
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     steps_per_epoch = (len(tr) + config.batch_size - 1) // config.batch_size
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=config.epochs * steps_per_epoch)
+    # per-slot features are [x_m, y_m, vx_mps, vy_mps]
+    noise_std = torch.tensor([config.position_noise_std_m] * 2 + [config.velocity_noise_std_mps] * 2,
+                             dtype=x.dtype).repeat(config.n_max)
     t0 = time.monotonic()
     from tqdm import tqdm
     bar = tqdm(range(config.epochs), desc="policy epochs", disable=not progress, dynamic_ncols=True)
@@ -188,7 +191,7 @@ def train_policy(features: np.ndarray, actions: np.ndarray, config: PolicyConfig
         perm = rng.permutation(tr)
         for s in range(0, len(perm), config.batch_size):
             b = perm[s:s + config.batch_size]
-            loss = torch.nn.functional.mse_loss(model(x[b]), y[b])
+            loss = torch.nn.functional.mse_loss(model(x[b] + noise_std * torch.randn_like(x[b])), y[b])
             opt.zero_grad()
             loss.backward()
             opt.step()

@@ -77,6 +77,11 @@ class PolicyConfig:
     epochs: int = 30
     weight_decay: float = 0.0
     seed: int = 0
+    # Training inputs get Gaussian noise of the size of the online estimates' errors (the
+    # PLKF on the cpu detector: about 0.05 m median position error, 0.05-0.2 m/s velocity),
+    # so that the policy does not lean on precision it will not have on the robot.
+    position_noise_std_m: float = 0.05
+    velocity_noise_std_mps: float = 0.1
 
     def to_dict(self) -> dict:
         return asdict(self)
