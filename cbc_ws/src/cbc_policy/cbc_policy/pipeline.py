@@ -119,7 +119,7 @@ class Pipeline:
         self.graph_bag = self.out / "bags" / "graph"
         self.sh(["gvae", "infer", "--ckpt", self.gvae, "--bag", self.bag, "--out", self.graph_bag], "gvae_infer")
         self.graph_table = graph_table(self.gvae, self.gvae_dir / "data")
-        return f"(cache {self.gvae_dir.name})"
+        return f"(model in {self.gvae_dir})"
 
     def labels(self):
         self.labels_dir = self.out / "labels"
