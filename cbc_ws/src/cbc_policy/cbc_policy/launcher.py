@@ -31,6 +31,8 @@ from pathlib import Path
 from cbc_sim import cli_util
 from cbc_sim.errors import ConfigError
 
+from .cloning import SELECTIONS
+
 REPO = Path(os.environ.get("CBC_ROOT", Path(__file__).resolve().parents[4]))
 CONFIG = REPO / "config" / "launch"
 MODELS = REPO / "models"
@@ -51,8 +53,10 @@ def executable(pkg: str, exe: str) -> Path:
 
 
 def default_models(profile: str) -> dict:
+    """The committed models of a camera profile (the policy acts on metric estimates, so one
+    policy serves every profile)."""
     return {"detector": MODELS / f"detector_{profile}.onnx", "attention": MODELS / f"attention_{profile}.onnx",
-            "policy": MODELS / f"policy_{profile}.npz"}
+            "policy": MODELS / "policy_cpu.npz"}
 
 
 MAKE_COMMANDS = {"detector": "cbc detector train --out RUN, then copy RUN/detector.onnx",
@@ -122,6 +126,18 @@ def robots_driven(scenario: str, robots: int) -> list:
     return list(range(1, robots))
 
 
+def check_model_profiles(models: dict, profile: str) -> None:
+    """The detector and attention nets must be made for the camera profile the nodes use."""
+    from cbc_perception.onnx_runtime import OnnxModel
+    for key in ("detector", "attention"):
+        made_for = OnnxModel(models[key]).meta.get("profile")
+        if made_for != profile:
+            make = {"detector": f"cbc detector train --profile {profile} --out RUN",
+                    "attention": f"cbc attention train --profile {profile} --labels DIR --out RUN"}[key]
+            raise ConfigError(f"--{key}", str(models[key]), f"a {key} made for the '{profile}' profile (this one is "
+                              f"for '{made_for}'); make one with `{make}`")
+
+
 def plan(args) -> LaunchPlan:
     if args.scenario not in ("two_groups", "flocking"):
         raise ConfigError("--scenario", args.scenario, "two_groups or flocking")
@@ -129,8 +145,12 @@ def plan(args) -> LaunchPlan:
         raise ConfigError("--profile", args.profile, "cpu or paper")
     if args.mode not in ("expert", "cloned"):
         raise ConfigError("--mode", args.mode, "expert or cloned")
+    if args.selection not in SELECTIONS:
+        raise ConfigError("--selection", args.selection, " | ".join(SELECTIONS))
     if args.scenario == "two_groups" and not 3 <= args.robots <= 5:
         raise ConfigError("--robots", args.robots, "3-5 for two_groups (group I of 3 + 0-2 walkers)")
+    if args.scenario == "flocking" and not 2 <= args.robots <= 64:
+        raise ConfigError("--robots", args.robots, "2-64 for flocking")
     models = default_models(args.profile)
     for key in ("detector", "attention", "policy"):
         if getattr(args, key):
@@ -143,6 +163,7 @@ def plan(args) -> LaunchPlan:
             raise ConfigError("models", "; ".join(missing), "existing model files")
         from .policy import load_policy
         load_policy(models["policy"])          # refuse a broken policy before anything starts
+        check_model_profiles(models, args.profile)
     run_dir = new_run_dir(args.run_dir)
     (run_dir / "logs").mkdir()
     lp = LaunchPlan(run_dir=run_dir)
@@ -290,7 +311,7 @@ def build_parser():
     p.add_argument("--camera-file", dest="camera_file", default=None, help="camera YAML (robot mode: real topics)")
     p.add_argument("--detector", default=None, help="detector.onnx (default models/detector_<profile>.onnx)")
     p.add_argument("--attention", default=None, help="attention.onnx (default models/attention_<profile>.onnx)")
-    p.add_argument("--policy", default=None, help="policy .npz (default models/policy_<profile>.npz)")
+    p.add_argument("--policy", default=None, help="policy .npz (default models/policy_cpu.npz, for every profile)")
     p.add_argument("--max-restarts", dest="max_restarts", type=int, default=2, help="restarts per crashed node")
     p.add_argument("--run-dir", dest="run_dir", default=None, help="folder for run folders (default runs/)")
     return p

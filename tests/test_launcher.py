@@ -1,0 +1,40 @@
+"""cbc launch refuses bad input before anything starts, naming the option and the fix."""
+
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+
+from conftest import REPO
+
+
+def launch(tmp_path, *extra):
+    cmd = ["cbc", "launch", "--run-dir", str(tmp_path / "runs"), "--duration", "1", *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+
+
+@pytest.mark.parametrize("extra, expected", [
+    (["--scenario", "maze"], "--scenario='maze' is invalid: expected two_groups or flocking"),
+    (["--profile", "huge"], "--profile='huge' is invalid: expected cpu or paper"),
+    (["--mode", "dance"], "--mode='dance' is invalid: expected expert or cloned"),
+    (["--selection", "psychic"], "--selection='psychic' is invalid: expected gvae | range | knn | vision | truth"),
+    (["--robots", "7"], "--robots=7 is invalid: expected 3-5 for two_groups"),
+    (["--scenario", "flocking", "--robots", "1"], "--robots=1 is invalid: expected 2-64 for flocking"),
+    (["--detector", "/nonexistent/detector.onnx"], "make it with: cbc detector train"),
+    (["--profile", "paper"], "models/detector_paper.onnx (make it with: cbc detector train"),
+])
+def test_bad_input_is_refused_before_anything_starts(tmp_path, extra, expected):
+    proc = launch(tmp_path, *extra)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert expected in proc.stderr, proc.stderr
+    assert not list((tmp_path / "runs").glob("launch_*")), "a run folder was made for a refused launch"
+
+
+def test_a_model_made_for_another_profile_is_refused(tmp_path):
+    # the cpu detector given to a paper-profile launch
+    proc = launch(tmp_path, "--profile", "paper", "--detector", str(REPO / "models" / "detector_cpu.onnx"),
+                  "--attention", str(REPO / "models" / "attention_cpu.onnx"))
+    assert proc.returncode == 2
+    assert "a detector made for the 'paper' profile (this one is for 'cpu')" in proc.stderr
+    assert "cbc detector train --profile paper" in proc.stderr
