@@ -38,3 +38,23 @@ def test_a_model_made_for_another_profile_is_refused(tmp_path):
     assert proc.returncode == 2
     assert "a detector made for the 'paper' profile (this one is for 'cpu')" in proc.stderr
     assert "cbc detector train --profile paper" in proc.stderr
+
+
+def test_robot_mode_starts_one_robots_five_nodes_and_stops_cleanly(tmp_path):
+    import signal
+    import time
+    proc = subprocess.Popen(["cbc", "launch", "--robot-id", "1", "--run-dir", str(tmp_path / "runs")],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    time.sleep(8.0)
+    proc.send_signal(signal.SIGINT)
+    t0 = time.monotonic()
+    out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0, out
+    assert time.monotonic() - t0 < 5.0, "stopping took longer than 5 s"
+    logs = sorted(p.name for p in (tmp_path / "runs").glob("launch_*/logs/*.log"))
+    assert logs == [f"robot_1_{n}.log" for n in ("attention", "controller", "detector", "estimator", "stitcher")]
+    assert not any(p.name == "sim.log" for p in (tmp_path / "runs").rglob("*.log"))
+    # every node of a launch runs from this workspace's install tree
+    left = subprocess.run(["pgrep", "-f", f"{REPO}/cbc_ws/install/.*/lib/"], capture_output=True,
+                          text=True).stdout.split()
+    assert left == [], f"orphan processes: {left}"
