@@ -36,8 +36,13 @@ def data(tmp_path_factory):
 def test_policy_learns_the_expert_law(data, tmp_path):
     ep = load_episodes(data)
     feats, actions = cloning_samples(ep, selection_graph(ep, "truth"), 4)
-    meta = train_policy(feats, actions, PolicyConfig(epochs=8), tmp_path / "p.npz", {"selection": "truth"}, progress=False)
+    # clean inputs: the MLP fits the law
+    exact = PolicyConfig(epochs=8, position_noise_std_m=0.0, velocity_noise_std_mps=0.0)
+    meta = train_policy(feats, actions, exact, tmp_path / "p.npz", {"selection": "truth"}, progress=False)
     assert meta["val_action_error"] < 0.25 * meta["val_zero_action_error"]
+    # the default trains on noisy inputs (robust online) and still lands well below doing nothing
+    noisy = train_policy(feats, actions, PolicyConfig(epochs=8), tmp_path / "noisy.npz", {}, progress=False)
+    assert noisy["val_action_error"] < 0.5 * noisy["val_zero_action_error"]
     policy = load_policy(tmp_path / "p.npz")
     assert np.allclose(policy.act(np.zeros((0, 2)), np.zeros((0, 2))), 0.0)   # alone: stand still
     # The numpy forward pass reproduces the training data's actions.
