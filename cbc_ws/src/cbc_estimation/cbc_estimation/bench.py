@@ -91,6 +91,9 @@ def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_rang
                 out["plkf_nees"].append(float(err @ np.linalg.solve(P, err)))
                 out["plkf_nees_pos"].append(float(err[:3] @ np.linalg.solve(P[:3, :3], err[:3])))
                 out["plkf_nees_vel"].append(float(err[3:] @ np.linalg.solve(P[3:, 3:], err[3:])))
+                planar = [0, 1, 3, 4]            # the robots move in the plane: z and vz are known
+                out["plkf_nees_planar"].append(float(err[planar] @ np.linalg.solve(P[np.ix_(planar, planar)],
+                                                                                   err[planar])))
             # bearing-only EKF, associated by the true source (an easier task than the PLKF's)
             dyaw = float(yaw[i] - prev_yaw[i])
             bo = bearing_only[i]
@@ -159,7 +162,7 @@ def run(args) -> int:
     conv = np.asarray(merged["plkf_conv"], bool)
     consistency = []
     for key, dof, label in (("plkf_nees", 6, "state (6-D)"), ("plkf_nees_pos", 3, "position (3-D)"),
-                            ("plkf_nees_vel", 3, "velocity (3-D)")):
+                            ("plkf_nees_vel", 3, "velocity (3-D)"), ("plkf_nees_planar", 4, "planar (x, y, vx, vy)")):
         values = np.asarray(merged[key])
         k = len(values)
         lo, hi = float(chi2.ppf(0.025, dof * k) / k), float(chi2.ppf(0.975, dof * k) / k)

@@ -120,3 +120,16 @@ def test_backwards_stamp_and_long_gap():
 
 def test_field_angle_of_robot():
     assert true_field_angle(np.array([1.0, 0.0, 0.0]), 0.3) == pytest.approx(2 * np.arcsin(0.15))
+
+
+def test_bench_writes_its_tables_and_figures(tmp_path):
+    import json
+
+    from cbc_estimation import bench
+    assert bench.main(["--episodes", "1", "--duration", "3", "--results", str(tmp_path)]) == 0
+    out = tmp_path / "bench_plkf"
+    figures = json.loads((out / "bench_plkf.json").read_text())["figures"]
+    assert set(figures["nees"]) == {"state (6-D)", "position (3-D)", "velocity (3-D)", "planar (x, y, vx, vy)"}
+    assert 0 < figures["plkf_all"]["pos_mean_m"] < 0.5
+    assert "PLKF consistency (NEES)" in (out / "bench_plkf.md").read_text()
+    assert (out / "position_error.png").exists()
