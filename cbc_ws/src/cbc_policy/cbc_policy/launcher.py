@@ -303,7 +303,7 @@ def build_parser():
     p.add_argument("--seed", type=int, default=0, help="world seed")
     p.add_argument("--record", default=None, help="record /swarm/* and /robot_* topics into this bag")
     p.add_argument("--record-topics", dest="record_topics", default="/swarm/*,/robot_*",
-                   help="comma-separated topics or prefixes ending in '*' to record (default: all of the run)")
+                   help="comma-separated topics or shell-style patterns to record, e.g. '/robot_*/odom' (default: all of the run)")
     p.add_argument("--lockstep", action="store_true", help="sim waits for every controller each step")
     p.add_argument("--single-process", dest="single_process", action="store_true",
                    help="one process per robot with all five nodes in one executor")
