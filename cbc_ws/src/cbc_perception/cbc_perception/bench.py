@@ -57,11 +57,22 @@ def conv_flops(net, shape) -> float:
 
 
 def matmul_ceiling_gflops(threads: int) -> float:
+    """Peak fp32 matmul rate of this CPU with `threads` threads, GFLOP/s: the best single
+    run of large square products (a ceiling, so the fastest run, not the median)."""
+    import time
+
     import torch
     torch.set_num_threads(threads)
-    a, b = torch.randn(1024, 1024), torch.randn(1024, 1024)
-    med, _ = timeit(lambda: a @ b, 20)
-    return 2 * 1024 ** 3 / (med * 1e-3) / 1e9
+    best = 0.0
+    for n in (1024, 2048):
+        a, b = torch.randn(n, n), torch.randn(n, n)
+        for _ in range(3):
+            a @ b                                   # warm-up: thread pool, caches, clocks
+        for _ in range(10):
+            t0 = time.perf_counter()
+            a @ b
+            best = max(best, 2 * n ** 3 / (time.perf_counter() - t0) / 1e9)
+    return best
 
 
 def export_untrained(kind: str, profile: str, out: Path) -> tuple[Path, float]:
