@@ -177,30 +177,24 @@ def train_attention(labels_path: Path, out: Path, profile: str, use: str = "grap
 
 
 def export_attention(run: Path) -> Path:
-    import onnx
+    """RUN/attention.onnx from RUN/attention.pt (see onnx_runtime.export_onnx)."""
     import torch
+
+    from .onnx_runtime import export_onnx
     ck = torch.load(run / "attention.pt", map_location="cpu", weights_only=False)
     config = AttentionConfig(**ck["config"])
     net = build_unet(config)
     net.load_state_dict(ck["state_dict"])
-    net.eval()
-    path = run / "attention.onnx"
-    torch.onnx.export(net, torch.zeros(1, 3, config.input_height, config.input_width), str(path), opset_version=17,
-                      dynamo=False, input_names=["image"], output_names=["logits"])
-    model = onnx.load(str(path))
-    for k, v in {"cbc_model": "attention", "profile": ck["profile"], "config": json.dumps(config.to_dict())}.items():
-        model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
-    onnx.save(model, str(path))
-    return path
+    return export_onnx(net, (3, config.input_height, config.input_width), run / "attention.onnx", "logits",
+                       {"cbc_model": "attention", "profile": ck["profile"], "config": json.dumps(config.to_dict())})
 
 
 class OnnxAttention:
     def __init__(self, path: Path | str, threads: int = 1) -> None:
         from .onnx_runtime import OnnxModel
-        self.model = OnnxModel(path, threads, "cbc attention train --labels DIR --out models/attention")
-        if self.model.meta.get("cbc_model") != "attention":
-            raise InputError(path, "metadata", "not a CBC attention model")
-        self.config = AttentionConfig(**json.loads(self.model.meta["config"]))
+        self.model = OnnxModel(path, threads, "cbc attention train --labels DIR --out models/attention",
+                               kind="attention")
+        self.config = AttentionConfig(**self.model.config)
 
     def __call__(self, attention_input: np.ndarray) -> np.ndarray:
         """[h, w, 3] uint8 -> attention map [h, w] in [0, 1] (max 1)."""

@@ -78,24 +78,17 @@ def matmul_ceiling_gflops(threads: int) -> float:
 def export_untrained(kind: str, profile: str, out: Path) -> tuple[Path, float]:
     import json
 
-    import onnx
-    import torch
-
     from .attention import AttentionConfig, build_unet
     from .detector import DetectorConfig, build_net
+    from .onnx_runtime import export_onnx
     if kind == "detector":
         cfg = DetectorConfig.profile(profile)
         net, shape = build_net(cfg), (3, cfg.input_height, cfg.input_width)
     else:
         cfg = AttentionConfig.profile(profile)
         net, shape = build_unet(cfg), (3, cfg.input_height, cfg.input_width)
-    path = out / f"{kind}_{profile}_untrained.onnx"
-    torch.onnx.export(net.eval(), torch.zeros(1, *shape), str(path), opset_version=17, dynamo=False,
-                      input_names=["image"], output_names=["out"])
-    model = onnx.load(str(path))
-    model.metadata_props.append(onnx.StringStringEntryProto(key="cbc_model", value=kind))
-    model.metadata_props.append(onnx.StringStringEntryProto(key="config", value=json.dumps(cfg.to_dict())))
-    onnx.save(model, str(path))
+    path = export_onnx(net, shape, out / f"{kind}_{profile}_untrained.onnx", "out",
+                       {"cbc_model": kind, "config": json.dumps(cfg.to_dict())})
     return path, conv_flops(net, shape)
 
 

@@ -119,19 +119,12 @@ def load_torch(run: Path):
 
 
 def export(run: Path) -> Path:
-    """ONNX (opset 17, static input shape, legacy exporter) with the config as metadata."""
-    import onnx
-    import torch
+    """RUN/detector.onnx (see onnx_runtime.export_onnx) with the config as metadata."""
+    from .onnx_runtime import export_onnx
     net, config, profile = load_torch(run)
-    dummy = torch.zeros(1, 3, config.input_height, config.input_width)
     path = (run if run.is_dir() else run.parent) / "detector.onnx"
-    torch.onnx.export(net, dummy, str(path), opset_version=17, dynamo=False, input_names=["image"],
-                      output_names=["raw"])
-    model = onnx.load(str(path))
-    for k, v in {"cbc_model": "detector", "profile": profile, "config": json.dumps(config.to_dict())}.items():
-        model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
-    onnx.save(model, str(path))
-    return path
+    return export_onnx(net, (3, config.input_height, config.input_width), path, "raw",
+                       {"cbc_model": "detector", "profile": profile, "config": json.dumps(config.to_dict())})
 
 
 class OnnxDetector:
@@ -139,10 +132,8 @@ class OnnxDetector:
 
     def __init__(self, path: Path | str, threads: int = 1) -> None:
         from .onnx_runtime import OnnxModel
-        self.model = OnnxModel(path, threads, "cbc detector train --out models/detector")
-        if self.model.meta.get("cbc_model") != "detector":
-            raise InputError(path, "metadata", "not a CBC detector model")
-        self.config = DetectorConfig(**json.loads(self.model.meta["config"]))
+        self.model = OnnxModel(path, threads, "cbc detector train --out models/detector", kind="detector")
+        self.config = DetectorConfig(**self.model.config)
 
     def detect(self, panorama: np.ndarray):
         """(boxes [K, 4] in panorama px, scores [K]) of one RGB panorama."""

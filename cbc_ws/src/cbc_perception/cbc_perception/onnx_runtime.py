@@ -1,7 +1,8 @@
-"""onnxruntime sessions for the exported detector and attention net (what the nodes run)."""
+"""ONNX export of the detector and attention net, and the onnxruntime sessions the nodes run."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -9,8 +10,24 @@ import numpy as np
 from cbc_sim.errors import InputError
 
 
+def export_onnx(net, input_chw: tuple, path: Path, output_name: str, metadata: dict) -> Path:
+    """One image in, one tensor out: opset 17, static shape [1, C, H, W], the legacy
+    (TorchScript) exporter; metadata (str -> str, e.g. cbc_model, profile, config) is
+    stored in the file, where OnnxModel reads it back."""
+    import onnx
+    import torch
+    torch.onnx.export(net.eval(), torch.zeros(1, *input_chw), str(path), opset_version=17, dynamo=False,
+                      input_names=["image"], output_names=[output_name])
+    model = onnx.load(str(path))
+    for key, value in metadata.items():
+        model.metadata_props.append(onnx.StringStringEntryProto(key=key, value=value))
+    onnx.save(model, str(path))
+    return path
+
+
 class OnnxModel:
-    def __init__(self, path: Path | str, threads: int = 1, make_command: str = "") -> None:
+    def __init__(self, path: Path | str, threads: int = 1, make_command: str = "", kind: str | None = None) -> None:
+        """kind: the `cbc_model` metadata the file must carry ("detector", "attention"), if any."""
         import onnxruntime as ort
         path = Path(path)
         if not path.is_file():
@@ -29,6 +46,13 @@ class OnnxModel:
         self.input_shape = tuple(inp.shape)
         meta = self.session.get_modelmeta().custom_metadata_map
         self.meta = dict(meta)
+        if kind is not None and self.meta.get("cbc_model") != kind:
+            raise InputError(path, "metadata", f"not a CBC {kind} model")
+
+    @property
+    def config(self) -> dict:
+        """The training config stored at export."""
+        return json.loads(self.meta["config"])
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         return self.session.run(None, {self.input_name: np.ascontiguousarray(x, np.float32)})[0]
