@@ -27,7 +27,7 @@ from scipy.stats import chi2
 
 from cbc_sim import cli_util
 from cbc_sim.graphs import vision_graph
-from cbc_sim.kinematics import rotate, wrap_angle
+from cbc_sim.kinematics import rotate
 from cbc_sim.params import SimParams
 from cbc_sim.results import results_dir, write_results
 from cbc_sim.scenarios import make_swarm
@@ -61,10 +61,11 @@ def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_rang
     raw_prev = [dict() for _ in range(n)]              # source -> (z, t)
     out = defaultdict(list)
     cmd = np.zeros((n, 3))
-    prev_yaw = swarm.yaw[0].copy()
     for k in range(int(duration_s / dt)):
         t = k * dt
         pos, yaw = swarm.pos[0], swarm.yaw[0]
+        # odometry measures the rotation that happened (heading disturbance included)
+        yaw_rate = np.zeros(n) if swarm.yaw_rate is None else swarm.yaw_rate[0]
         vel = swarm.vel[0]
         seen = vision_graph(swarm.pos, swarm.mask, detection_range_m, sim.robot.diameter_m)[0]
         for i in range(n):
@@ -72,8 +73,7 @@ def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_rang
             truths = {j: relative_truth(pos, yaw, vel, i, j, center_dz) for j in sources}
             dets = [noisy_detection(truths[j][0], params, rng) for j in sources]
             tr = trackers[i]
-            # odometry measures the rotation that happened (heading disturbance included)
-            tr.set_odometry(cmd[i, :2], float(wrap_angle(yaw[i] - prev_yaw[i])) / dt if k else 0.0)
+            tr.set_odometry(cmd[i, :2], float(yaw_rate[i]))
             tr.step(t, [Detection(g, th) for g, th in dets])
             for track in tr.tracks:
                 if track.detection_index < 0:
@@ -95,7 +95,7 @@ def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_rang
                 out["plkf_nees_planar"].append(float(err[planar] @ np.linalg.solve(P[np.ix_(planar, planar)],
                                                                                    err[planar])))
             # bearing-only EKF, associated by the true source (an easier task than the PLKF's)
-            dyaw = float(yaw[i] - prev_yaw[i])
+            dyaw = float(yaw_rate[i]) * dt
             bo = bearing_only[i]
             for j in list(bo):
                 if j not in truths:
@@ -124,7 +124,6 @@ def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_rang
                     out["raw_vel"].append(np.linalg.norm(((z - z_prev) / dt - v_true)[:2]))
                 new[j] = z
             raw_prev[i] = new
-        prev_yaw = swarm.yaw[0].copy()
         cmd_all, _ = swarm.expert_command()
         swarm.step(cmd_all)
         cmd = cmd_all[0]

@@ -40,6 +40,8 @@ class Swarm:
     walker_half: np.ndarray      # [B, N, 2]
     rng: np.random.Generator
     t_s: float = 0.0
+    yaw_rate: np.ndarray | None = None   # [B, N] rad/s actually turned in the last step (disturbance
+                                         # included): what a gyro measures; None before the first step
 
     @property
     def n_sims(self) -> int:
@@ -93,10 +95,12 @@ class Swarm:
         robot = self.params.robot
         cmd = clip_command(cmd_body, robot.max_speed_mps, robot.max_omega_radps)
         cmd = np.where(self.mask[..., None], cmd, 0.0)
+        yaw_before = self.yaw
         self.pos, self.yaw, self.vel = integrate(self.pos, self.yaw, cmd, self.params.dt_s)
         if robot.yaw_disturbance_std > 0:
             noise = self.rng.normal(0.0, robot.yaw_disturbance_std * np.sqrt(self.params.dt_s), self.yaw.shape)
             self.yaw = wrap_angle(self.yaw + np.where(self.mask, noise, 0.0))
+        self.yaw_rate = wrap_angle(self.yaw - yaw_before) / self.params.dt_s
         self.t_s += self.params.dt_s
 
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import ros_convert as rc
 from .camera import CameraRig
-from .kinematics import clip_command, rotate, wrap_angle
+from .kinematics import clip_command, rotate
 from .params import SimParams
 from .render import Renderer, RenderOptions
 from .scenarios import make_swarm
@@ -112,13 +112,11 @@ class SimWorld:
             cmd[use] = np.asarray(commands, float).reshape(self.n_robots, 3)[use]
         p = self.params.robot
         self.last_cmd = clip_command(cmd, p.max_speed_mps, p.max_omega_radps)
-        yaw_before = self.swarm.yaw[0].copy()
         self.swarm.step(self.last_cmd[None])
         self.step_index += 1
         # What odometry measures: the motion that happened, heading disturbance included
         # (a gyro sees it), in the body frame at the end of the step.
-        yaw_rate = wrap_angle(self.swarm.yaw[0] - yaw_before) / self.params.dt_s
-        self.measured_twist = np.c_[rotate(self.swarm.vel[0], -self.swarm.yaw[0]), yaw_rate]
+        self.measured_twist = np.c_[rotate(self.swarm.vel[0], -self.swarm.yaw[0]), self.swarm.yaw_rate[0]]
         self._expert_cmd, self._adj = self.swarm.expert_command()
 
     def followers(self) -> np.ndarray:
