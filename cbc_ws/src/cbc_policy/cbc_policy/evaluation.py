@@ -51,10 +51,12 @@ class EpisodeMetrics:
     min_distance: np.ndarray  # [E, T] smallest pairwise distance over time
 
 
-def closest_pair_m(swarm) -> np.ndarray:
-    """[B] smallest distance between two present robots, m."""
-    d = np.linalg.norm(swarm.pos[:, :, None] - swarm.pos[:, None], axis=-1) + np.eye(swarm.n_agents) * 1e9
-    return np.where(swarm.mask[:, :, None] & swarm.mask[:, None, :], d, 1e9).min(axis=(1, 2))
+def closest_pair_m(pos: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """[B] smallest distance (m) between two present robots of positions [B, N, 2]."""
+    d = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1) + np.eye(pos.shape[1]) * 1e9
+    if mask is not None:
+        d = np.where(mask[:, :, None] & mask[:, None, :], d, 1e9)
+    return d.min(axis=(1, 2))
 
 
 def online_selection(swarm, selection: str, sim: SimParams, gvae=None) -> np.ndarray:
@@ -153,11 +155,11 @@ def evaluate(policy: PolicyWeights, selection: str, sim: SimParams, episodes: in
         d = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)[:, iu[0], iu[1]]
         gd.append(d.mean(1))
         gmax.append(d.max(1))
-        closest = closest_pair_m(clone)
+        closest = closest_pair_m(clone.pos, clone.mask)
         mind.append(closest)
         coll += closest < COLLISION_M
         coll_g1 += d.min(1) < COLLISION_M
-        coll_expert += closest_pair_m(expert) < COLLISION_M
+        coll_expert += closest_pair_m(expert.pos, expert.mask) < COLLISION_M
         expert.step(cmd_e)
         clone.step(cmd_c)
     gd, mind = np.array(gd).T, np.array(mind).T

@@ -195,7 +195,7 @@ def graph_table(ckpt: Path, data: Path) -> list:
 def closed_loop_metrics(bag: Path) -> dict:
     from cbc_sim.bag import open_bag, read_messages
     from cbc_sim.ros_convert import stamp_to_ns, swarm_state_arrays
-    from .evaluation import COLLISION_M, DIVERGENCE_M
+    from .evaluation import COLLISION_M, DIVERGENCE_M, closest_pair_m
     reader = open_bag(bag)
     pos, group, truth_at = [], None, {}
     for _, _, m in read_messages(reader, ["/swarm/ground_truth"]):
@@ -215,9 +215,9 @@ def closed_loop_metrics(bag: Path) -> dict:
     p = pos[:, g1]
     iu = np.triu_indices(int(g1.sum()), 1)
     d = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)[:, iu[0], iu[1]]
-    dall = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1) + np.eye(pos.shape[1]) * 1e9
-    return {"amd_m": float(d.mean()), "min_distance_m": float(dall.min()), "max_group_spread_m": float(d.max()),
-            "collision": bool(dall.min() < COLLISION_M), "diverged": bool(d.max() > DIVERGENCE_M),
+    closest = float(closest_pair_m(pos).min())
+    return {"amd_m": float(d.mean()), "min_distance_m": closest, "max_group_spread_m": float(d.max()),
+            "collision": closest < COLLISION_M, "diverged": bool(d.max() > DIVERGENCE_M),
             "group_distance": d.mean(1).tolist(), "node_stats": stats, "estimation": estimation}
 
 
