@@ -179,7 +179,7 @@ class DNRI(nn.Module):
         prior, post = self.edge_logits(xn, valid)
         z = F.gumbel_softmax(post, tau=self.config.tau, hard=False)[..., 1] * valid[:, None]
         nll = gaussian_nll(self.decode(xn, z), xn[:, 1:], mask, self.config.sigma2)
-        kl = vae_kl(post, prior, valid, mask, self.warmup and self.training)
+        kl = vae_kl(post, prior, valid, mask, 0.5 if (self.warmup and self.training) else None)  # warm-up: uniform
         return nll + kl, {"nll": float(nll.detach()), "kl": float(kl.detach())}
 
     forward = loss

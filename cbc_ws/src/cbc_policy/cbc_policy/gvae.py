@@ -6,27 +6,43 @@ probability that agent i takes agent j into its action.
 
 Encoder (per step, then over time)
   f_i   = MLP(normalised state of i)                              node embedding
-  g_i   = MLP(f_i || mean_j h(f_i || f_j - f_i))                  edge convolution over all agents
-  e_ij  = MLP([q_i^h . k_j^h / sqrt(d)]_h=1..H)                   multi-head dot-product attention
+  h_ij  = MLP(f_i || f_j - f_i);  g_i = MLP(f_i || mean_j h_ij)   edge convolution over all agents
+  e_ij  = MLP([q_i^h . k_j^h / sqrt(d)]_h=1..H || P h_ij)         multi-head dot-product attention
           q = W_q g, k = W_k g with W_q != W_k, so e_ij != e_ji: directed graphs (K-nearest)
-          can be learned.  The edge embedding is the vector of the H heads' scores.
+          can be learned.  The edge embedding is the H heads' scores plus H projections of
+          the pair's own edge-convolution feature h_ij: with the dot products alone the
+          posterior could not tell edges apart early in training and moved all edge
+          probabilities together (measured: every edge on, or every edge off).
   prior     logits_t = Linear(forward LSTM over e_ij, up to t)     learned prior p(z_t | x_<=t)
-  posterior logits_t = Linear(forward || backward LSTM)            q(z_t | x_1..T)
+  posterior logits_t = MLP(forward || backward LSTM)               q(z_t | x_1..T)
 Sampling: Gumbel-softmax, temperature 0.5, over 2 edge types; type 0 = no interaction
-(sends no message), type 1 = interaction; hard samples with straight-through gradients.
-Decoder: weighted edge convolution m_i = sum_j z_ij MLP(x_i || x_j - x_i || |p_j - p_i|), then
-a graph GRU over time that predicts the next state x_{t+1} = x_t + MLP(GRU(x_t || m_i)).
-The step-(t+1) state is explained with the graph of step t+1: the velocity in a state is the
-action taken under that step's graph, and 73% of the velocity-change energy of the flocking
-data happens at the 3% of steps where a follower's neighbour set changes, which a decoder
-using step t's graph cannot explain (measured on the default dataset).
-Loss: Gaussian NLL of the next states with sigma^2 = 5e-5 (on normalised states) plus
-KL(posterior || learned prior), both per present agent.
-Warm-up (a training schedule, not part of the model): for the first `prior_warmup_epochs`
-the posterior's KL is taken to a uniform prior while the learned prior is fitted to the
-detached posterior.  Without it the posterior collapses to "no interaction" within the
-first epoch (the untrained decoder's messages only add error, and a learned prior follows
-the posterior down), and the decoder then learns to predict without any messages.
+(sends no message), type 1 = interaction.  Soft (relaxed) samples, as NRI trains: with hard
+straight-through samples the posterior went to "every edge on" within one epoch on the
+flocking benchmark and never left it (the decoder adapts to whatever graph it is given,
+and the straight-through gradient is too noisy to move single edges).
+Decoder (a conditional decoder: it reconstructs each step's velocities from that step's
+positions and graph; the flocking data's velocity is an exact function of both):
+  u_i(t)   = sum_j z_ij(t) w(|r_ij(t)|) r_ij(t),   r_ij = p_j - p_i  weighted edge convolution
+  h_i(t)   = GRU(h_i(t-1), invariants of u_i(t), v_i(t-1), in-degree)  graph GRU
+  v_i(t)   = gain(h_i(t)) * u_i(t)
+  Each interaction pulls (w > 0) or pushes (w < 0) along the line between the two robots
+  with a strength that depends on distance only, and the GRU sets the speed (saturation).
+  The messages are rotation-equivariant and carry no velocity, so the decoder cannot
+  explain an agent's velocity by persistence or by copying a neighbour: only the right
+  neighbour set does.  (A decoder that was given its own last velocity, like the first
+  version of this model, explains 99% of the data by persistence and learns "no edges":
+  measured validation loss 8.9e3 for persistence vs 7.6e4 for the pull decoder after
+  8 epochs.)  The price: agents that follow their own plan (the leader) are not
+  explained by anyone; their error is the same for every graph.
+Loss: Gaussian NLL of the velocities of steps 1..T-1 with sigma^2 = 5e-5 (on normalised
+states) plus KL(posterior || prior), both per present agent.
+Prior schedule (a training schedule, not part of the model): for the first
+`prior_warmup_epochs` the posterior's KL is taken to a fixed sparse prior
+p(interaction) = `warmup_edge_prior`, while the learned prior is fitted to the detached
+posterior; both edge heads start at that same probability.  The sparse prior breaks
+the tie in favour of "no interaction" for edges that do not change the reconstruction.
+The cpu preset keeps the fixed prior for all its epochs (one run that switched to the
+learned prior after 3 epochs drifted to every edge on).
 
 Normalisation is part of the model: mean/scale buffers fitted on the training data
 and saved in the checkpoint, so data in other units or sizes need no preprocessing.
@@ -57,8 +73,8 @@ class GVAEConfig:
     batch_size: int = 64
     epochs: int = 100
     window: int = 0               # train on random windows of this many steps (0 = whole sequences)
-    prior_warmup_epochs: int = 5  # KL to a uniform prior first (see the module docstring)
-    teacher_every: int = 10       # decoder sees the ground truth every this many steps
+    prior_warmup_epochs: int = 5  # KL to a fixed sparse prior first (see the module docstring)
+    warmup_edge_prior: float = 0.1  # p(interaction) of that prior and of the untrained edge heads
     weight_decay: float = 0.0
     grad_clip: float = 1.0
     seed: int = 0
@@ -68,7 +84,7 @@ class GVAEConfig:
         if name == "paper":       # the paper's hyper-parameters (50K simulations, 100 epochs)
             return GVAEConfig()
         if name == "cpu":         # finishes on the default dataset in < 15 min on 2 CPU cores
-            return GVAEConfig(hidden=64, heads=16, batch_size=32, epochs=12, window=20, prior_warmup_epochs=3)
+            return GVAEConfig(hidden=64, heads=16, batch_size=16, epochs=8, window=20, prior_warmup_epochs=8)
         raise ValueError(f"unknown preset {name!r} (cpu | paper)")
 
     def to_dict(self) -> dict:
@@ -148,7 +164,8 @@ class TemporalEdgeLogits(nn.Module):
 
 
 class EdgeConvAttentionEncoder(nn.Module):
-    """Per-step edge embeddings: node MLP, one edge convolution, multi-head dot products."""
+    """Per-step edge embeddings: node MLP, one edge convolution, multi-head dot products
+    plus a projection of each pair's edge-convolution feature."""
 
     def __init__(self, hidden: int, heads: int) -> None:
         super().__init__()
@@ -160,6 +177,7 @@ class EdgeConvAttentionEncoder(nn.Module):
         self.update = mlp([2 * hidden, hidden, hidden])
         self.query = nn.Linear(hidden, hidden)
         self.key = nn.Linear(hidden, hidden)
+        self.pair = nn.Linear(hidden, heads)
 
     def forward(self, xn: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         f = self.node(xn)                                                   # [B, T, N, H]
@@ -171,46 +189,52 @@ class EdgeConvAttentionEncoder(nn.Module):
         b, t, n, hd = g.shape
         q = self.query(g).view(b, t, n, self.heads, hd // self.heads)
         k = self.key(g).view(b, t, n, self.heads, hd // self.heads)
-        return torch.einsum("btihd,btjhd->btijh", q, k) / math.sqrt(hd // self.heads)
+        dots = torch.einsum("btihd,btjhd->btijh", q, k) / math.sqrt(hd // self.heads)
+        return torch.cat([dots, self.pair(h)], -1)                          # [B, T, N, N, 2 heads]
 
 
 def relative_features(xn: torch.Tensor) -> torch.Tensor:
-    """[x_i || x_j - x_i || |p_j - p_i|] for every ordered pair: [..., N, N, 9]."""
+    """[x_i || x_j - x_i || |p_j - p_i|] for every ordered pair: [..., N, N, 9] (the baselines' messages)."""
     xi, xj = pairs(xn)
     rel = xj - xi
     return torch.cat([xi, rel, rel[..., :2].norm(dim=-1, keepdim=True)], -1)
 
 
-class EdgeConvGRUDecoder(nn.Module):
-    """x_{t+1} = x_t + MLP(GRU(x_t || sum_j z_ij^{t+1} MLP(pair features of x_t))).
+class PullGRUDecoder(nn.Module):
+    """v_i(t) = gain_i(t) * sum_j z_ij(t) w(|r_ij(t)|) r_ij(t), gain from a GRU over time.
 
-    The ground truth is fed every `teacher_every` steps and the decoder's own prediction
-    in between (as NRI's `prediction_steps`): with one-step teacher forcing the GRU's own
-    history explains most of a smooth trajectory and the graph matters little; over a
-    multi-step rollout only correct interactions keep the prediction on track.
+    Predicts the velocities of steps 1..T-1 (step 0 has no previous velocity for the GRU's
+    features).  Positions come from the data at every step (teacher forcing): the flocking
+    law maps positions and graph to velocity exactly, so there is nothing to roll out.
     """
 
     def __init__(self, hidden: int) -> None:
         super().__init__()
         self.hidden = hidden
-        self.message = mlp([2 * STATE_DIM + 1, hidden, hidden])
-        self.gru = nn.GRUCell(STATE_DIM + hidden, hidden)
-        self.out = mlp([hidden, hidden, STATE_DIM], final_act=False)
+        self.strength = mlp([2, hidden, hidden, 1], final_act=False)       # w(d) from (d, 1/d)
+        self.gru = nn.GRUCell(4, hidden)
+        self.gain = mlp([hidden, hidden, 1], final_act=False)
 
-    def forward(self, xn: torch.Tensor, weight: torch.Tensor, teacher_every: int = 1) -> torch.Tensor:
-        """xn [B, T, N, 4], weight [B, T, N, N] (0 where no edge) -> predictions of x_1..x_{T-1}."""
+    def forward(self, xn: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        """xn [B, T, N, 4], weight [B, T, N, N] (0 where no edge) -> velocities [B, T-1, N, 2]."""
         b, t, n, _ = xn.shape
+        pi, pj = pairs(xn[..., :2])
+        r = pj - pi                                                         # [B, T, N, N, 2]
+        d = r.norm(dim=-1, keepdim=True)
+        # 1/d lets a small net express the steep close-range repulsion.
+        w = self.strength(torch.cat([d, 1.0 / (d + 0.01)], -1))
+        u = (weight.unsqueeze(-1) * w * r).sum(3)[:, 1:]                    # [B, T-1, N, 2]
+        v_prev = xn[:, :-1, :, 2:]
+        u_norm, v_norm = u.norm(dim=-1, keepdim=True), v_prev.norm(dim=-1, keepdim=True)
+        cos = (u * v_prev).sum(-1, keepdim=True) / (u_norm * v_norm + 1e-6)
+        degree = weight[:, 1:].sum(-1, keepdim=True)
+        # Rotation-invariant GRU inputs: the prediction stays equivariant.
+        feats = torch.cat([torch.log1p(u_norm), v_norm, cos, torch.log1p(degree)], -1)
         h = xn.new_zeros(b * n, self.hidden)
         preds = []
-        state = xn[:, 0]
         for step in range(t - 1):
-            if step % teacher_every == 0:
-                state = xn[:, step]
-            m = self.message(relative_features(state))                       # [B, N, N, H]
-            agg = (m * weight[:, step + 1].unsqueeze(-1)).sum(2)             # [B, N, H]
-            h = self.gru(torch.cat([state, agg], -1).reshape(b * n, -1), h)
-            state = state + self.out(h).view(b, n, STATE_DIM)
-            preds.append(state)
+            h = self.gru(feats[:, step].reshape(b * n, -1), h)
+            preds.append(self.gain(h).view(b, n, 1) * u[:, step])
         return torch.stack(preds, 1)
 
 
@@ -229,12 +253,18 @@ def categorical_kl(post_logits: torch.Tensor, prior_logits: torch.Tensor | None,
     return (kl * valid[:, None].to(kl.dtype)).sum() / mask.sum().clamp_min(1)
 
 
+def edge_prior_logits(p_interaction: float) -> torch.Tensor:
+    """Logits [no interaction, interaction] of a fixed prior."""
+    return torch.tensor([math.log(1.0 - p_interaction), math.log(p_interaction)])
+
+
 def vae_kl(post_logits: torch.Tensor, prior_logits: torch.Tensor, valid: torch.Tensor, mask: torch.Tensor,
-           warmup: bool) -> torch.Tensor:
-    """KL(q || learned prior); during warm-up KL(q || uniform) + KL(sg(q) || learned prior)."""
-    if not warmup:
+           warmup_prior: float | None) -> torch.Tensor:
+    """KL(q || learned prior); during warm-up KL(q || fixed sparse prior) + KL(sg(q) || learned prior)."""
+    if warmup_prior is None:
         return categorical_kl(post_logits, prior_logits, valid, mask)
-    return (categorical_kl(post_logits, None, valid, mask)
+    fixed = edge_prior_logits(warmup_prior).to(post_logits).expand_as(post_logits)
+    return (categorical_kl(post_logits, fixed, valid, mask)
             + categorical_kl(post_logits.detach(), prior_logits, valid, mask))
 
 
@@ -246,10 +276,14 @@ class GVAE(nn.Module):
         self.config = config
         self.normalizer = Normalizer()
         self.encoder = EdgeConvAttentionEncoder(config.hidden, config.heads)
-        self.embed = mlp([config.heads, config.hidden, config.hidden])
+        self.embed = mlp([2 * config.heads, config.hidden, config.hidden])
         self.temporal = TemporalEdgeLogits(config.hidden, config.hidden)
-        self.decoder = EdgeConvGRUDecoder(config.hidden)
+        self.decoder = PullGRUDecoder(config.hidden)
         self.warmup = False           # set by the training loop (prior warm-up epochs)
+        with torch.no_grad():         # both edge heads start at the warm-up prior
+            start = edge_prior_logits(config.warmup_edge_prior) - edge_prior_logits(config.warmup_edge_prior)[0]
+            self.temporal.prior_head.bias.copy_(start)
+            self.temporal.posterior_head[-1].bias.copy_(start)
 
     def edge_logits(self, x: torch.Tensor, mask: torch.Tensor):
         """(prior, posterior) logits [B, T, N, N, 2] from raw trajectories x [B, T, N, 4]."""
@@ -262,14 +296,12 @@ class GVAE(nn.Module):
         valid = pair_mask(mask)
         xn = self.normalizer(x)
         prior, post = self.temporal(self.embed(self.encoder(xn, valid)), valid)
-        # Hard (straight-through) samples: soft samples of a bidirectional posterior let the
-        # decoder read future information from tiny edge weights (seen: val loss fell while
-        # every edge probability went to ~0.01).
-        z = F.gumbel_softmax(post, tau=self.config.tau, hard=True)[..., 1]
+        z = F.gumbel_softmax(post, tau=self.config.tau, hard=False)[..., 1]
         z = z * valid[:, None].to(z.dtype)
-        pred = self.decoder(xn, z, self.config.teacher_every)
-        nll = gaussian_nll(pred, xn[:, 1:], mask, self.config.sigma2)
-        kl = vae_kl(post, prior, valid, mask, self.warmup and self.training)
+        pred = self.decoder(xn, z)
+        nll = gaussian_nll(pred, xn[:, 1:, :, 2:], mask, self.config.sigma2)
+        warmup_prior = self.config.warmup_edge_prior if (self.warmup and self.training) else None
+        kl = vae_kl(post, prior, valid, mask, warmup_prior)
         return nll + kl, {"nll": float(nll.detach()), "kl": float(kl.detach())}
 
     forward = loss
