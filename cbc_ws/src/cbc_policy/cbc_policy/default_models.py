@@ -119,9 +119,11 @@ RECIPES = [
         # reconstruction loss: on tiny data the edge F1 stays at 0 and would check nothing
         tiny_metric=Metric("history", "{tmp}/gvae/history.json", "val_loss", False, 0.1, relative=True),
         reconstructed=True,
-        note="the seed-0 run of cbc bench graph (same training as `cbc gvae train --preset cpu --seed 0`); "
-             "the dataset was written with expert.yaw_gain 2.0, before the default became 0 "
-             "(headings only: positions and velocities, the GVAE's input, do not depend on it)"),
+        note="the seed-0 run of cbc bench graph. It was made by `cbc gvae train --preset cpu --seed 0` "
+             "(the bench's config, CPU training is deterministic: its first 8 epochs matched the bench's own "
+             "run digit for digit) and placed in the bench's run folder for `--reuse` (with a done.json). The "
+             "dataset was written with expert.yaw_gain 2.0, before the default became 0 (headings only: "
+             "positions and velocities, the GVAE's input, do not depend on it)"),
     Recipe(
         model="policy_cpu.npz",
         commands=["cbc sim dataset --scenario two_groups --sims 100 --steps 300 --stride 1 --seed 5 "

@@ -29,11 +29,12 @@ positions and graph; the flocking data's velocity is an exact function of both):
   with a strength that depends on distance only, and the GRU sets the speed (saturation).
   The messages are rotation-equivariant and carry no velocity, so the decoder cannot
   explain an agent's velocity by persistence or by copying a neighbour: only the right
-  neighbour set does.  (A decoder that was given its own last velocity, like the first
-  version of this model, explains 99% of the data by persistence and learns "no edges":
-  measured validation loss 8.9e3 for persistence vs 7.6e4 for the pull decoder after
-  8 epochs.)  The price: agents that follow their own plan (the leader) are not
-  explained by anyone; their error is the same for every graph.
+  neighbour set does.  (A decoder that is also given its own last velocity and may keep
+  it when no edge is on explains the followers by persistence better than the young pull
+  decoder does, and the posterior learns "no edges" within one epoch: measured validation
+  loss 8.9e3 with persistence and all edges off, 7.6e4 for the pull decoder after 8 epochs.)
+  The price: an agent that follows its own plan (the leader) is explained by no graph,
+  and wrong edges that happen to point along its path are the false positives of its row.
 Loss: Gaussian NLL of the velocities of steps 1..T-1 with sigma^2 = 5e-5 (on normalised
 states) plus KL(posterior || prior), both per present agent.
 Prior schedule (a training schedule, not part of the model): for the first
@@ -41,8 +42,8 @@ Prior schedule (a training schedule, not part of the model): for the first
 p(interaction) = `warmup_edge_prior`, while the learned prior is fitted to the detached
 posterior; both edge heads start at that same probability.  The sparse prior breaks
 the tie in favour of "no interaction" for edges that do not change the reconstruction.
-The cpu preset keeps the fixed prior for all its epochs (one run that switched to the
-learned prior after 3 epochs drifted to every edge on).
+The cpu preset takes the fixed prior for 8 of its 24 epochs (a run that switched to the
+learned prior after 3 epochs drifted to every edge on; after 8 the posterior stays put).
 
 Normalisation is part of the model: mean/scale buffers fitted on the training data
 and saved in the checkpoint, so data in other units or sizes need no preprocessing.
@@ -84,7 +85,7 @@ class GVAEConfig:
         if name == "paper":       # the paper's hyper-parameters (50K simulations, 100 epochs)
             return GVAEConfig()
         if name == "cpu":         # finishes on the default dataset in < 15 min on 2 CPU cores
-            return GVAEConfig(hidden=64, heads=16, batch_size=16, epochs=8, window=20, prior_warmup_epochs=8)
+            return GVAEConfig(hidden=64, heads=16, batch_size=16, epochs=24, window=20, prior_warmup_epochs=8)
         raise ValueError(f"unknown preset {name!r} (cpu | paper)")
 
     def to_dict(self) -> dict:
@@ -281,7 +282,8 @@ class GVAE(nn.Module):
         self.decoder = PullGRUDecoder(config.hidden)
         self.warmup = False           # set by the training loop (prior warm-up epochs)
         with torch.no_grad():         # both edge heads start at the warm-up prior
-            start = edge_prior_logits(config.warmup_edge_prior) - edge_prior_logits(config.warmup_edge_prior)[0]
+            start = edge_prior_logits(config.warmup_edge_prior)
+            start = start - start[0]
             self.temporal.prior_head.bias.copy_(start)
             self.temporal.posterior_head[-1].bias.copy_(start)
 

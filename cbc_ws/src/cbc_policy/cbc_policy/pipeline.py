@@ -36,7 +36,7 @@ REPO = Path(os.environ.get("CBC_ROOT", Path(__file__).resolve().parents[4]))
 
 # The embedded default, sized to finish in under 20 minutes on a 2-core CPU.
 DEFAULT = {
-    "seed": 0, "bag_duration_s": 60.0, "graph_sims": 1000, "gvae_epochs": 6, "detector_scenes": 1000,
+    "seed": 0, "bag_duration_s": 60.0, "graph_sims": 1000, "gvae_epochs": 24, "detector_scenes": 1000,
     "detector_epochs": 5, "attention_epochs": 15, "policy_sims": 40, "policy_epochs": 15,
     "closed_loop_s": 30.0, "eval_episodes": 5, "eval_duration_s": 30.0, "graph": "gvae",
 }

@@ -141,8 +141,9 @@ def test_velocity_correlation_finds_a_follower():
     assert s[0, 15, 1, 0] > 0.9 and s[0, 15, 1, 2] < 0.6
 
 
-@pytest.mark.xfail(strict=True, reason="known defect (issue 4): trained unsupervised, the GVAE reaches edge F1 "
-                   "~0.3 on one batch while the reconstruction loss keeps falling; it does not identify the graph")
+@pytest.mark.xfail(strict=True, reason="known defect (issue 4): after 250 steps on one batch of 8 simulations "
+                   "the GVAE's edge F1 is 0.42 (precision 0.31, recall 0.62): it keeps edges the pull decoder "
+                   "tolerates instead of the graph")
 def test_overfits_one_small_batch(data):
     torch.manual_seed(0)
     d = load_dataset(data, splits=("train",))["train"]
@@ -185,14 +186,14 @@ def test_infer_writes_graph_bag_from_sample(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known defect (issue 4): on the flocking benchmark the GVAE's edge F1 "
-                   "(~0.29) is below predicting every edge (~0.46); a small run shows the same")
+@pytest.mark.xfail(strict=True, reason="known defect (issue 4): with 160 training simulations (24 epochs, "
+                   "under a minute) the posterior is still 'every edge on', F1 equal to all positive; on the "
+                   "1600-simulation benchmark it leaves that state after 2 epochs and reaches F1 0.52")
 def test_beats_all_positive_on_a_small_dataset_within_two_minutes(tmp_path):
     import time
     write_dataset(tmp_path / "d", SimParams(), DatasetSpec(sims=200, steps=50, seed=3), progress=False)
     d = load_dataset(tmp_path / "d")
     config = GVAEConfig.preset("cpu")
-    config.epochs = 3
     torch.manual_seed(0)
     t0 = time.monotonic()
     model = build_model("gvae", config.to_dict())
