@@ -104,7 +104,8 @@ RECIPES = [
         tiny_artifact="{tmp}/attention/attention.onnx",
         tiny_metric=Metric("json", "{tmp}/attention/train.json", "val_kl", False, 0.1),
         reconstructed=True,
-        note="imitates the TRUE-graph labels, not the GVAE's (the GVAE graph on this bag is near empty, issue 4)"),
+        note="imitates the TRUE-graph labels, not the GVAE's: when it was made, the GVAE graph of this bag was "
+             "near empty; the current GVAE's is partly right (precision 0.41 on two_groups, issue 4)"),
     Recipe(
         model="gvae_cpu.pt",
         commands=["cbc sim dataset --out results/data/flocking_2k --sims 2000 --steps 50 --seed 0 --workers 2 --quiet",
