@@ -76,6 +76,7 @@ class GVAEConfig:
     window: int = 0               # train on random windows of this many steps (0 = whole sequences)
     prior_warmup_epochs: int = 5  # KL to a fixed sparse prior first (see the module docstring)
     warmup_edge_prior: float = 0.1  # p(interaction) of that prior and of the untrained edge heads
+    far_pull: bool = False        # w(d) tends to a learned constant > 0 far away (PullGRUDecoder; off in presets)
     weight_decay: float = 0.0
     grad_clip: float = 1.0
     seed: int = 0
@@ -209,10 +210,15 @@ class PullGRUDecoder(nn.Module):
     law maps positions and graph to velocity exactly, so there is nothing to roll out.
     """
 
-    def __init__(self, hidden: int) -> None:
+    def __init__(self, hidden: int, far_pull: bool = False) -> None:
         super().__init__()
         self.hidden = hidden
         self.strength = mlp([2, hidden, hidden, 1], final_act=False)       # w(d) from (d, 1/d)
+        # far_pull: w(d) = softplus(far) + strength(d) * exp(-d), so a far interaction cannot
+        # be switched off by the decoder (the flocking law's w tends to a constant).  Measured
+        # on the benchmark's seed 2, 24 epochs: no "every edge on" collapse (val F1 0.536 vs
+        # 0.504), but seed 0 peaks lower (0.565 vs ~0.60); not yet benchmarked over 3 seeds.
+        self.far = nn.Parameter(torch.tensor(0.5)) if far_pull else None
         self.gru = nn.GRUCell(4, hidden)
         self.gain = mlp([hidden, hidden, 1], final_act=False)
 
@@ -224,6 +230,8 @@ class PullGRUDecoder(nn.Module):
         d = r.norm(dim=-1, keepdim=True)
         # 1/d lets a small net express the steep close-range repulsion.
         w = self.strength(torch.cat([d, 1.0 / (d + 0.01)], -1))
+        if self.far is not None:
+            w = F.softplus(self.far) + w * torch.exp(-d)
         u = (weight.unsqueeze(-1) * w * r).sum(3)[:, 1:]                    # [B, T-1, N, 2]
         v_prev = xn[:, :-1, :, 2:]
         u_norm, v_norm = u.norm(dim=-1, keepdim=True), v_prev.norm(dim=-1, keepdim=True)
@@ -279,7 +287,7 @@ class GVAE(nn.Module):
         self.encoder = EdgeConvAttentionEncoder(config.hidden, config.heads)
         self.embed = mlp([2 * config.heads, config.hidden, config.hidden])
         self.temporal = TemporalEdgeLogits(config.hidden, config.hidden)
-        self.decoder = PullGRUDecoder(config.hidden)
+        self.decoder = PullGRUDecoder(config.hidden, config.far_pull)
         self.warmup = False           # set by the training loop (prior warm-up epochs)
         with torch.no_grad():         # both edge heads start at the warm-up prior
             start = edge_prior_logits(config.warmup_edge_prior)

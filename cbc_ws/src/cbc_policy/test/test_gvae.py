@@ -28,10 +28,10 @@ def tiny_config(**kw):
     return GVAEConfig(hidden=16, heads=4, batch_size=8, epochs=1, window=12, **kw)
 
 
-@pytest.mark.parametrize("steps, agents", [(8, 3), (13, 9), (30, 5)])
-def test_any_length_and_agent_number_and_padding(steps, agents):
+@pytest.mark.parametrize("steps, agents, far_pull", [(8, 3, False), (13, 9, False), (30, 5, False), (13, 9, True)])
+def test_any_length_and_agent_number_and_padding(steps, agents, far_pull):
     torch.manual_seed(0)
-    model = GVAE(tiny_config())
+    model = GVAE(tiny_config(far_pull=far_pull))
     x = torch.randn(2, steps, agents, 4)
     mask = torch.ones(2, agents, dtype=torch.bool)
     mask[1, -1] = False
