@@ -225,18 +225,19 @@ class PullGRUDecoder(nn.Module):
     def forward(self, xn: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
         """xn [B, T, N, 4], weight [B, T, N, N] (0 where no edge) -> velocities [B, T-1, N, 2]."""
         b, t, n, _ = xn.shape
-        pi, pj = pairs(xn[..., :2])
-        r = pj - pi                                                         # [B, T, N, N, 2]
+        weight = weight[:, 1:]                                              # steps 1..T-1 only
+        pi, pj = pairs(xn[:, 1:, :, :2])
+        r = pj - pi                                                         # [B, T-1, N, N, 2]
         d = r.norm(dim=-1, keepdim=True)
         # 1/d lets a small net express the steep close-range repulsion.
         w = self.strength(torch.cat([d, 1.0 / (d + 0.01)], -1))
         if self.far is not None:
             w = F.softplus(self.far) + w * torch.exp(-d)
-        u = (weight.unsqueeze(-1) * w * r).sum(3)[:, 1:]                    # [B, T-1, N, 2]
+        u = (weight.unsqueeze(-1) * w * r).sum(3)                           # [B, T-1, N, 2]
         v_prev = xn[:, :-1, :, 2:]
         u_norm, v_norm = u.norm(dim=-1, keepdim=True), v_prev.norm(dim=-1, keepdim=True)
         cos = (u * v_prev).sum(-1, keepdim=True) / (u_norm * v_norm + 1e-6)
-        degree = weight[:, 1:].sum(-1, keepdim=True)
+        degree = weight.sum(-1, keepdim=True)
         # Rotation-invariant GRU inputs: the prediction stays equivariant.
         feats = torch.cat([torch.log1p(u_norm), v_norm, cos, torch.log1p(degree)], -1)
         h = xn.new_zeros(b * n, self.hidden)
