@@ -62,6 +62,13 @@ def executable(package: str, name: str) -> Path:
     return path
 
 
+def running_nodes() -> list:
+    """PIDs of processes still running an executable of this workspace's install tree
+    (every node a launch starts is one): after a clean stop the list is empty."""
+    out = subprocess.run(["pgrep", "-f", f"{INSTALL}/.*/lib/"], capture_output=True, text=True).stdout
+    return out.split()
+
+
 class NodeProcess:
     def __init__(self, cmd: list, log_path: Path, env: dict, cwd: Path) -> None:
         self.cmd = cmd

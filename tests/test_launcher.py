@@ -6,7 +6,7 @@ import subprocess
 
 import pytest
 
-from conftest import REPO
+from conftest import REPO, running_nodes
 
 
 def launch(tmp_path, *extra):
@@ -54,7 +54,6 @@ def test_robot_mode_starts_one_robots_five_nodes_and_stops_cleanly(tmp_path):
     logs = sorted(p.name for p in (tmp_path / "runs").glob("launch_*/logs/*.log"))
     assert logs == [f"robot_1_{n}.log" for n in ("attention", "controller", "detector", "estimator", "stitcher")]
     assert not any(p.name == "sim.log" for p in (tmp_path / "runs").rglob("*.log"))
-    # every node of a launch runs from this workspace's install tree
-    left = subprocess.run(["pgrep", "-f", f"{REPO}/cbc_ws/install/.*/lib/"], capture_output=True,
-                          text=True).stdout.split()
+    # Every process has exited: no process of this run is left.
+    left = running_nodes()
     assert left == [], f"orphan processes: {left}"

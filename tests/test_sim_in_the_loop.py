@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import REPO
+from conftest import REPO, running_nodes
 
 DURATION_S = 20.0
 COLLISION_M = 0.3
@@ -30,9 +30,7 @@ def test_three_robots_full_chain_lockstep(tmp_path):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:] + detail
     assert "simulation reached its duration" in proc.stdout
     # Every process has exited: no process of this run is left.
-    # every node of a launch runs from this workspace's install tree
-    left = subprocess.run(["pgrep", "-f", f"{REPO}/cbc_ws/install/.*/lib/"], capture_output=True,
-                          text=True).stdout.split()
+    left = running_nodes()
     assert left == [], f"orphan processes: {left}"
     from cbc_sim.bag import open_bag, read_messages
     from cbc_sim.ros_convert import swarm_state_arrays
