@@ -5,9 +5,9 @@ publishes `neighbors` (cbc_msgs/NeighborArray: body-frame relative position and
 velocity, 6x6 covariance, attention, time since the last measurement) once per
 detection frame, stamped with the frame's stamp, with the tracks that have at least
 `min_hits` measurements (tentative tracks of one-off false detections stay internal).
-Bad measurements (theta <= 0,
-NaN/inf, zero bearing) and frames older than the previous one are rejected, counted
-and logged at most once a second; no filter state is touched by them.
+Bad measurements (theta <= 0, NaN/inf, zero bearing) and frames older than the previous
+one are rejected, counted and logged at most once a second; no filter state is touched
+by them.
 
     ros2 run cbc_estimation estimator_node --ros-args -r __ns:=/robot_1 -p use_sim_time:=true
 """

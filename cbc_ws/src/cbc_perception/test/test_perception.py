@@ -142,4 +142,3 @@ def test_a_missing_model_file_names_the_command_that_makes_it(tmp_path):
         OnnxDetector(tmp_path / "none.onnx")
     with pytest.raises(InputError, match=r"model file not found; make it with `cbc attention train"):
         OnnxAttention(tmp_path / "none.onnx")
-
