@@ -11,8 +11,15 @@ detections:
 Errors are taken against the true relative position (robot centre at mid-height, from
 the camera) and the true relative velocity in the observer's body frame, for
 neighbours within 3 m; "converged" leaves out each track's first second.  NEES is the
-PLKF's normalised estimation error squared on the 6-D state, compared with the 95%
-two-sided chi-square band of its average.
+PLKF's normalised estimation error squared on the 6-D state and its parts, compared with
+the 95% two-sided chi-square band of its average (a band that treats the samples as
+independent; they are correlated in time, so it is narrower than it should be).
+
+Process noise: the PLKF runs twice on the same detections, with the paper's Q and with
+Q tuned for these robots: the paper's (sigma_p^2, sigma_v^2) times one scale, found by
+bisection on other episodes (seeds + 1000) so that the average planar NEES (x, y, vx,
+vy) equals its 4 degrees of freedom.  Planar, because the robots drive on the ground:
+their z and vz are exactly constant, so the vz part of the NEES is near 0 for any Q.
 
 Goal (issue 6, the paper's figure): mean position error <= 0.078 m, std <= 0.035 m.
 """
@@ -21,6 +28,7 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
+from dataclasses import replace
 
 import numpy as np
 from scipy.stats import chi2
@@ -48,7 +56,8 @@ def relative_truth(pos, yaw, vel, i, j, center_dz):
     return np.r_[p, center_dz], np.r_[v, 0.0]
 
 
-def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_range_m: float) -> dict:
+def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_range_m: float,
+                baselines: bool = True) -> dict:
     sim = SimParams()
     sim.scenario.name = "two_groups"
     sim.validate()
@@ -94,6 +103,8 @@ def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_rang
                 planar = [0, 1, 3, 4]            # the robots move in the plane: z and vz are known
                 out["plkf_nees_planar"].append(float(err[planar] @ np.linalg.solve(P[np.ix_(planar, planar)],
                                                                                    err[planar])))
+            if not baselines:
+                continue
             # bearing-only EKF, associated by the true source (an easier task than the PLKF's)
             dyaw = float(yaw_rate[i]) * dt
             bo = bearing_only[i]
@@ -139,53 +150,111 @@ def stats(values, mask=None) -> tuple[float, float, int]:
     return (float(a.mean()), float(a.std()), int(a.size)) if a.size else (float("nan"), float("nan"), 0)
 
 
-def run(args) -> int:
-    params = PLKFParams(sigma_p2=args.sigma_p2, sigma_v2=args.sigma_v2).validate()
-    t0 = time.monotonic()
+def simulate(params: PLKFParams, seeds: list, duration_s: float, range_m: float, baselines: bool = True) -> dict:
     merged = defaultdict(list)
-    for e in range(args.episodes):
-        for key, val in run_episode(args.seed + e, args.duration, params, args.range).items():
+    for seed in seeds:
+        for key, val in run_episode(seed, duration_s, params, range_m, baselines).items():
             merged[key] += val
-    seconds = time.monotonic() - t0
-    rows, figures = [], {}
-    for name, key in (("PLKF", "plkf"), ("bearing-only KF", "bo")):
-        for label, mask in (("all", None), ("converged", merged[f"{key}_conv"])):
-            pm, ps, cnt = stats(merged[f"{key}_pos"], mask)
-            vm, vs, _ = stats(merged[f"{key}_vel"], mask)
-            rows.append([name, label, pm, ps, vm, vs, cnt])
-            figures[f"{key}_{label}"] = {"pos_mean_m": pm, "pos_std_m": ps, "vel_mean_mps": vm, "vel_std_mps": vs, "n": cnt}
-    pm, ps, cnt = stats(merged["raw_pos"])
-    vm, vs, _ = stats(merged["raw_vel"])
-    rows.append(["raw triangulation", "all", pm, ps, vm, vs, cnt])
-    figures["raw"] = {"pos_mean_m": pm, "pos_std_m": ps, "vel_mean_mps": vm, "vel_std_mps": vs, "n": cnt}
+    return merged
+
+
+def scaled_q(params: PLKFParams, scale: float) -> PLKFParams:
+    return replace(params, sigma_p2=params.sigma_p2 * scale, sigma_v2=params.sigma_v2 * scale).validate()
+
+
+def tune_q_scale(params: PLKFParams, seeds: list, duration_s: float, range_m: float,
+                 iterations: int = 8) -> tuple[float, list]:
+    """Scale of (sigma_p^2, sigma_v^2) at which the average planar NEES is 4 (its dof).
+
+    Bisection on log10(scale) in [-4, 0]: a larger Q makes the filter more cautious, so
+    the NEES falls monotonically with the scale.  Returns (scale, [(scale, anees), ...]).
+    """
+    lo, hi, tried = -4.0, 0.0, []
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        anees = float(np.mean(simulate(scaled_q(params, 10 ** mid), seeds, duration_s, range_m,
+                                       baselines=False)["plkf_nees_planar"]))
+        tried.append((10 ** mid, anees))
+        lo, hi = (lo, mid) if anees < 4.0 else (mid, hi)
+    return 10 ** (0.5 * (lo + hi)), tried
+
+
+def error_rows(name: str, key: str, merged: dict, figures: dict, figure_key: str) -> list:
+    rows = []
+    for label, mask in (("all", None), ("converged", merged[f"{key}_conv"])):
+        pm, ps, cnt = stats(merged[f"{key}_pos"], mask)
+        vm, vs, _ = stats(merged[f"{key}_vel"], mask)
+        rows.append([name, label, pm, ps, vm, vs, cnt])
+        figures[f"{figure_key}_{label}"] = {"pos_mean_m": pm, "pos_std_m": ps, "vel_mean_mps": vm, "vel_std_mps": vs,
+                                            "n": cnt}
+    return rows
+
+
+def consistency_rows(name: str, merged: dict) -> list:
     conv = np.asarray(merged["plkf_conv"], bool)
-    consistency = []
+    rows = []
     for key, dof, label in (("plkf_nees", 6, "state (6-D)"), ("plkf_nees_pos", 3, "position (3-D)"),
                             ("plkf_nees_vel", 3, "velocity (3-D)"), ("plkf_nees_planar", 4, "planar (x, y, vx, vy)")):
         values = np.asarray(merged[key])
         k = len(values)
         lo, hi = float(chi2.ppf(0.025, dof * k) / k), float(chi2.ppf(0.975, dof * k) / k)
-        consistency.append([label, float(values.mean()), float(values[conv].mean()), float(np.median(values)),
-                            lo, hi, dof])
-    anees, anees_conv, band = consistency[0][1], consistency[0][2], tuple(consistency[0][4:6])
-    k = len(merged["plkf_nees"])
-    figures["nees"] = {row[0]: dict(zip(["average", "average_converged", "median", "band_low", "band_high", "dof"],
-                                        row[1:])) for row in consistency}
-    figures.update({"anees": anees, "anees_converged": anees_conv, "nees_band_95": band,
-                    "rejections": sum(merged["rejections"]), "tracks_started": sum(merged["tracks_started"]),
-                    "episodes": args.episodes, "duration_s": args.duration, "seconds": seconds,
+        mean = float(values.mean())
+        rows.append([name, label, mean, float(values[conv].mean()), float(np.median(values)), lo, hi, dof,
+                     "yes" if lo <= mean <= hi else "no"])
+    return rows
+
+
+def run(args) -> int:
+    paper = PLKFParams(sigma_p2=args.sigma_p2, sigma_v2=args.sigma_v2).validate()
+    t0 = time.monotonic()
+    seeds = [args.seed + e for e in range(args.episodes)]
+    filters = [("PLKF (paper Q)", "plkf", paper)]
+    tuned = None
+    if args.tune:
+        tune_seeds = [args.seed + 1000 + e for e in range(args.tune_episodes)]
+        scale, tried = tune_q_scale(paper, tune_seeds, args.duration, args.range)
+        tuned = scaled_q(paper, scale)
+        filters.append((f"PLKF (tuned Q, x{scale:.3g})", "plkf_tuned", tuned))
+    runs = [(name, key, p, simulate(p, seeds, args.duration, args.range, baselines=(key == "plkf")))
+            for name, key, p in filters]
+    seconds = time.monotonic() - t0
+    rows, figures, consistency = [], {}, []
+    for name, key, p, merged in runs:
+        rows += error_rows(name, "plkf", merged, figures, key)
+        consistency += consistency_rows(name, merged)
+        figures[key] = {"sigma_p2": p.sigma_p2, "sigma_v2": p.sigma_v2,
+                        "nees": {row[1]: dict(zip(["average", "average_converged", "median", "band_low", "band_high",
+                                                   "dof", "in_band"], row[2:])) for row in consistency[-4:]},
+                        "tracks_started": sum(merged["tracks_started"]), "rejections": sum(merged["rejections"])}
+    merged = runs[0][3]
+    rows += error_rows("bearing-only KF", "bo", merged, figures, "bo")
+    pm, ps, cnt = stats(merged["raw_pos"])
+    vm, vs, _ = stats(merged["raw_vel"])
+    rows.append(["raw triangulation", "all", pm, ps, vm, vs, cnt])
+    figures["raw"] = {"pos_mean_m": pm, "pos_std_m": ps, "vel_mean_mps": vm, "vel_std_mps": vs, "n": cnt}
+    figures.update({"episodes": args.episodes, "duration_s": args.duration, "seconds": seconds,
                     "goal": {"pos_mean_m": GOAL_MEAN_M, "pos_std_m": GOAL_STD_M}})
+    if tuned is not None:
+        figures["tuning"] = {"seeds": tune_seeds, "scale": scale, "tried": [{"scale": a, "planar_anees": b}
+                                                                           for a, b in tried]}
     plot(results_dir("bench_plkf", args.results), merged)
-    notes = (f"{args.episodes} episodes x {args.duration:.0f} s of two_groups at 30 Hz, every robot observing its "
-             f"visible neighbours within {args.range} m; {figures['tracks_started']} PLKF tracks started; "
-             f"computed in {seconds:.0f} s. Goal: mean position error <= {GOAL_MEAN_M} m with std <= {GOAL_STD_M} m. "
-             f"PLKF average NEES {anees:.2f} (converged {anees_conv:.2f}) against the 95% band "
-             f"[{band[0]:.3f}, {band[1]:.3f}] of its average over {k} samples (6-D state).")
+    k = len(merged["plkf_nees"])
+    notes = (f"{args.episodes} episodes x {args.duration:.0f} s of two_groups at 30 Hz (seeds {seeds[0]}..{seeds[-1]}), "
+             f"every robot observing its visible neighbours within {args.range} m; "
+             f"{figures['plkf']['tracks_started']} PLKF tracks started; computed in {seconds:.0f} s. "
+             f"Goal: mean position error <= {GOAL_MEAN_M} m with std <= {GOAL_STD_M} m, and the average NEES inside "
+             f"its 95% band (here over {k} samples per filter). Paper Q: sigma_p^2 {paper.sigma_p2:g} m^2/s, "
+             f"sigma_v^2 {paper.sigma_v2:g} m^2/s^3.")
+    if tuned is not None:
+        notes += (f" Tuned Q: x{scale:.3g} of the paper's (sigma_p^2 {tuned.sigma_p2:.3g}, sigma_v^2 "
+                  f"{tuned.sigma_v2:.3g}), bisected on {len(tune_seeds)} other episodes (seeds "
+                  f"{tune_seeds[0]}..{tune_seeds[-1]}) for an average planar NEES of 4.")
     write_results("bench_plkf", "cbc bench plkf: neighbour estimation from synthetic detections (paper noise levels)",
                   [("Errors within 3 m", ["method", "samples", "pos mean (m)", "pos std (m)", "vel mean (m/s)",
                                           "vel std (m/s)", "n"], rows),
-                   ("PLKF consistency (NEES)", ["part", "average", "average (converged)", "median", "95% band low",
-                                                "95% band high", "dof"], consistency)], figures, args.results, notes)
+                   ("PLKF consistency (NEES)", ["filter", "part", "average", "average (converged)", "median",
+                                                "95% band low", "95% band high", "dof", "average in band"],
+                    consistency)], figures, args.results, notes)
     return 0
 
 
@@ -217,5 +286,8 @@ def main(argv=None) -> int:
                    help="PLKF position process noise density, m^2/s (default: the paper's)")
     p.add_argument("--sigma-v2", dest="sigma_v2", type=float, default=PLKFParams.sigma_v2,
                    help="PLKF velocity process noise density, m^2/s^3 (default: the paper's)")
+    p.add_argument("--no-tune", dest="tune", action="store_false",
+                   help="skip the run with Q tuned for a planar NEES of 4 (the paper's Q only)")
+    p.add_argument("--tune-episodes", type=int, default=2, help="episodes (other seeds) the Q scale is tuned on")
     p.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
     return cli_util.run(p, argv)

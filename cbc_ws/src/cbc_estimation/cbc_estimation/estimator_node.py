@@ -24,7 +24,7 @@ from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_report
 from cbc_sim.ros_convert import stamp_to_ns
 
 from .plkf import PLKFParams
-from .tracks import Detection, Tracker
+from .tracks import DEFAULT_GATE_PROBABILITY, Detection, Tracker
 
 
 class EstimatorNode(Node):
@@ -39,7 +39,7 @@ class EstimatorNode(Node):
             diameter_m=declare(self, "diameter_m", d.diameter_m, "physical diameter of a neighbour, m", 0.0),
             sigma_v0=declare(self, "sigma_v0", d.sigma_v0, "initial velocity std of a new track, m/s", 0.0))
         timeout = declare(self, "track_timeout_s", 1.0, "delete a track not measured for this long, s", 0.0)
-        gate = declare(self, "gate_probability", 0.99, "chi-square(3) gate of the association", 0.5, 0.99999)
+        gate = declare(self, "gate_probability", DEFAULT_GATE_PROBABILITY, "chi-square(3) gate of the association", 0.5, 0.99999)
         self.min_hits = declare(self, "min_hits", 3, "publish a track once it has this many measurements "
                                 "(a false detection seldom repeats)", 1, 1000)
         self.frame_id = declare(self, "frame_id", "", "frame of the output; empty = the detections' frame")

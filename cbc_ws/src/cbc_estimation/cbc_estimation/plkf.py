@@ -7,12 +7,21 @@ velocity relative to the observer (m, m/s), both in the observer's body frame
 Transition  x_{t+dt} = F x_t, F = [[I, dt I], [0, I]], dt from message stamps;
             Q = diag(sigma_p^2 I, sigma_v^2 I) * dt (the paper's sigma^2 read as noise
             densities per second, so the filter behaves the same at any frame rate).
-Measurement a detection gives the unit bearing g and the field angle theta (rad) that
-            the neighbour's known diameter l subtends.  Pseudo-measurement
-            z = (l / theta) g, H = [I 0], and
-            R = |p|^2 (sigma_mu^2 I + (sigma_omega^2 / theta^2) g g^T)
-            with |p| from the current estimate; for the first measurement of a track
-            (no estimate yet) |p| = l / theta, the measured range.
+Measurement a detection gives the unit bearing g and the field angle theta (rad): the
+            horizontal (azimuthal) angle the neighbour's known diameter l spans in the
+            cylindrical panorama.  For a vertical cylinder, and for a sphere at any
+            elevation, that angle fixes the horizontal distance
+            rho = (l / 2) / sin(theta / 2).  Pseudo-measurement z = (rho / |g_xy|) g (the
+            point along g at horizontal distance rho), H = [I 0], and
+            R = (rho / |g_xy|)^2 sigma_mu^2 I + (drho/dtheta)^2 sigma_omega^2 u u^T,
+            u = g / |g_xy|, drho/dtheta = -rho / (2 tan(theta / 2)),
+            with rho and theta those of the current estimate (|p_xy| and the angle it would
+            subtend); for the first measurement of a track (no estimate yet) the measured ones.
+            For small theta and level bearings this is the paper's z = (l / theta) g and
+            R = |p|^2 (sigma_mu^2 I + sigma_omega^2 / theta^2 g g^T).  Why not the paper's
+            form as written: l / theta reads short by 1.5% at 0.5 m (about one noise std
+            there), and a theta taken from the measurement in R weights frames that happen
+            to read near more heavily, which pulled a static neighbour at 3 m in by 7 cm.
 Initial state p = z, v = 0, P = blockdiag(R(z), sigma_v0^2 I): the velocity is unknown
             up to the robots' speeds.
 Ego-motion  the observer's own motion from odometry is taken out between frames:
@@ -51,28 +60,54 @@ class MeasurementError(ValueError):
     """A detection that cannot be used (the reason is the message)."""
 
 
+MIN_LEVEL = 0.1     # |g_xy| of the steepest usable bearing (84 deg elevation)
+
+
 def check_measurement(bearing: np.ndarray, theta: float) -> np.ndarray:
-    """Unit bearing as float array, or MeasurementError for theta <= 0, NaN/inf, zero bearing."""
+    """Unit bearing as float array, or MeasurementError for NaN/inf, theta outside (0, pi),
+    a zero bearing or one so steep that the field angle no longer gives a distance."""
     g = np.asarray(bearing, float).reshape(3)
     if not np.isfinite(g).all() or not np.isfinite(theta):
         raise MeasurementError("NaN or inf in bearing or field angle")
     if theta <= 0:
         raise MeasurementError(f"field angle {theta:.4g} rad is not positive")
+    if theta >= np.pi:
+        raise MeasurementError(f"field angle {theta:.4g} rad is not below pi (nothing spans that)")
     norm = np.linalg.norm(g)
     if norm < 1e-9:
         raise MeasurementError("zero bearing vector")
+    if np.linalg.norm(g[:2]) < MIN_LEVEL * norm:
+        raise MeasurementError(f"bearing {np.round(g / norm, 3).tolist()} is within 6 deg of vertical")
     return g / norm
 
 
+def horizontal_range(theta: float, diameter_m: float) -> float:
+    """rho = (l / 2) / sin(theta / 2) (m): the horizontal distance at which a robot of
+    diameter l spans the azimuthal field angle theta."""
+    return 0.5 * diameter_m / np.sin(0.5 * theta)
+
+
 def pseudo_measurement(bearing: np.ndarray, theta: float, diameter_m: float) -> np.ndarray:
-    """z = (l / theta) g (m)."""
-    return (diameter_m / theta) * bearing
+    """z = (rho / |g_xy|) g (m): the point along the bearing at horizontal distance rho."""
+    g = np.asarray(bearing, float).reshape(3)
+    return horizontal_range(theta, diameter_m) / np.linalg.norm(g[:2]) * g
 
 
-def measurement_covariance(range_m: float, bearing: np.ndarray, theta: float, p: PLKFParams) -> np.ndarray:
-    """R = |p|^2 (sigma_mu^2 I + sigma_omega^2 / theta^2 g g^T), m^2."""
+def measurement_covariance(range_m: float, bearing: np.ndarray, p: PLKFParams) -> np.ndarray:
+    """R (m^2) of a pseudo-measurement along `bearing` for a neighbour at horizontal
+    distance range_m (the estimate's, so that R does not depend on the frame's own noise).
+
+    R = (rho / |g_xy|)^2 sigma_mu^2 I + (drho/dtheta)^2 sigma_omega^2 u u^T, u = g / |g_xy|,
+    theta = 2 asin(l / (2 rho)); rho is held at >= l (robots in contact) so that R stays
+    positive definite when an estimate drifts inside that.
+    """
     g = np.asarray(bearing, float).reshape(3, 1)
-    return range_m ** 2 * (p.sigma_mu2 * np.eye(3) + (p.sigma_omega2 / theta ** 2) * (g @ g.T))
+    level = np.linalg.norm(g[:2])
+    rho = max(float(range_m), p.diameter_m)
+    theta = 2.0 * np.arcsin(0.5 * p.diameter_m / rho)
+    drho_dtheta = rho / (2.0 * np.tan(0.5 * theta))
+    u = g / level
+    return (rho / level) ** 2 * p.sigma_mu2 * np.eye(3) + drho_dtheta ** 2 * p.sigma_omega2 * (u @ u.T)
 
 
 def yaw_rotation(angle_rad: float) -> np.ndarray:
@@ -90,7 +125,7 @@ class PLKF:
         kf = KalmanFilter(dim_x=6, dim_z=3)
         kf.x = np.r_[z, np.zeros(3)].reshape(6, 1)
         kf.P = np.zeros((6, 6))
-        kf.P[:3, :3] = measurement_covariance(np.linalg.norm(z), g, theta, params)
+        kf.P[:3, :3] = measurement_covariance(np.linalg.norm(z[:2]), g, params)
         kf.P[3:, 3:] = params.sigma_v0 ** 2 * np.eye(3)
         kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
         self.kf = kf
@@ -126,10 +161,10 @@ class PLKF:
             self.kf.P = T @ self.kf.P @ T.T
 
     def measurement_model(self, bearing: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
-        """(z, R) of a detection, R with |p| from the current estimate."""
+        """(z, R) of a detection, R at the current estimate's horizontal distance."""
         g = check_measurement(bearing, theta)
         return pseudo_measurement(g, theta, self.params.diameter_m), \
-            measurement_covariance(np.linalg.norm(self.position), g, theta, self.params)
+            measurement_covariance(np.linalg.norm(self.position[:2]), g, self.params)
 
     def innovation(self, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(y, S): innovation and its covariance for a pseudo-measurement."""

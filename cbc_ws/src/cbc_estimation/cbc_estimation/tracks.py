@@ -10,7 +10,10 @@ Per frame of selected detections (stamp t):
      frame (odometry) taken out;
   5. detections are associated to tracks by optimal assignment (Hungarian, scipy) on
      the squared Mahalanobis distance of the pseudo-measurement, gated at the
-     chi-square(3) quantile `gate_probability`;
+     chi-square(3) quantile `gate_probability` (default 0.9999: a true detection outside
+     the gate starts a duplicate track, and at 0.99 that happened to one detection in a
+     hundred, every 3 s for a neighbour seen at 30 Hz; the field angle's range error is
+     skewed towards far readings, so its tail is heavier than the Gaussian's);
   6. matched tracks are updated, unmatched detections start new tracks (new ids, never
      reused), unmatched tracks coast on their prediction.
 """
@@ -24,6 +27,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
 from .plkf import PLKF, MeasurementError, PLKFParams, check_measurement
+
+DEFAULT_GATE_PROBABILITY = 0.9999
 
 
 @dataclass
@@ -56,7 +61,8 @@ class Rejections:
 
 
 class Tracker:
-    def __init__(self, params: PLKFParams | None = None, timeout_s: float = 1.0, gate_probability: float = 0.99) -> None:
+    def __init__(self, params: PLKFParams | None = None, timeout_s: float = 1.0,
+                 gate_probability: float = DEFAULT_GATE_PROBABILITY) -> None:
         self.params = (params or PLKFParams()).validate()
         self.timeout_s = timeout_s
         self.gate = float(chi2.ppf(gate_probability, 3))

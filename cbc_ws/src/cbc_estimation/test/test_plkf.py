@@ -18,11 +18,43 @@ def det(p, rng, params=P):
 
 def test_measurement_covariance_hand_computed():
     g = np.array([1.0, 0.0, 0.0])
-    R = measurement_covariance(2.0, g, 0.15, P)
-    # |p|^2 (sigma_mu^2 I + sigma_omega^2 / theta^2 g g^T) = 4 (1e-6 I + 1e-4 / 0.0225 e_x e_x^T)
-    expected = 4.0 * (1e-6 * np.eye(3) + np.diag([1e-4 / 0.0225, 0, 0]))
+    R = measurement_covariance(2.0, g, P)
+    # theta = 2 asin(0.15 / 2) at rho = 2 m; drho/dtheta = rho / (2 tan(theta / 2))
+    theta = 2 * np.arcsin(0.075)
+    drho = 2.0 / (2 * np.tan(theta / 2))
+    expected = 4.0 * 1e-6 * np.eye(3) + np.diag([drho ** 2 * 1e-4, 0, 0])
     assert np.allclose(R, expected)
-    assert np.allclose(pseudo_measurement(g, 0.15, 0.3), [2.0, 0, 0])
+    # small angles: the paper's R = |p|^2 (sigma_mu^2 I + sigma_omega^2 / theta^2 g g^T)
+    paper = 4.0 * (1e-6 * np.eye(3) + np.diag([1e-4 / 0.15 ** 2, 0, 0]))
+    assert np.allclose(R, paper, rtol=0.01)
+    # rho = (l / 2) / sin(theta / 2): exactly 2 m for the angle a 0.3 m robot spans there
+    assert np.allclose(pseudo_measurement(g, theta, 0.3), [2.0, 0, 0])
+    # a bearing 45 deg up: the point at horizontal distance rho along it
+    up = np.array([1.0, 0.0, 1.0]) / np.sqrt(2)
+    assert np.allclose(pseudo_measurement(up, theta, 0.3), [2.0, 0, 2.0])
+
+
+def test_close_neighbour_is_not_biased():
+    """At 0.5 m the paper's l / theta reads 7.7 mm short, about one noise std; the exact
+    field-angle model leaves no bias that a static average can see."""
+    rng = np.random.default_rng(3)
+    p_true = np.array([0.4, 0.3, -0.05])
+    tr = Tracker(PLKFParams(sigma_p2=1e-4, sigma_v2=1e-4))
+    errors = []
+    for k in range(600):
+        tr.step(k * DT, [det(p_true, rng)])
+        if k >= 100:
+            errors.append(tr.tracks[0].filter.position - p_true)
+    bias = np.mean(errors, axis=0)
+    assert np.linalg.norm(bias) < 1.5e-3, bias
+
+
+def test_measurement_model_rejects_impossible_angles():
+    from cbc_estimation.plkf import MeasurementError, check_measurement
+    with pytest.raises(MeasurementError, match="not below pi"):
+        check_measurement(np.array([1.0, 0, 0]), np.pi)
+    with pytest.raises(MeasurementError, match="vertical"):
+        check_measurement(np.array([0.01, 0, 1.0]), 0.2)
 
 
 def test_static_neighbour_converges():
@@ -94,7 +126,7 @@ def test_crossing_neighbours_keep_their_ids():
 @pytest.mark.parametrize("bad", [
     Detection(np.array([1.0, 0, 0]), 0.0), Detection(np.array([1.0, 0, 0]), -0.1),
     Detection(np.array([np.nan, 0, 0]), 0.1), Detection(np.array([1.0, 0, 0]), np.inf),
-    Detection(np.zeros(3), 0.1)])
+    Detection(np.zeros(3), 0.1), Detection(np.array([1.0, 0, 0]), 3.2), Detection(np.array([0.0, 0, 1.0]), 0.1)])
 def test_bad_measurements_rejected_without_touching_filters(bad):
     rng = np.random.default_rng(4)
     tr = Tracker(P)
@@ -129,7 +161,12 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     assert bench.main(["--episodes", "1", "--duration", "3", "--results", str(tmp_path)]) == 0
     out = tmp_path / "bench_plkf"
     figures = json.loads((out / "bench_plkf.json").read_text())["figures"]
-    assert set(figures["nees"]) == {"state (6-D)", "position (3-D)", "velocity (3-D)", "planar (x, y, vx, vy)"}
-    assert 0 < figures["plkf_all"]["pos_mean_m"] < 0.5
+    parts = {"state (6-D)", "position (3-D)", "velocity (3-D)", "planar (x, y, vx, vy)"}
+    assert set(figures["plkf"]["nees"]) == parts and set(figures["plkf_tuned"]["nees"]) == parts
+    assert 0 < figures["plkf_all"]["pos_mean_m"] < 0.5 and 0 < figures["plkf_tuned_all"]["pos_mean_m"] < 0.5
+    # the tuned Q is the paper's times one scale, found on other seeds than the evaluation's
+    tuning = figures["tuning"]
+    assert len(tuning["tried"]) == 8 and 1e-4 <= tuning["scale"] <= 1.0 and tuning["seeds"] == [1000, 1001]
+    assert figures["plkf_tuned"]["sigma_v2"] / figures["plkf_tuned"]["sigma_p2"] == pytest.approx(2.0)
     assert "PLKF consistency (NEES)" in (out / "bench_plkf.md").read_text()
     assert (out / "position_error.png").exists()
