@@ -1,10 +1,15 @@
 """A small one-class robot detector in plain torch (CenterNet-style, no NMS, no torchvision).
 
-Network: a strided conv backbone (stride 8) with one upsampling step back to stride 4,
-and three 1x1 heads at stride 4: a centre heatmap (sigmoid), the box size (w, h in
-input pixels, log-encoded) and the sub-cell centre offset.  Any input size that is a
-multiple of 8 works; the ONNX export fixes one (static shape).
-Labels: a Gaussian at each box centre on the stride-4 grid (sigma from the box size),
+Network: a strided conv backbone (stride 8) with upsampling steps back to the output
+stride (2 in the cpu profile; 4 in the paper profile and in detectors trained before it
+was a setting), each fused with the backbone's features at that scale, and three 1x1
+heads: a centre heatmap (sigmoid), the box size (w, h in input pixels, log-encoded) and
+the sub-cell centre offset.  Any input size that is a multiple of 8 works; the ONNX
+export fixes one (static shape).  Why stride 2 in the cpu profile: at stride 4 the
+detector found 20% of the boxes under 6 px wide (far robots) and 65% of those 6-10 px
+wide, nearly all of the misses being boxes placed 1-2 px off (IoU 0.1-0.5), while every
+box over 16 px was found; at stride 2, 55% and 93% (mAP@0.5 0.759 -> 0.920).
+Labels: a Gaussian at each box centre on the output grid (sigma from the box size),
 size and offset at the centre cell.  Loss: CenterNet's focal loss on the heatmap,
 L1 on size and offset at the centres.
 Decoding (numpy, outside the graph): 3x3 local maxima of the heatmap above a score
@@ -21,8 +26,6 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-STRIDE = 4
-
 
 @dataclass
 class DetectorConfig:
@@ -35,13 +38,17 @@ class DetectorConfig:
     seed: int = 0
     score_threshold: float = 0.3
     max_detections: int = 16
+    output_stride: int = 4          # input pixels per output cell: 2 or 4 (the cpu profile sets 2)
 
     @staticmethod
     def profile(name: str) -> "DetectorConfig":
         if name == "cpu":
-            return DetectorConfig()
+            return DetectorConfig(output_stride=2)
         if name == "paper":         # 4 x 320x640 rig: detect on the panorama at half size
-            return DetectorConfig(width=24, input_height=160, input_width=1056)
+            # 1056 px for 360 deg: a robot spans 1.9x the pixels it does in the cpu profile's
+            # 544, so stride 4 here resolves what stride 2 does there; stride 2 at this size
+            # ran 3.2x slower (52 ms, memory-bound at 110 GFLOP/s).
+            return DetectorConfig(width=24, input_height=160, input_width=1056, output_stride=4)
         raise ValueError(f"unknown detector profile {name!r} (cpu | paper)")
 
     def to_dict(self) -> dict:
@@ -56,6 +63,10 @@ def build_net(config: DetectorConfig):
         return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
     w = config.width
+    if config.output_stride not in (2, 4):
+        raise ValueError(f"DetectorConfig.output_stride must be 2 or 4, got {config.output_stride!r}")
+    fine = config.output_stride == 2
+    head_ch = w if fine else 2 * w
 
     class CenterDetector(nn.Module):
         def __init__(self) -> None:
@@ -64,30 +75,37 @@ def build_net(config: DetectorConfig):
             self.s4 = nn.Sequential(block(w, 2 * w, 2), block(2 * w, 2 * w))      # /4
             self.s8 = nn.Sequential(block(2 * w, 4 * w, 2), block(4 * w, 4 * w), block(4 * w, 4 * w))   # /8
             self.up = nn.Upsample(scale_factor=2, mode="nearest")
-            self.fuse = block(6 * w, 2 * w)
-            self.heat = nn.Sequential(block(2 * w, 2 * w), nn.Conv2d(2 * w, 1, 1))
-            self.box = nn.Sequential(block(2 * w, 2 * w), nn.Conv2d(2 * w, 4, 1))
+            self.fuse = block(6 * w, 2 * w)                                        # /4
+            if fine:
+                self.fuse2 = block(3 * w, w)                                       # /2
+            self.heat = nn.Sequential(block(head_ch, head_ch), nn.Conv2d(head_ch, 1, 1))
+            self.box = nn.Sequential(block(head_ch, head_ch), nn.Conv2d(head_ch, 4, 1))
             self.heat[-1].bias.data.fill_(-2.19)        # start at p = 0.1 (CenterNet)
 
         def forward(self, x):
-            """x [B, 3, H, W] uint8-range floats -> [B, 5, H/4, W/4]: heat logit, log w, log h, dx, dy."""
-            f4 = self.s4(self.stem(x / 255.0))
+            """x [B, 3, H, W] uint8-range floats -> [B, 5, H/s, W/s] (s = output stride):
+            heat logit, log w, log h, dx, dy."""
+            f2 = self.stem(x / 255.0)
+            f4 = self.s4(f2)
             f = self.fuse(torch.cat([f4, self.up(self.s8(f4))], 1))
+            if fine:
+                f = self.fuse2(torch.cat([f2, self.up(f)], 1))
             return torch.cat([self.heat(f), self.box(f)], 1)
 
     return CenterDetector()
 
 
-def encode_targets(boxes_list: list, out_h: int, out_w: int) -> np.ndarray:
-    """[B, 6, h, w]: heatmap, log w, log h, dx, dy, centre mask (boxes in input pixels)."""
+def encode_targets(boxes_list: list, out_h: int, out_w: int, stride: int) -> np.ndarray:
+    """[B, 6, h, w]: heatmap, log w, log h, dx, dy, centre mask (boxes in input pixels,
+    `stride` input pixels per output cell)."""
     t = np.zeros((len(boxes_list), 6, out_h, out_w), np.float32)
     yy, xx = np.mgrid[0:out_h, 0:out_w]
     for b, boxes in enumerate(boxes_list):
         for u0, v0, u1, v1 in boxes:
-            cx, cy = (u0 + u1) / 2 / STRIDE, (v0 + v1) / 2 / STRIDE
+            cx, cy = (u0 + u1) / 2 / stride, (v0 + v1) / 2 / stride
             ix, iy = int(np.clip(cx, 0, out_w - 1)), int(np.clip(cy, 0, out_h - 1))
             bw, bh = max(u1 - u0, 1.0), max(v1 - v0, 1.0)
-            sigma = max(0.5, min(bw, bh) / STRIDE / 3.0)
+            sigma = max(0.5, min(bw, bh) / stride / 3.0)
             g = np.exp(-((xx - ix) ** 2 + (yy - iy) ** 2) / (2 * sigma ** 2))
             t[b, 0] = np.maximum(t[b, 0], g)
             t[b, 1:5, iy, ix] = [np.log(bw), np.log(bh), cx - ix, cy - iy]
@@ -108,8 +126,9 @@ def detector_loss(out, target):
     return focal + reg, {"focal": float(focal.detach()), "reg": float(reg.detach())}
 
 
-def decode(raw: np.ndarray, score_threshold: float, max_detections: int) -> list:
-    """raw [B, 5, h, w] (network output) -> per image (boxes [K, 4] input px, scores [K])."""
+def decode(raw: np.ndarray, score_threshold: float, max_detections: int, stride: int) -> list:
+    """raw [B, 5, h, w] (network output, `stride` input px per cell) -> per image
+    (boxes [K, 4] input px, scores [K])."""
     out = []
     heat = 1.0 / (1.0 + np.exp(-raw[:, 0]))
     for b in range(raw.shape[0]):
@@ -122,7 +141,7 @@ def decode(raw: np.ndarray, score_threshold: float, max_detections: int) -> list
         order = np.argsort(-scores)[:max_detections]
         ys, xs, scores = ys[order], xs[order], scores[order]
         bw, bh = np.exp(raw[b, 1, ys, xs]), np.exp(raw[b, 2, ys, xs])
-        cx, cy = (xs + raw[b, 3, ys, xs]) * STRIDE, (ys + raw[b, 4, ys, xs]) * STRIDE
+        cx, cy = (xs + raw[b, 3, ys, xs]) * stride, (ys + raw[b, 4, ys, xs]) * stride
         boxes = np.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2], -1).reshape(-1, 4)
         out.append((boxes, scores))
     return out

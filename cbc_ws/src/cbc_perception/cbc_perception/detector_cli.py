@@ -21,7 +21,7 @@ from cbc_sim import cli_util
 from cbc_sim.camera import load_rig
 from cbc_sim.errors import InputError
 
-from .detector import (STRIDE, DetectorConfig, average_precision, build_net, decode, detector_loss,
+from .detector import (DetectorConfig, average_precision, build_net, decode, detector_loss,
                        encode_targets)
 from .scenes import random_scenes
 
@@ -64,8 +64,8 @@ def train(out: Path, profile: str, scenes: int, epochs: int | None, seed: int, p
     rig = load_rig(None, profile)
     out.mkdir(parents=True, exist_ok=True)
     x, boxes = make_set(rig, config, scenes, TRAIN_SEED_BASE + seed, progress)
-    h, w = config.input_height // STRIDE, config.input_width // STRIDE
-    targets = encode_targets(boxes, h, w)
+    stride = config.output_stride
+    targets = encode_targets(boxes, config.input_height // stride, config.input_width // stride, stride)
     net = build_net(config)
     opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=1e-4)
     steps = config.epochs * ((len(x) + config.batch_size - 1) // config.batch_size)
@@ -138,7 +138,8 @@ class OnnxDetector:
     def detect(self, panorama: np.ndarray):
         """(boxes [K, 4] in panorama px, scores [K]) of one RGB panorama."""
         x = to_input(panorama, self.config)[None]
-        boxes, scores = decode(self.model(x), self.config.score_threshold, self.config.max_detections)[0]
+        boxes, scores = decode(self.model(x), self.config.score_threshold, self.config.max_detections,
+                               self.config.output_stride)[0]
         sx = panorama.shape[1] / self.config.input_width
         sy = panorama.shape[0] / self.config.input_height
         return boxes * np.array([sx, sy, sx, sy]), scores

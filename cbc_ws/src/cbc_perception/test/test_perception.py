@@ -106,6 +106,26 @@ def test_a_rendered_robot_is_detected_within_two_degrees_of_its_bearing(rel_xy):
     assert 0.5 * expected_angle < angles[0] < 1.6 * expected_angle
 
 
+@pytest.mark.parametrize("stride", [2, 4])
+def test_detector_targets_decode_back_to_their_boxes(stride):
+    """encode_targets and decode agree on the output grid at either stride: the target
+    maps, read as a network output, give back the boxes they were made from."""
+    from cbc_perception.detector import decode, encode_targets
+    boxes = np.array([[100.3, 20.7, 108.9, 31.2], [300.0, 40.0, 305.5, 46.0], [10.2, 5.1, 70.8, 90.4]])
+    t = encode_targets([boxes], 96 // stride, 544 // stride, stride)
+    heat = np.clip(t[:, :1], 1e-6, 1 - 1e-6)
+    raw = np.concatenate([np.log(heat / (1 - heat)), t[:, 1:5]], 1)
+    found, scores = decode(raw, 0.5, 16, stride)[0]
+    assert len(found) == 3 and np.all(scores > 0.99)
+    order = np.argsort(found[:, 0])
+    assert np.allclose(found[order], boxes[np.argsort(boxes[:, 0])], atol=1e-4)
+
+
+def test_detector_rejects_an_unknown_output_stride():
+    with pytest.raises(ValueError, match="output_stride must be 2 or 4, got 8"):
+        build_net(DetectorConfig(output_stride=8))
+
+
 def test_detector_input_is_resized_to_the_model_size():
     config = DetectorConfig.profile("cpu")
     x = to_input(np.zeros((config.input_height * 2, config.input_width * 2, 3), np.uint8), config)
