@@ -13,7 +13,10 @@ the camera) and the true relative velocity in the observer's body frame, for
 neighbours within 3 m; "converged" leaves out each track's first second.  NEES is the
 PLKF's normalised estimation error squared on the 6-D state and its parts, compared with
 the 95% two-sided chi-square band of its average (a band that treats the samples as
-independent; they are correlated in time, so it is narrower than it should be).
+independent; they are correlated in time, so it is narrower than it should be), and with
+a 95% interval of that average that treats each track as one cluster of correlated
+samples (cluster-robust standard error): "dof in track CI" is the consistency test that
+these correlated samples support.
 
 Process noise: the PLKF runs twice on the same detections, with the paper's Q and with
 Q tuned for these robots: the paper's (sigma_p^2, sigma_v^2) times one scale, found by
@@ -96,6 +99,7 @@ def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_rang
                 out["plkf_pos"].append(np.linalg.norm(err[:3]))
                 out["plkf_vel"].append(np.linalg.norm(err[3:5]))
                 out["plkf_conv"].append(conv)
+                out["plkf_track"].append((seed, i, track.track_id))
                 P = track.filter.covariance
                 out["plkf_nees"].append(float(err @ np.linalg.solve(P, err)))
                 out["plkf_nees_pos"].append(float(err[:3] @ np.linalg.solve(P[:3, :3], err[:3])))
@@ -190,8 +194,19 @@ def error_rows(name: str, key: str, merged: dict, figures: dict, figure_key: str
     return rows
 
 
+def clustered_mean_ci(values: np.ndarray, clusters: list, z: float = 1.96) -> tuple[float, float]:
+    """95% interval of the mean of `values` when samples of one cluster (one track) are
+    correlated: the cluster-robust standard error sqrt(sum_c (sum_{i in c} (x_i - mean))^2) / n."""
+    values = np.asarray(values, float)
+    _, cluster = np.unique(np.asarray(clusters), axis=0, return_inverse=True)
+    resid = np.bincount(cluster.ravel(), weights=values - values.mean())
+    se = float(np.sqrt(np.sum(resid ** 2)) / len(values))
+    return float(values.mean() - z * se), float(values.mean() + z * se)
+
+
 def consistency_rows(name: str, merged: dict) -> list:
     conv = np.asarray(merged["plkf_conv"], bool)
+    tracks = merged["plkf_track"]
     rows = []
     for key, dof, label in (("plkf_nees", 6, "state (6-D)"), ("plkf_nees_pos", 3, "position (3-D)"),
                             ("plkf_nees_vel", 3, "velocity (3-D)"), ("plkf_nees_planar", 4, "planar (x, y, vx, vy)")):
@@ -199,8 +214,9 @@ def consistency_rows(name: str, merged: dict) -> list:
         k = len(values)
         lo, hi = float(chi2.ppf(0.025, dof * k) / k), float(chi2.ppf(0.975, dof * k) / k)
         mean = float(values.mean())
+        ci_lo, ci_hi = clustered_mean_ci(values, tracks)
         rows.append([name, label, mean, float(values[conv].mean()), float(np.median(values)), lo, hi, dof,
-                     "yes" if lo <= mean <= hi else "no"])
+                     "yes" if lo <= mean <= hi else "no", ci_lo, ci_hi, "yes" if ci_lo <= dof <= ci_hi else "no"])
     return rows
 
 
@@ -224,7 +240,8 @@ def run(args) -> int:
         consistency += consistency_rows(name, merged)
         figures[key] = {"sigma_p2": p.sigma_p2, "sigma_v2": p.sigma_v2,
                         "nees": {row[1]: dict(zip(["average", "average_converged", "median", "band_low", "band_high",
-                                                   "dof", "in_band"], row[2:])) for row in consistency[-4:]},
+                                                   "dof", "in_band", "track_ci_low", "track_ci_high",
+                                                   "dof_in_track_ci"], row[2:])) for row in consistency[-4:]},
                         "tracks_started": sum(merged["tracks_started"]), "rejections": sum(merged["rejections"])}
     merged = runs[0][3]
     rows += error_rows("bearing-only KF", "bo", merged, figures, "bo")
@@ -253,7 +270,8 @@ def run(args) -> int:
                   [("Errors within 3 m", ["method", "samples", "pos mean (m)", "pos std (m)", "vel mean (m/s)",
                                           "vel std (m/s)", "n"], rows),
                    ("PLKF consistency (NEES)", ["filter", "part", "average", "average (converged)", "median",
-                                                "95% band low", "95% band high", "dof", "average in band"],
+                                                "95% band low", "95% band high", "dof", "average in band",
+                                                "track CI low", "track CI high", "dof in track CI"],
                     consistency)], figures, args.results, notes)
     return 0
 

@@ -168,5 +168,19 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     tuning = figures["tuning"]
     assert len(tuning["tried"]) == 8 and 1e-4 <= tuning["scale"] <= 1.0 and tuning["seeds"] == [1000, 1001]
     assert figures["plkf_tuned"]["sigma_v2"] / figures["plkf_tuned"]["sigma_p2"] == pytest.approx(2.0)
+    planar = figures["plkf_tuned"]["nees"]["planar (x, y, vx, vy)"]
+    assert planar["track_ci_low"] < planar["average"] < planar["track_ci_high"]
     assert "PLKF consistency (NEES)" in (out / "bench_plkf.md").read_text()
     assert (out / "position_error.png").exists()
+
+
+def test_track_clustered_interval_widens_with_correlated_samples():
+    from cbc_estimation.bench import clustered_mean_ci
+    rng = np.random.default_rng(0)
+    x = rng.normal(3.0, 1.0, 400)
+    lo, hi = clustered_mean_ci(x, [(k,) for k in range(400)])          # every sample its own track
+    assert (hi - lo) / 2 == pytest.approx(1.96 * x.std() / np.sqrt(400), rel=1e-9)
+    tracks = [(k // 20,) for k in range(400)]
+    y = np.repeat(rng.normal(3.0, 1.0, 20), 20)                       # 20 tracks of 20 equal samples
+    lo_c, hi_c = clustered_mean_ci(y, tracks)
+    assert (hi_c - lo_c) / 2 == pytest.approx(1.96 * y.std() / np.sqrt(20), rel=1e-9)
