@@ -215,9 +215,12 @@ class PullGRUDecoder(nn.Module):
         self.hidden = hidden
         self.strength = mlp([2, hidden, hidden, 1], final_act=False)       # w(d) from (d, 1/d)
         # far_pull: w(d) = softplus(far) + strength(d) * exp(-d), so a far interaction cannot
-        # be switched off by the decoder (the flocking law's w tends to a constant).  Measured
-        # on the benchmark's seed 2, 24 epochs: no "every edge on" collapse (val F1 0.536 vs
-        # 0.504), but seed 0 peaks lower (0.565 vs ~0.60); not yet benchmarked over 3 seeds.
+        # be switched off by the decoder (the flocking law's w tends to a constant).  Off in the
+        # presets.  `cbc bench graph` with it on (3 seeds, 24 epochs): test P / R / F1 42.6 /
+        # 64.7 / 51.4 +- 1.5 against 39.4 / 81.4 / 51.8 +- 5.6 off: no seed fell into "every
+        # edge on" (off, one of three did, and so did the demo's run), but the lower recall
+        # cost the cloned policy (`cbc bench policy`, its seed-0 graph: 9 of 10 episodes
+        # diverged, against 1 with the committed model).
         self.far = nn.Parameter(torch.tensor(0.5)) if far_pull else None
         self.gru = nn.GRUCell(4, hidden)
         self.gain = mlp([hidden, hidden, 1], final_act=False)
