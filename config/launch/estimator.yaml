@@ -3,7 +3,8 @@
 # 320x2112 panorama; the cpu-profile detector (96x544 panorama, 0.7 deg per pixel) measured
 # a bearing error of 0.9 +- 0.9 deg (rms about 1.3 deg) on rendered robots 0.5-3 m away, so
 # 4e-4 rad^2 here.  With 1e-6 the association gate rejects the right detection most frames
-# and every frame starts new tracks.
+# and every frame starts new tracks.  gate_probability 0.9999: see cbc_estimation.tracks (at
+# 0.99 one true detection in a hundred starts a duplicate track).
 /**:
   ros__parameters:
     sigma_p2: 0.05
@@ -12,5 +13,5 @@
     sigma_omega2: 1.0e-4
     diameter_m: 0.3
     track_timeout_s: 1.0
-    gate_probability: 0.99
+    gate_probability: 0.9999
     min_hits: 3
