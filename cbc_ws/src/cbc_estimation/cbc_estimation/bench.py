@@ -237,11 +237,12 @@ def run(args) -> int:
     rows, figures, consistency = [], {}, []
     for name, key, p, merged in runs:
         rows += error_rows(name, "plkf", merged, figures, key)
-        consistency += consistency_rows(name, merged)
+        parts = consistency_rows(name, merged)
+        consistency += parts
         figures[key] = {"sigma_p2": p.sigma_p2, "sigma_v2": p.sigma_v2,
                         "nees": {row[1]: dict(zip(["average", "average_converged", "median", "band_low", "band_high",
                                                    "dof", "in_band", "track_ci_low", "track_ci_high",
-                                                   "dof_in_track_ci"], row[2:])) for row in consistency[-4:]},
+                                                   "dof_in_track_ci"], row[2:])) for row in parts},
                         "tracks_started": sum(merged["tracks_started"]), "rejections": sum(merged["rejections"])}
     merged = runs[0][3]
     rows += error_rows("bearing-only KF", "bo", merged, figures, "bo")
@@ -256,8 +257,8 @@ def run(args) -> int:
                                                                            for a, b in tried]}
     plot(results_dir("bench_plkf", args.results), merged)
     k = len(merged["plkf_nees"])
-    notes = (f"{args.episodes} episodes x {args.duration:.0f} s of two_groups at 30 Hz (seeds {seeds[0]}..{seeds[-1]}), "
-             f"every robot observing its visible neighbours within {args.range} m; "
+    notes = (f"{args.episodes} episodes x {args.duration:.0f} s of two_groups at 30 Hz "
+             f"(seeds {seeds[0]}..{seeds[-1]}), every robot observing its visible neighbours within {args.range} m; "
              f"{figures['plkf']['tracks_started']} PLKF tracks started; computed in {seconds:.0f} s. "
              f"Goal: mean position error <= {GOAL_MEAN_M} m with std <= {GOAL_STD_M} m, and the average NEES inside "
              f"its 95% band (here over {k} samples per filter). Paper Q: sigma_p^2 {paper.sigma_p2:g} m^2/s, "

@@ -5,9 +5,9 @@ publishes `neighbors` (cbc_msgs/NeighborArray: body-frame relative position and
 velocity, 6x6 covariance, attention, time since the last measurement) once per
 detection frame, stamped with the frame's stamp, with the tracks that have at least
 `min_hits` measurements (tentative tracks of one-off false detections stay internal).
-Bad measurements (theta <= 0, NaN/inf, zero bearing) and frames older than the previous
-one are rejected, counted and logged at most once a second; no filter state is touched
-by them.
+Bad measurements (see cbc_estimation.plkf.check_measurement: NaN/inf, theta outside
+(0, pi), a zero or near-vertical bearing) and frames older than the previous one are
+rejected, counted and logged at most once a second; no filter state is touched by them.
 
     ros2 run cbc_estimation estimator_node --ros-args -r __ns:=/robot_1 -p use_sim_time:=true
 """
@@ -39,7 +39,8 @@ class EstimatorNode(Node):
             diameter_m=declare(self, "diameter_m", d.diameter_m, "physical diameter of a neighbour, m", 0.0),
             sigma_v0=declare(self, "sigma_v0", d.sigma_v0, "initial velocity std of a new track, m/s", 0.0))
         timeout = declare(self, "track_timeout_s", 1.0, "delete a track not measured for this long, s", 0.0)
-        gate = declare(self, "gate_probability", DEFAULT_GATE_PROBABILITY, "chi-square(3) gate of the association", 0.5, 0.99999)
+        gate = declare(self, "gate_probability", DEFAULT_GATE_PROBABILITY, "chi-square(3) gate of the association",
+                       0.5, 0.99999)
         self.min_hits = declare(self, "min_hits", 3, "publish a track once it has this many measurements "
                                 "(a false detection seldom repeats)", 1, 1000)
         self.frame_id = declare(self, "frame_id", "", "frame of the output; empty = the detections' frame")

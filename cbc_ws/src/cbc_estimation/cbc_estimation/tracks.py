@@ -1,7 +1,7 @@
 """Track management: one PLKF per tracked neighbour.
 
 Per frame of selected detections (stamp t):
-  1. every detection is checked (theta > 0, finite, non-zero bearing); bad ones are
+  1. every detection is checked (plkf.check_measurement); bad ones are
      rejected and counted, and touch no filter;
   2. a frame older than the previous one is rejected whole;
   3. tracks not updated for longer than `timeout_s` are deleted (so no filter is
