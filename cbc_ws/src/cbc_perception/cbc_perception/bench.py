@@ -8,11 +8,14 @@ are timed with untrained weights (latency does not depend on the weights).  FLOP
 each net (2 x MACs of its convolutions) are compared with the measured fp32 matmul
 ceiling of this machine.
 
-Selection (needs trained models and a held-out expert bag with its graph bag): for
-every follower frame, the detections the attention selects are matched to robots (the
-robot whose projected centre lies in the box) and compared with the neighbours of the
-true graph and of the GVAE graph: precision and recall of "selected" against
-"interacting".
+Selection (per profile, `--selection PROFILE DETECTOR ATTENTION BAG GRAPH`: that
+profile's trained models and a held-out expert bag recorded with its cameras, with the
+bag's graph): for every follower frame, the detections the attention selects are
+matched to robots (the robot whose projected centre lies in the box) and compared with
+the neighbours of the true graph and of the GVAE graph: precision and recall of
+"selected" against "interacting".  Each model's training budget (read from the
+train.json / eval.json beside it, or models/MANIFEST.json) is written beside the rows,
+since a profile trained on less is not the profile at its best.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import numpy as np
 
 from cbc_sim import cli_util
 from cbc_sim.camera import load_rig
+from cbc_sim.errors import ConfigError
 from cbc_sim.results import results_dir, write_results
 
 PAPER_MS = {"stitch": 4.3, "detect": 10.9, "attention": 14.4}
@@ -168,7 +172,47 @@ def selection(detector: Path, attention: Path, bag: Path, graph_bag: Path) -> di
     return out
 
 
+def training_budget(model: Path) -> str:
+    """What a trained model cost, from the files its training wrote beside it (or the
+    manifest of the committed models): data, epochs, seconds, quality; "" if unknown."""
+    import json
+    for name in ("eval.json", "train.json"):
+        f = model.parent / name
+        if f.is_file():
+            m = json.loads(f.read_text())
+            data = (f"{m['train_scenes']} scenes" if "train_scenes" in m
+                    else f"{m['train_frames']} frames" if "train_frames" in m else "")
+            secs = m.get("train_seconds", m.get("seconds"))
+            quality = (f"mAP@0.5 {m['map50']:.3f}" if "map50" in m
+                       else f"val KL {m['val_kl']:.4f}" if "val_kl" in m else "")
+            return ", ".join(x for x in (data, f"{m.get('epochs')} epochs",
+                                         f"{secs:.0f} s" if secs else "", quality) if x)
+    manifest = model.parent / "MANIFEST.json"
+    if manifest.is_file():
+        entry = json.loads(manifest.read_text())["models"].get(model.name)
+        if entry:
+            quality = ", ".join(f"{k} {v:.4g}" for k, v in entry.get("quality", {}).items())
+            return f"`{entry['commands'][-1]}`" + (f", {quality}" if quality else "")
+    return ""
+
+
+def selection_sets(raw: list) -> list:
+    """[(profile, detector, attention, bag, graph)] from the --selection arguments, checked."""
+    sets = []
+    for profile, *paths in raw:
+        if profile not in ("cpu", "paper"):
+            raise ConfigError("--selection PROFILE", profile, "cpu or paper")
+        if profile in (s[0] for s in sets):
+            raise ConfigError("--selection PROFILE", profile, "each profile once")
+        for what, path in zip(("DETECTOR", "ATTENTION", "BAG", "GRAPH"), paths):
+            if not Path(path).exists():
+                raise ConfigError(f"--selection {profile} {what}", path, "an existing file or bag directory")
+        sets.append((profile, *(Path(x) for x in paths)))
+    return sets
+
+
 def run(args) -> int:
+    sets = selection_sets(args.selection)
     out = results_dir("bench_perception", args.results)
     ceiling = matmul_ceiling_gflops(args.threads)
     rows, figures = [], {"matmul_ceiling_gflops": ceiling, "threads": args.threads}
@@ -183,11 +227,19 @@ def run(args) -> int:
     sections = [("Latency per module (onnxruntime / OpenCV, this CPU)",
                  ["profile", "module", "input", "median ms", "p95 ms", "paper Jetson ms", "vs Jetson", "GFLOP",
                   "achieved GFLOP/s", "ceiling / achieved"], rows)]
-    if args.detector and args.attention and args.bag and args.graph:
-        sel = selection(Path(args.detector), Path(args.attention), Path(args.bag), Path(args.graph))
-        figures["selection"] = sel
-        sections.append(("Attention selection on a held-out bag (followers)", ["against", "precision", "recall", "tp", "fp", "fn"],
-                         [[k, v["precision"], v["recall"], v["tp"], v["fp"], v["fn"]] for k, v in sel.items()]))
+    sel_rows, model_rows = [], []
+    for profile, detector, attention, bag, graph in sets:
+        sel = selection(detector, attention, bag, graph)
+        figures.setdefault("selection", {})[profile] = sel
+        sel_rows += [[profile, k, v["precision"], v["recall"], v["tp"], v["fp"], v["fn"]] for k, v in sel.items()]
+        model_rows += [[profile, kind, str(path), training_budget(path)]
+                       for kind, path in (("detector", detector), ("attention", attention))]
+        model_rows.append([profile, "held-out bag", str(bag), f"graph: {graph}"])
+    if sets:
+        sections.append(("Attention selection on a held-out bag (followers)",
+                         ["profile", "against", "precision", "recall", "tp", "fp", "fn"], sel_rows))
+        sections.append(("Models behind the selection rows", ["profile", "model", "file", "training budget"],
+                         model_rows))
     notes = (f"Matmul ceiling (fp32, {args.threads} threads, 1024^3): {ceiling:.1f} GFLOP/s. Goals: each cpu-profile "
              "module within 2x of the paper's Jetson time; the paper profile within 1.5x of the FLOP ceiling.")
     write_results("bench_perception", "cbc bench perception", sections, figures, args.results, notes)
@@ -199,9 +251,10 @@ def main(argv=None) -> int:
     p.set_defaults(func=run)
     p.add_argument("--threads", type=int, default=2, help="onnxruntime / torch threads")
     p.add_argument("--repeats", type=int, default=30, help="timed runs per module")
-    p.add_argument("--detector", default=None, help="trained detector.onnx (for the selection table)")
-    p.add_argument("--attention", default=None, help="trained attention.onnx")
-    p.add_argument("--bag", default=None, help="held-out expert bag with frames")
-    p.add_argument("--graph", default=None, help="its graph bag (cbc gvae infer)")
+    p.add_argument("--selection", nargs=5, action="append", default=[],
+                   metavar=("PROFILE", "DETECTOR", "ATTENTION", "BAG", "GRAPH"),
+                   help="selection rows for one profile (cpu | paper): its trained detector.onnx and "
+                        "attention.onnx, a held-out expert bag recorded with its cameras (cbc sim record "
+                        "--profile), that bag's graph (cbc gvae infer); repeat for the other profile")
     p.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
     return cli_util.run(p, argv)

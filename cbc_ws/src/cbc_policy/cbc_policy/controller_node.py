@@ -7,6 +7,9 @@ measurement plus the message's age) counts as lost.  With no usable neighbour th
 robot does what the expert does alone: it stands still (zero command).  The command
 is clamped to `max_speed_mps` and `max_omega_radps`; a neighbours message with NaN or
 inf is rejected (logged at most once a second) and never reaches the policy.
+`neighbor_rule` range | knn applies a hand-made selection to the estimates (for the
+baselines of `cbc policy eval --mode perception`); the default, all, acts on every
+neighbour the attention selected.
 The policy's neighbour velocity is the estimated relative velocity plus the robot's
 own velocity from `odom` (see cbc_policy.policy).
 
@@ -36,7 +39,7 @@ from cbc_sim.kinematics import clip_command
 from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
 from cbc_sim.ros_convert import stamp_to_ns, twist_msg
 
-from .policy import load_policy
+from .policy import NEIGHBOR_RULES, load_policy, rule_selection
 from .tick_schedule import TickSchedule
 
 
@@ -50,6 +53,14 @@ class ControllerNode(Node):
         self.timeout_s = declare(self, "estimate_timeout_s", 0.5, "estimates older than this are lost, s", 0.0)
         self.lockstep = declare(self, "lockstep", False, "wait for the current frame's neighbours before acting")
         self.lockstep_timeout_s = declare(self, "lockstep_timeout_s", 5.0, "wall time to wait in lockstep, s", 0.0)
+        # Hand-made selections act here, on the estimates (the attention node then passes every
+        # detection: threshold 0); "all" uses whatever the attention selected (CBC).
+        self.rule = declare(self, "neighbor_rule", "all", "which estimated neighbours the policy sees: all | "
+                            "range (within range_m) | knn (the k_nearest nearest)")
+        self.range_m = declare(self, "range_m", 1.6, "radius of the range rule, m", 0.0)
+        self.k_nearest = declare(self, "k_nearest", 2, "K of the knn rule", 1)
+        if self.rule not in NEIGHBOR_RULES:
+            raise ConfigError("neighbor_rule", self.rule, " | ".join(NEIGHBOR_RULES))
         if not path:
             raise ConfigError("policy_file", path, "a policy file; make one with `cbc policy train`")
         self.policy = load_policy(path)
@@ -73,7 +84,7 @@ class ControllerNode(Node):
         else:
             self.create_timer(1.0 / self.rate_hz, self.on_tick)          # ROS time: follows /clock
         self.get_logger().info(f"policy {path} (N_max {self.policy.n_max}), {self.rate_hz:g} Hz, "
-                               f"lockstep {self.lockstep}")
+                               f"lockstep {self.lockstep}, neighbour rule {self.rule}")
 
     def on_odom(self, msg: Odometry) -> None:
         v = np.array([msg.twist.twist.linear.x, msg.twist.twist.linear.y])
@@ -131,7 +142,9 @@ class ControllerNode(Node):
                 if n.time_since_update_s + age_s <= self.timeout_s:
                     rel_pos.append((n.position.x, n.position.y))
                     vel.append((n.velocity.x + self.own_velocity[0], n.velocity.y + self.own_velocity[1]))
-        action = self.policy.act(np.array(rel_pos).reshape(-1, 2), np.array(vel).reshape(-1, 2))
+        rel_pos, vel = np.array(rel_pos).reshape(-1, 2), np.array(vel).reshape(-1, 2)
+        keep = rule_selection(rel_pos, self.rule, self.range_m, self.k_nearest)
+        action = self.policy.act(rel_pos[keep], vel[keep])
         if not np.isfinite(action).all():
             action = np.zeros(3)
         return clip_command(action, self.max_speed, self.max_omega)

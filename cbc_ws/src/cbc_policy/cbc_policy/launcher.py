@@ -138,6 +138,22 @@ def check_model_profiles(models: dict, profile: str) -> None:
                               f"for '{made_for}'); make one with `{make}`")
 
 
+def selection_params(selection: str) -> dict:
+    """Node parameters that make the chain select neighbours as `selection` does.
+
+    gvae, truth: the attention net selects (its model says which graph it imitates);
+    vision: every detection (attention threshold 0); range, knn: every detection, then
+    the controller keeps the estimates within the range or the K nearest (the
+    simulator's rules and radii)."""
+    from cbc_sim.params import GraphParams
+    graph = GraphParams()
+    if selection in ("gvae", "truth"):
+        return {}
+    rule = {"vision": "all", "range": "range", "knn": "knn"}[selection]
+    return {"attention": {"threshold": 0.0},
+            "controller": {"neighbor_rule": rule, "range_m": graph.radius_m, "k_nearest": graph.k_nearest}}
+
+
 def plan(args) -> LaunchPlan:
     if args.scenario not in ("two_groups", "flocking"):
         raise ConfigError("--scenario", args.scenario, "two_groups or flocking")
@@ -185,6 +201,8 @@ def plan(args) -> LaunchPlan:
     per_node = {"detector": {"model": str(models["detector"]), **camera}, "attention": {"model": str(models["attention"])},
                 "stitcher": dict(camera), "estimator": {},
                 "controller": {"policy_file": str(models["policy"]), "lockstep": args.lockstep}}
+    for key, values in selection_params(args.selection).items():
+        per_node[key].update(values)
     if robot_mode:
         for over in per_node.values():
             over["use_sim_time"] = False
@@ -297,7 +315,8 @@ def build_parser():
     p.add_argument("--robots", type=int, default=5, help="robots in the simulation")
     p.add_argument("--scenario", default="two_groups", help="two_groups | flocking")
     p.add_argument("--mode", default="cloned", help="expert (sim only) | cloned (full chain on the followers)")
-    p.add_argument("--selection", default="gvae", help="which policy selection the models come from (label only)")
+    p.add_argument("--selection", default="gvae", help="how the followers select neighbours: gvae | truth (the "
+                   "attention net) | vision (every detection) | range | knn (hand-made, on the estimates)")
     p.add_argument("--profile", default="cpu", help="cpu | paper (camera rig and model profile)")
     p.add_argument("--duration", type=float, default=0.0, help="sim time to run, s (0 = until stopped)")
     p.add_argument("--seed", type=int, default=0, help="world seed")

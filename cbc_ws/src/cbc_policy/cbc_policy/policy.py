@@ -49,6 +49,27 @@ def neighbor_features(rel_pos: np.ndarray, rel_vel: np.ndarray, n_max: int) -> n
     return states.reshape(-1)
 
 
+NEIGHBOR_RULES = ("all", "range", "knn")
+
+
+def rule_selection(rel_pos: np.ndarray, rule: str, range_m: float = 1.6, k: int = 2) -> np.ndarray:
+    """[K] bool: which of K estimated neighbours (body-frame positions rel_pos [K, 2], m) a
+    hand-made rule keeps: all; range (|p| <= range_m); knn (the k nearest).  The simulator's
+    graph rules (cbc_sim.graphs), applied to one robot's own estimates with itself at the
+    origin, so that a robot selects online exactly as the offline selection did."""
+    from cbc_sim.graphs import knn_graph, range_graph
+    rel_pos = np.asarray(rel_pos, float).reshape(-1, 2)
+    if rule == "all" or len(rel_pos) == 0:
+        return np.ones(len(rel_pos), bool)
+    pos = np.concatenate([np.zeros((1, 2)), rel_pos])[None]
+    mask = np.ones((1, pos.shape[1]), bool)
+    if rule == "range":
+        return range_graph(pos, mask, range_m)[0, 0, 1:]
+    if rule == "knn":
+        return knn_graph(pos, mask, k)[0, 0, 1:]
+    raise ValueError(f"unknown neighbour rule {rule!r} ({' | '.join(NEIGHBOR_RULES)})")
+
+
 def batch_features(rel_pos: np.ndarray, rel_vel: np.ndarray, selected: np.ndarray, n_max: int):
     """Vectorised neighbor_features for many samples.
 

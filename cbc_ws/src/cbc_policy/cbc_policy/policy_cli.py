@@ -2,6 +2,7 @@
 
   cbc policy train --data DATA --selection gvae|range|knn|vision|truth --out POLICY.npz
   cbc policy eval  --policy SEL=POLICY.npz [--policy ...] --scenario two_groups --episodes 10
+  cbc policy eval  --mode perception --policy SEL=POLICY.npz [--attention SEL=ATT.onnx] --episodes 3
   cbc bench policy --data DATA [--gvae RUN]   (train every selection, then evaluate them)
 """
 
@@ -55,13 +56,23 @@ def eval_sim_params(scenario: str) -> SimParams:
 
 def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: float, seed: int,
                       gvae: Path | None, results: Path | None, name: str = "policy_eval",
-                      budget: dict | None = None) -> dict:
+                      budget: dict | None = None, mode: str = "oracle", models: dict | None = None,
+                      robots: int = 5) -> dict:
+    """Closed-loop episodes of every policy; mode oracle (in-process, true neighbour states) or
+    perception (the nodes through `cbc launch`, cbc_policy.perception_eval; two_groups only,
+    `models` gives per selection the launch's --detector / --attention overrides)."""
     sim = eval_sim_params(scenario)
+    out = results_dir(name, results)
     summary, metrics = {}, {}
     for selection, path in policies.items():
-        policy = load_policy(path)
+        load_policy(path)                      # a broken policy stops the run before any episode
         t0 = time.monotonic()
-        m = evaluate(policy, selection, sim, episodes, duration_s, seed, gvae)
+        if mode == "perception":
+            from .perception_eval import evaluate_perception
+            m = evaluate_perception(path, selection, episodes, duration_s, seed, out / "episodes", robots,
+                                    (models or {}).get(selection))
+        else:
+            m = evaluate(load_policy(path), selection, sim, episodes, duration_s, seed, gvae)
         metrics[selection] = m
         summary[selection] = {
             "AE": [float(m.ae.mean()), float(m.ae.std())], "TE_m": [float(m.te.mean()), float(m.te.std())],
@@ -73,7 +84,6 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
         print(f"{LABELS.get(selection, selection)}: AE {m.ae.mean():.4f} TE {m.te.mean():.3f} m "
               f"AMD {m.amd.mean():.3f} m, collisions {int(m.collisions.sum())}, diverged {int(m.diverged.sum())}",
               flush=True)
-    out = results_dir(name, results)
     plot_distances(out, metrics, sim.dt_s)
     rows = []
     for sel, s in summary.items():
@@ -81,8 +91,12 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
                      f"{s['AMD_m'][0]:.2f} +- {s['AMD_m'][1]:.2f}", s["episodes_with_collision"],
                      s["episodes_with_collision_group_one"], s["diverged"], f"{s['min_distance_m']:.2f}"])
     expert_coll = next(iter(summary.values()))["expert_episodes_with_collision"] if summary else 0
-    notes = (f"{episodes} seeded episodes x {duration_s:.0f} s of {scenario}, oracle mode (neighbours selected online "
-             f"on true states with each policy's own method). Collision: two robots closer than {COLLISION_M} m; "
+    how = ("oracle mode (neighbours selected online on true states with each policy's own method)" if mode == "oracle"
+           else f"perception mode ({robots} robots; every episode a lockstep run of the nodes, `cbc launch --mode cloned "
+                "--lockstep --selection SEL`: camera frames -> stitcher -> detector -> attention -> PLKF -> controller, "
+                "the selection made by the chain: attention net for ours and the true graph, every detection for "
+                "vision-only, the range / K-nearest rule on the PLKF estimates; bags and launch logs under episodes/)")
+    notes = (f"{episodes} seeded episodes x {duration_s:.0f} s of {scenario}, {how}. Collision: two robots closer than {COLLISION_M} m; "
              f"divergence: two group-I robots farther apart than {DIVERGENCE_M} m; desired spacing {DESIRED_M} m. "
              f"The expert swarm itself, from the same starts, has a collision (any two robots) in {expert_coll} of "
              f"{episodes} episodes. "
@@ -90,7 +104,7 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
              "TE 1.79-3.01 m, AMD 0.95-2.01 m.")
     if budget:
         notes += " " + " ".join(f"{k}: {v}." for k, v in budget.items())
-    write_results(name, f"cbc policy eval ({scenario}): cloned swarm against the expert",
+    write_results(name, f"cbc policy eval ({scenario}, {mode}): cloned swarm against the expert",
                   [("Closed loop, mean +- std over episodes", ["selection", "AE", "TE (m)", "AMD (m)",
                                                               "episodes with collision", "of them inside group I",
                                                               "diverged", "min distance (m)"],
@@ -128,24 +142,56 @@ def plot_distances(out: Path, metrics: dict, dt: float) -> None:
     plt.close(fig)
 
 
-def parse_policies(items: list) -> dict:
+def parse_policies(items: list, flag: str = "--policy") -> dict:
+    """{selection: path} from SELECTION=PATH arguments."""
     out = {}
     for item in items:
         if "=" not in item:
-            raise ConfigError("--policy", item, "SELECTION=PATH, e.g. gvae=results/policies/gvae.npz")
+            raise ConfigError(flag, item, "SELECTION=PATH, e.g. gvae=results/policies/gvae.npz")
         sel, path = item.split("=", 1)
         if sel not in SELECTIONS:
-            raise ConfigError("--policy", sel, "a selection from " + ", ".join(SELECTIONS))
+            raise ConfigError(flag, sel, "a selection from " + ", ".join(SELECTIONS))
         out[sel] = Path(path)
     return out
 
 
+def perception_models(args, selections) -> dict:
+    """Per selection the launch's model overrides: --detector for all, --attention SEL=PATH."""
+    attention = parse_policies(args.attention, "--attention") if args.attention else {}
+    if "gvae" in selections and "gvae" not in attention:
+        raise ConfigError("--attention", None, "gvae=ATTENTION.onnx: an attention net trained on the GVAE's labels "
+                          "(cbc attention train --use graph), which selects online for the gvae policy")
+    models = {}
+    for sel in selections:
+        models[sel] = {"detector": Path(args.detector)} if args.detector else {}
+        if sel in attention:
+            models[sel]["attention"] = attention[sel]
+        for key, path in models[sel].items():
+            if not path.is_file():
+                raise ConfigError(f"--{key}", str(path), "an existing .onnx file")
+    return models
+
+
+def check_mode(args) -> None:
+    if args.mode not in ("oracle", "perception"):
+        raise ConfigError("--mode", args.mode, "oracle or perception")
+    if args.mode == "perception" and args.scenario != "two_groups":
+        raise ConfigError("--scenario", args.scenario, "two_groups for --mode perception (the launcher's scenario "
+                          "with cameras)")
+    if args.mode == "perception" and not 3 <= args.robots <= 5:
+        raise ConfigError("--robots", args.robots, "3-5 (two_groups: group I of 3 + 0-2 walkers)")
+
+
 def cmd_eval(args) -> int:
+    check_mode(args)
     policies = parse_policies(args.policy)
-    if "gvae" in policies and not args.gvae:
+    if args.mode == "oracle" and "gvae" in policies and not args.gvae:
         raise ConfigError("--gvae", None, "the GVAE checkpoint that selects neighbours online for the gvae policy")
+    models = perception_models(args, policies) if args.mode == "perception" else None
     evaluate_policies(policies, args.scenario, args.episodes, args.duration, args.seed,
-                      Path(args.gvae) if args.gvae else None, args.results)
+                      Path(args.gvae) if args.gvae else None, args.results,
+                      name="policy_eval" if args.mode == "oracle" else "policy_eval_perception",
+                      mode=args.mode, models=models, robots=args.robots)
     return 0
 
 
@@ -180,7 +226,14 @@ def build_parser():
     t.add_argument("--seed", type=int, default=0, help="training seed")
     e = cli_util.add_command(sub, "eval", cmd_eval, "closed-loop episodes: AE, TE, AMD, collisions, divergence")
     e.add_argument("--policy", action="append", required=True, help="SELECTION=POLICY.npz (repeat)")
-    e.add_argument("--gvae", default=None, help="GVAE checkpoint for the gvae policy's online selection")
+    e.add_argument("--mode", default="oracle", help="oracle (true neighbour states, in-process) | perception "
+                   "(every episode a lockstep run of the nodes: cameras -> detector -> attention -> PLKF -> controller)")
+    e.add_argument("--gvae", default=None, help="oracle mode: GVAE checkpoint for the gvae policy's online selection")
+    e.add_argument("--attention", action="append", default=[],
+                   help="perception mode: SELECTION=ATTENTION.onnx (repeat; gvae needs one trained on the GVAE's "
+                        "labels; default models/attention_cpu.onnx, trained on the true graph's)")
+    e.add_argument("--detector", default=None, help="perception mode: detector.onnx (default models/detector_cpu.onnx)")
+    e.add_argument("--robots", type=int, default=5, help="perception mode: robots (two_groups: 3-5)")
     e.add_argument("--scenario", default="two_groups", choices=["two_groups", "flocking"], help="scenario")
     e.add_argument("--episodes", type=int, default=10, help="seeded episodes")
     e.add_argument("--duration", type=float, default=60.0, help="episode length, s")

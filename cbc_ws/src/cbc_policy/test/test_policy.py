@@ -73,3 +73,14 @@ def test_dataset_without_actions_is_refused(tmp_path, data):
     write_npz(tmp_path / "train.npz", arrays)
     with pytest.raises(InputError, match="field 'action': missing array"):
         load_episodes(tmp_path)
+
+
+def test_hand_made_rules_on_a_robots_own_estimates():
+    from cbc_policy.policy import rule_selection
+    rel = np.array([[0.45, -0.15], [-1.08, -0.58], [2.0, 0.1], [0.3, 0.1]])     # 0.47, 1.23, 2.0, 0.32 m
+    assert rule_selection(rel, "range", 1.6).tolist() == [True, True, False, True]
+    assert rule_selection(rel, "knn", k=2).tolist() == [True, False, False, True]
+    assert rule_selection(rel, "all").all()
+    assert rule_selection(np.zeros((0, 2)), "knn").shape == (0,)
+    with pytest.raises(ValueError, match="unknown neighbour rule 'psychic'"):
+        rule_selection(rel, "psychic")

@@ -24,6 +24,21 @@ PATTERN_CODES = {"circle": CIRCLE, "line": LINE, "uturn": UTURN}
 UTURN_LEG_S = 4.0
 
 
+def follower_velocity(pos: np.ndarray, adj: np.ndarray, params: SimParams) -> np.ndarray:
+    """World velocity [B, N, 2] (m/s, unclipped) the followers' expert gives every agent of
+    positions pos [B, N, 2] with interaction graph adj [B, N, N]: flocking plus migration."""
+    p = params.expert
+    return flocking_velocity(pos, adj, p) + migration_velocity(pos, params.scenario.destination_m, p)
+
+
+def body_command(vel_world: np.ndarray, yaw: np.ndarray, params: SimParams) -> np.ndarray:
+    """The expert's body-frame command [B, N, 3] for a desired world velocity: turn toward it,
+    clipped to the robot's limits."""
+    robot = params.robot
+    cmd = heading_command(vel_world, yaw, params.expert, robot.max_omega_radps)
+    return clip_command(cmd, robot.max_speed_mps, robot.max_omega_radps)
+
+
 @dataclass
 class Swarm:
     params: SimParams
@@ -77,18 +92,16 @@ class Swarm:
 
     def expert_command(self) -> tuple[np.ndarray, np.ndarray]:
         """(body-frame command [B, N, 3] after clipping, graph [B, N, N] bool)."""
-        p, robot = self.params.expert, self.params.robot
+        p = self.params.expert
         adj = self.graph()
-        v = flocking_velocity(self.pos, adj, p)
-        v = v + migration_velocity(self.pos, self.params.scenario.destination_m, p)
+        v = follower_velocity(self.pos, adj, self.params)
         leader_v = self.leader.velocity_command(self.pos[:, 0], self.t_s, p.leader_path_gain)
         v = np.where((self.role == LEADER)[..., None], leader_v[:, None, :], v)
         walk_v, self.walker_heading = walker_velocity(self.walker_heading, self.pos, self.walker_center,
                                                       self.walker_half, self.rng, self.params.dt_s, p)
         v = np.where((self.role == WALKER)[..., None], walk_v, v)
         v = np.where(self.mask[..., None], v, 0.0)
-        cmd = heading_command(v, self.yaw, p, robot.max_omega_radps)
-        return clip_command(cmd, robot.max_speed_mps, robot.max_omega_radps), adj
+        return body_command(v, self.yaw, self.params), adj
 
     def step(self, cmd_body: np.ndarray) -> None:
         """Integrate one step with commands [B, N, 3] (clipped here; absent agents stay put)."""

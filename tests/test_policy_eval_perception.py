@@ -1,0 +1,51 @@
+"""`cbc policy eval --mode perception` (issue 7): closed-loop episodes through the real nodes,
+with the policy's selection made by the chain, and the Table II figures from the bag."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+
+from conftest import REPO, running_nodes
+
+POLICY = str(REPO / "models" / "policy_cpu.npz")
+
+
+def policy_eval(tmp_path, *extra, timeout=300):
+    cmd = ["cbc", "policy", "eval", "--mode", "perception", "--results", str(tmp_path / "results"), *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("extra, expected", [
+    (["--policy", f"knn={POLICY}", "--scenario", "flocking"], "--scenario='flocking' is invalid: expected two_groups"),
+    (["--policy", f"knn={POLICY}", "--robots", "6"], "--robots=6 is invalid: expected 3-5"),
+    (["--policy", f"gvae={POLICY}"], "--attention=None is invalid: expected gvae=ATTENTION.onnx"),
+    (["--policy", f"knn={POLICY}", "--detector", "/nonexistent.onnx"], "--detector='/nonexistent.onnx' is invalid"),
+    (["--policy", f"knn={POLICY}", "--mode", "dream"], "--mode='dream' is invalid: expected oracle or perception"),
+])
+def test_bad_perception_eval_input_is_refused_before_anything_starts(tmp_path, extra, expected):
+    proc = policy_eval(tmp_path, *extra, timeout=60)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert expected in proc.stderr, proc.stderr
+    assert not (tmp_path / "results").exists() or not any((tmp_path / "results").rglob("*.bag*"))
+
+
+@pytest.mark.slow
+def test_one_knn_episode_through_the_nodes(tmp_path):
+    proc = policy_eval(tmp_path, "--policy", f"knn={POLICY}", "--robots", "3", "--episodes", "1",
+                       "--duration", "4", "--seed", "5")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert running_nodes() == [], "orphan processes"
+    out = tmp_path / "results" / "policy_eval_perception"
+    summary = json.loads((out / "policy_eval_perception.json").read_text())["figures"]["summary"]["knn"]
+    assert np.isfinite(summary["AE"]).all() and np.isfinite(summary["TE_m"]).all()
+    assert 0.0 < summary["AMD_m"][0] < 3.0
+    assert (out / "episodes" / "knn_episode0").is_dir()
+    # The chain selected as K-nearest does: every detection passed, the rule on the estimates.
+    logs = {p.name: p.read_text() for p in (out / "episodes" / "launch").rglob("robot_1_*.log")}
+    assert "neighbour rule knn" in logs["robot_1_controller.log"]
+    assert "threshold:=0.0" in logs["robot_1_attention.log"]
+    assert "perception mode" in (out / "policy_eval_perception.md").read_text()
