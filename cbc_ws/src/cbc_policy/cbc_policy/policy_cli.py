@@ -104,6 +104,10 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
              "TE 1.79-3.01 m, AMD 0.95-2.01 m.")
     if budget:
         notes += " " + " ".join(f"{k}: {v}." for k, v in budget.items())
+    if mode == "perception":
+        notes += " Models (else the committed cpu-profile defaults of `cbc launch`): " + "; ".join(
+            f"{sel}: policy {policies[sel]}" + "".join(f", {k} {v}" for k, v in (models or {}).get(sel, {}).items())
+            for sel in policies) + "."
     write_results(name, f"cbc policy eval ({scenario}, {mode}): cloned swarm against the expert",
                   [("Closed loop, mean +- std over episodes", ["selection", "AE", "TE (m)", "AMD (m)",
                                                               "episodes with collision", "of them inside group I",
