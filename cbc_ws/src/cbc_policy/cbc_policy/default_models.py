@@ -79,16 +79,16 @@ class Recipe:
 RECIPES = [
     Recipe(
         model="detector_cpu.onnx",
-        commands=["cbc detector train --out results/models/detector_cpu_v3 --scenes 3000 --epochs 12"],
-        artifact="results/models/detector_cpu_v3/detector.onnx", seed=0, inputs=[],
-        quality=Metric("json", "results/models/detector_cpu_v3/eval.json", "map50", True, 0.0),
+        commands=["cbc detector train --out results/models/detector_cpu_v4 --scenes 4000 --epochs 15"],
+        artifact="results/models/detector_cpu_v4/detector.onnx", seed=0, inputs=[],
+        quality=Metric("json", "results/models/detector_cpu_v4/eval.json", "map50", True, 0.0),
         tiny_commands=["cbc detector train --out {tmp}/detector --scenes 400 --epochs 4 --eval-scenes 40 --seed 0 --quiet"],
         tiny_artifact="{tmp}/detector/detector.onnx",
         tiny_metric=Metric("json", "{tmp}/detector/eval.json", "map50", True, 0.1),
         note="scenes are rendered from the seed (no input files), 30% of them with a robot 0.32-0.7 m away; "
-             "mAP@0.5 on 300 held-out scenes, seed 999 (0.918 on 1000 others, seed 2999); output stride 2; "
-             "run with --out /tmp/exp/det_s2_3k12 and the folder copied to results/models/detector_cpu_v3 "
-             "(its 1479 s of training shared the 2 cores with other jobs)"),
+             "mAP@0.5 on 300 held-out scenes, seed 999 (0.929 on 1000 others, seed 2999: "
+             "`cbc detector eval --scenes 1000 --seed 2999`); output stride 2; its 2255 s of training "
+             "shared the 2 cores with other jobs (the previous model, 3000 scenes x 12 epochs: 0.920 and 0.918)"),
     Recipe(
         model="attention_cpu.onnx",
         commands=["cbc sim record --scenario two_groups --duration 90 --frame-rate 5 --seed 11 "
