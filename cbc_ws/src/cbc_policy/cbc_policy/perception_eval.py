@@ -24,7 +24,7 @@ import numpy as np
 
 from cbc_sim.errors import CbcError, InputError
 from cbc_sim.kinematics import world_to_body
-from cbc_sim.params import SimParams
+from cbc_sim.params import SimParams, world_params
 from cbc_sim.scenarios import body_command, follower_velocity
 from cbc_sim.sim_world import SimWorld
 
@@ -60,26 +60,26 @@ def action_errors(gt: dict, follower: np.ndarray, sim: SimParams) -> np.ndarray:
     return np.linalg.norm(applied - expert, axis=-1)[:, follower]
 
 
-def expert_positions(sim: SimParams, seed: int, steps: int) -> np.ndarray:
-    """[steps, N, 2] positions of the expert swarm of the same world (no rendering)."""
+def expert_run(sim: SimParams, seed: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """(positions [steps, N, 2] of the expert swarm of the same world, followers [N] bool)."""
     world = SimWorld(sim, seed)
     out = [world.swarm.pos[0].copy()]
     for _ in range(steps - 1):
         world.step()
         out.append(world.swarm.pos[0].copy())
-    return np.array(out)
+    return np.array(out), world.followers()
 
 
 def episode_metrics(bag: Path, sim: SimParams, seed: int) -> dict:
     """AE, TE, AMD, collision and divergence figures of one recorded closed-loop episode."""
     gt = ground_truth_series(bag)
-    follower = SimWorld(sim, seed).followers()
-    if len(follower) != gt["pos"].shape[1]:
-        raise InputError(bag, "/swarm/ground_truth", f"{gt['pos'].shape[1]} robots, the scenario has {len(follower)}")
     step = np.round(gt["stamp_ns"] / (sim.dt_s * 1e9)).astype(int)
     if (np.diff(step) != 1).any():
         raise InputError(bag, "/swarm/ground_truth", "not one message per sim step (a lost message or another dt)")
-    expert = expert_positions(sim, seed, step[-1] + 1)[step]
+    expert, follower = expert_run(sim, seed, step[-1] + 1)
+    if len(follower) != gt["pos"].shape[1]:
+        raise InputError(bag, "/swarm/ground_truth", f"{gt['pos'].shape[1]} robots, the scenario has {len(follower)}")
+    expert = expert[step]
     te = np.linalg.norm(gt["pos"] - expert, axis=-1)[:, follower]
     g1 = gt["group"] == 1
     iu = np.triu_indices(int(g1.sum()), 1)
@@ -96,10 +96,7 @@ def evaluate_perception(policy_path: Path, selection: str, episodes: int, durati
                         out: Path, robots: int = 5, models: dict | None = None) -> EpisodeMetrics:
     """Run `episodes` closed-loop episodes of two_groups through the nodes; metrics per episode."""
     from .launcher import main as launch
-    sim = SimParams()
-    sim.scenario.name = "two_groups"
-    sim.scenario.two_groups_walkers = robots - 3
-    sim.validate()
+    sim = world_params("two_groups", robots).validate()       # the world sim_node builds
     rows = []
     for e in range(episodes):
         bag = out / f"{selection}_episode{e}"

@@ -58,6 +58,8 @@ def rule_selection(rel_pos: np.ndarray, rule: str, range_m: float = 1.6, k: int 
     graph rules (cbc_sim.graphs), applied to one robot's own estimates with itself at the
     origin, so that a robot selects online exactly as the offline selection did."""
     from cbc_sim.graphs import knn_graph, range_graph
+    if rule not in NEIGHBOR_RULES:
+        raise ValueError(f"unknown neighbour rule {rule!r} ({' | '.join(NEIGHBOR_RULES)})")
     rel_pos = np.asarray(rel_pos, float).reshape(-1, 2)
     if rule == "all" or len(rel_pos) == 0:
         return np.ones(len(rel_pos), bool)
@@ -65,9 +67,7 @@ def rule_selection(rel_pos: np.ndarray, rule: str, range_m: float = 1.6, k: int 
     mask = np.ones((1, pos.shape[1]), bool)
     if rule == "range":
         return range_graph(pos, mask, range_m)[0, 0, 1:]
-    if rule == "knn":
-        return knn_graph(pos, mask, k)[0, 0, 1:]
-    raise ValueError(f"unknown neighbour rule {rule!r} ({' | '.join(NEIGHBOR_RULES)})")
+    return knn_graph(pos, mask, k)[0, 0, 1:]
 
 
 def batch_features(rel_pos: np.ndarray, rel_vel: np.ndarray, selected: np.ndarray, n_max: int):

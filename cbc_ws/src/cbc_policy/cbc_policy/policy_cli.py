@@ -65,14 +65,14 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
     out = results_dir(name, results)
     summary, metrics = {}, {}
     for selection, path in policies.items():
-        load_policy(path)                      # a broken policy stops the run before any episode
+        policy = load_policy(path)             # a broken policy stops the run before any episode
         t0 = time.monotonic()
         if mode == "perception":
             from .perception_eval import evaluate_perception
             m = evaluate_perception(path, selection, episodes, duration_s, seed, out / "episodes", robots,
                                     (models or {}).get(selection))
         else:
-            m = evaluate(load_policy(path), selection, sim, episodes, duration_s, seed, gvae)
+            m = evaluate(policy, selection, sim, episodes, duration_s, seed, gvae)
         metrics[selection] = m
         summary[selection] = {
             "AE": [float(m.ae.mean()), float(m.ae.std())], "TE_m": [float(m.te.mean()), float(m.te.std())],

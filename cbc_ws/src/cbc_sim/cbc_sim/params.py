@@ -188,3 +188,17 @@ def parse_agent_range(text: str) -> tuple[int, int]:
     except ValueError:
         raise ConfigError("agents", text, "an integer N or a range lo-hi such as 3-9") from None
     return lo, hi
+
+
+def world_params(scenario: str, robots: int, dt_s: float = 1.0 / 30.0) -> SimParams:
+    """The world sim_node runs for `scenario` with `robots` robots (and what an offline
+    replay of that run must rebuild: cbc_policy.perception_eval)."""
+    params = SimParams(dt_s=dt_s)
+    params.scenario.name = scenario
+    if scenario == "two_groups":
+        if not 3 <= robots <= 5:
+            raise ConfigError("robots", robots, "3, 4 or 5 for two_groups (group I of 3 + 0-2 walkers)")
+        params.scenario.two_groups_walkers = robots - 3
+    else:
+        params.scenario.min_agents = params.scenario.max_agents = robots
+    return params

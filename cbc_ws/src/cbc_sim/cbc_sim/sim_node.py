@@ -27,7 +27,7 @@ from . import ros_convert as rc
 from .camera import load_rig
 from .errors import ConfigError
 from .node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
-from .params import SimParams
+from .params import world_params
 from .render import RenderOptions
 from .sim_world import SimWorld, robot_ns
 
@@ -67,14 +67,7 @@ class SimNode(Node):
         self.mode = mode
         if mode not in ("expert", "closed_loop"):
             raise ConfigError("mode", mode, "expert or closed_loop")
-        params = SimParams(dt_s=dt_s)
-        params.scenario.name = scenario
-        if scenario == "two_groups":
-            if not 3 <= n_robots <= 5:
-                raise ConfigError("robots", n_robots, "3, 4 or 5 for two_groups (group I of 3 + 0-2 walkers)")
-            params.scenario.two_groups_walkers = n_robots - 3
-        else:
-            params.scenario.min_agents = params.scenario.max_agents = n_robots
+        params = world_params(scenario, n_robots, dt_s)
         rig = load_rig(camera_file or None, profile) if render else None
         self.world = SimWorld(params, seed, rig, RenderOptions(randomize=randomize, noise_std=noise), frame_every)
         n = self.world.n_robots
