@@ -5,7 +5,9 @@ batch size for each of `--seeds` seeds; the table gives pooled test precision /
 recall / F1 as mean +- std over seeds, and the budget (training simulations, epochs,
 wall time per seed, machine) beside each row.  VAEs use argmax edges; score-based
 methods (GAT attention, velocity correlation, the distance oracle) get the threshold
-maximising validation F1.  Writes bench_graph.md / .json and f1_vs_agents.png.
+maximising validation F1.  The two oracles are upper bounds, not baselines: the distance
+oracle for range rules, the expert-law oracle (it knows the simulator's law) for any method
+that explains velocities by interactions.  Writes bench_graph.md / .json and f1_vs_agents.png.
 """
 
 from __future__ import annotations
@@ -23,9 +25,11 @@ from cbc_sim.results import machine_info, results_dir, write_results
 from .edge_metric import EdgeCounts, best_threshold, count_edges, counts_by_agent_number
 
 LEARNED_METHODS = ("gvae", "dnri", "nri", "gat")
-SCORE_METHODS = ("velocity_correlation", "distance_oracle", "all_positive")
+SCORE_METHODS = ("velocity_correlation", "distance_oracle", "expert_law_oracle", "all_positive")
+ORACLES = ("distance_oracle", "expert_law_oracle")
 LABELS = {"gvae": "GVAE (ours)", "dnri": "dNRI", "nri": "NRI", "gat": "GAT (attention)",
           "velocity_correlation": "velocity correlation", "distance_oracle": "distance oracle (upper bound, range)",
+          "expert_law_oracle": "expert-law oracle (upper bound: knows the law)",
           "all_positive": "all positive"}
 THRESHOLDED = {"gat", "velocity_correlation", "distance_oracle"}
 
@@ -63,11 +67,19 @@ def run_learned(method: str, seed: int, data: dict, run_dir: Path, epochs: int |
 
 
 def run_scores(method: str, data: dict) -> dict:
-    from .baselines import distance_scores, velocity_correlation_scores
+    from .baselines import distance_scores, expert_law_scores, velocity_correlation_scores
     t0 = time.monotonic()
     if method == "all_positive":
         s = np.ones(data["test"].adj.shape, np.float32)
         return {"scores": s, "threshold": 0.5, "seconds": 0.0, "epochs": 0}
+    if method == "expert_law_oracle":       # binary scores: no threshold to choose
+        test = data["test"]
+        try:
+            s = expert_law_scores(test.pos, test.vel, test.mask, test.meta.get("params"))
+        except ValueError as exc:
+            from cbc_sim.errors import InputError
+            raise InputError(test.path, "meta", str(exc)) from None
+        return {"scores": s, "threshold": 0.5, "seconds": time.monotonic() - t0, "epochs": 0}
     fn = (lambda tr: velocity_correlation_scores(tr.vel, tr.mask)) if method == "velocity_correlation" \
         else (lambda tr: distance_scores(tr.pos, tr.mask))
     val = fn(data["val"])
@@ -139,7 +151,7 @@ def run(args) -> int:
         s = summary[method]
         print(f"{LABELS[method]}: P {s['precision']:.3f} R {s['recall']:.3f} F1 {s['f1']:.3f} +- {s['f1_std']:.3f}",
               flush=True)
-    baselines = [m for m in summary if m not in ("gvae", "distance_oracle", "all_positive")]
+    baselines = [m for m in summary if m not in ("gvae", "all_positive") + ORACLES]
     strongest = max(baselines, key=lambda m: summary[m]["f1"]) if baselines else None
     plot_f1_vs_agents(out, summary, strongest)
     info = machine_info()

@@ -141,6 +141,28 @@ def test_velocity_correlation_finds_a_follower():
     assert s[0, 15, 1, 0] > 0.9 and s[0, 15, 1, 2] < 0.6
 
 
+def test_expert_law_oracle_recovers_the_graph(data):
+    # The simulator's velocities are an exact function of positions and graph: knowing the
+    # law, one subset per row reproduces them (misses only where the law's pull is 0).
+    from cbc_policy.baselines import expert_law_scores
+    test = load_dataset(data)["test"]
+    s = expert_law_scores(test.pos, test.vel, test.mask, test.meta["params"])
+    c = count_edges(s > 0.5, test.adj, test.mask)
+    assert c.precision > 0.99 and c.recall > 0.95
+    leader = np.broadcast_to((test.extra["role"] == 1)[:, None, :], s.shape[:3])
+    assert s[leader].sum() == 0          # the leader's velocity comes from its path, not a subset
+
+
+def test_expert_law_oracle_bad_input():
+    from cbc_policy.baselines import expert_law_scores
+    pos, vel, mask = np.zeros((1, 2, 3, 2)), np.zeros((1, 2, 3, 2)), np.ones((1, 3), bool)
+    with pytest.raises(ValueError, match="expert"):
+        expert_law_scores(pos, vel, mask, {"robot": {"max_speed_mps": 0.2}})
+    big = np.zeros((1, 2, 13, 2))
+    with pytest.raises(ValueError, match="at most 12 agents"):
+        expert_law_scores(big, big, np.ones((1, 13), bool), SimParams().to_dict())
+
+
 @pytest.mark.xfail(strict=True, reason="known defect (issue 4): after 250 steps on one batch of 8 simulations "
                    "the GVAE's edge F1 is 0.42 (precision 0.31, recall 0.62): it keeps edges the pull decoder "
                    "tolerates instead of the graph")

@@ -16,12 +16,17 @@ from .params import ExpertParams
 CIRCLE, LINE, UTURN = 0, 1, 2
 
 
-def flocking_velocity(pos: np.ndarray, adj: np.ndarray, p: ExpertParams) -> np.ndarray:
-    """gain * sum_{j in I_i} (1 - k^3/|r_ij|^3) r_ij, world frame [B, N, 2] (m/s, unclipped)."""
+def pair_pulls(pos: np.ndarray, p: ExpertParams) -> np.ndarray:
+    """What agent j adds to agent i's flocking velocity when i uses j:
+    gain * (1 - k^3/|r_ij|^3) r_ij, world frame [B, N, N, 2] (m/s)."""
     rel = relative_positions(pos)                                        # [B, N, N, 2]
     dist = np.maximum(np.linalg.norm(rel, axis=-1), p.min_distance_m)
-    weight = (1.0 - (p.spacing_m / dist) ** 3) * adj
-    return p.flock_gain * np.einsum("bij,bijc->bic", weight, rel)
+    return p.flock_gain * (1.0 - (p.spacing_m / dist) ** 3)[..., None] * rel
+
+
+def flocking_velocity(pos: np.ndarray, adj: np.ndarray, p: ExpertParams) -> np.ndarray:
+    """gain * sum_{j in I_i} (1 - k^3/|r_ij|^3) r_ij, world frame [B, N, 2] (m/s, unclipped)."""
+    return np.einsum("bij,bijc->bic", adj.astype(float), pair_pulls(pos, p))
 
 
 def migration_velocity(pos: np.ndarray, destination: np.ndarray | None, p: ExpertParams) -> np.ndarray:
