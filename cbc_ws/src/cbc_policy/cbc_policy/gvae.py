@@ -45,6 +45,17 @@ the tie in favour of "no interaction" for edges that do not change the reconstru
 The cpu preset takes the fixed prior for 8 of its 24 epochs (a run that switched to the
 learned prior after 3 epochs drifted to every edge on; after 8 the posterior stays put).
 
+What limits it (measured on the flocking benchmark, issue 4 notes have the details): the
+graph is in the data (the expert-law oracle of `baselines` recovers it at F1 0.99), and
+the objective prefers it (a decoder trained on the true graph gives the true graph a far
+lower NLL than every edge on), but training lands in a co-adapted (decoder, graph) pair:
+w(d) weakens far away so that wrong far edges cost little.  Neither an exact expectation
+over every neighbour subset instead of Gumbel samples, nor a posterior over whole rows,
+nor leaving the leader out of the loss, nor hard EM with exact row posteriors moved
+validation F1 out of 0.43-0.60.  With the law itself as the decoder, a per-edge
+(factorised) posterior reaches F1 0.63 by gradient and a posterior over whole rows 0.88:
+the per-edge family also limits what inference can find.
+
 Normalisation is part of the model: mean/scale buffers fitted on the training data
 and saved in the checkpoint, so data in other units or sizes need no preprocessing.
 Everything is vectorised over batch, time and agent pairs; the only Python loop is the
