@@ -15,3 +15,4 @@
     track_timeout_s: 1.0
     gate_probability: 0.9999
     min_hits: 3
+    merge_distance_m: 0.3      # one robot diameter: two tracks closer than this follow one robot

@@ -15,7 +15,15 @@ Per frame of selected detections (stamp t):
      hundred, every 3 s for a neighbour seen at 30 Hz; the field angle's range error is
      skewed towards far readings, so its tail is heavier than the Gaussian's);
   6. matched tracks are updated, unmatched detections start new tracks (new ids, never
-     reused), unmatched tracks coast on their prediction.
+     reused), unmatched tracks coast on their prediction;
+  7. tracks whose positions are closer than `merge_distance_m` (default: one robot
+     diameter, the closest two robots' centres can be) follow the same robot: the one
+     measured this frame is kept over a coasting one, then the one with more measurements
+     (stable ids); the other is deleted.  Without this, a neighbour that the attention
+     drops for a few frames came back as a second track while the first still coasted,
+     and a robot the detector split into two boxes got two tracks: in the closed loop
+     (true-graph attention, 3 episodes) 54% of the published neighbour sets held a
+     robot twice, which the policy never saw in training.
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ from scipy.stats import chi2
 from .plkf import PLKF, MeasurementError, PLKFParams, check_measurement
 
 DEFAULT_GATE_PROBABILITY = 0.9999
+DEFAULT_MERGE_DISTANCE_M = 0.3      # the robots' diameter (cbc_sim RobotParams.diameter_m)
 
 
 @dataclass
@@ -62,9 +71,11 @@ class Rejections:
 
 class Tracker:
     def __init__(self, params: PLKFParams | None = None, timeout_s: float = 1.0,
-                 gate_probability: float = DEFAULT_GATE_PROBABILITY) -> None:
+                 gate_probability: float = DEFAULT_GATE_PROBABILITY,
+                 merge_distance_m: float = DEFAULT_MERGE_DISTANCE_M) -> None:
         self.params = (params or PLKFParams()).validate()
         self.timeout_s = timeout_s
+        self.merge_distance_m = merge_distance_m     # 0 disables merging
         self.gate = float(chi2.ppf(gate_probability, 3))
         self.tracks: list[Track] = []
         self.next_id = 0
@@ -123,7 +134,19 @@ class Tracker:
             self.tracks.append(Track(self.next_id, PLKF(d.bearing, d.field_angle_rad, self.params), t_s, d.attention,
                                      born_s=t_s, detection_index=index))
             self.next_id += 1
+        self._merge_duplicates()
         return self.tracks
+
+    def _merge_duplicates(self) -> None:
+        """Step 7 of the module docstring: one track per robot."""
+        if self.merge_distance_m <= 0 or len(self.tracks) < 2:
+            return
+        kept = []
+        for tr in sorted(self.tracks, key=lambda t: (t.detection_index < 0, -t.hits, t.track_id)):
+            if all(np.linalg.norm(tr.filter.position - k.filter.position) >= self.merge_distance_m for k in kept):
+                kept.append(tr)
+        keep_ids = {tr.track_id for tr in kept}
+        self.tracks = [tr for tr in self.tracks if tr.track_id in keep_ids]
 
     def _associate(self, dets: list[Detection]) -> tuple[list, list]:
         if not dets:

@@ -184,3 +184,39 @@ def test_track_clustered_interval_widens_with_correlated_samples():
     y = np.repeat(rng.normal(3.0, 1.0, 20), 20)                       # 20 tracks of 20 equal samples
     lo_c, hi_c = clustered_mean_ci(y, tracks)
     assert (hi_c - lo_c) / 2 == pytest.approx(1.96 * y.std() / np.sqrt(20), rel=1e-9)
+
+
+def test_one_track_per_robot():
+    rng = np.random.default_rng(4)
+    a = np.array([1.5, 0.2, -0.075])
+
+    def split_boxes(tracker):        # one robot seen as two boxes 3 deg apart, every frame
+        for k in range(30):
+            g, th = noisy_detection(a, P, rng)
+            c, s_ = np.cos(0.05), np.sin(0.05)
+            g2 = np.array([c * g[0] - s_ * g[1], s_ * g[0] + c * g[1], g[2]])
+            tracker.step(k * DT, [Detection(g, th), Detection(g2, th)])
+        return tracker.tracks
+
+    tracks = split_boxes(Tracker(P))
+    assert len(tracks) == 1 and tracks[0].track_id == 0
+    assert len(split_boxes(Tracker(P, merge_distance_m=0.0))) == 2
+    # A coasting track yields to a measured one on the same robot, even a younger one.
+    from copy import deepcopy
+    tr = Tracker(P)
+    for k in range(10):
+        tr.step(k * DT, [det(a, rng)])
+    coasting = tr.tracks[0]
+    fresh = deepcopy(coasting)
+    fresh.track_id, fresh.hits, fresh.detection_index = 99, 1, 0
+    coasting.detection_index = -1
+    coasting.filter.kf.x[1, 0] += 0.25                    # it drifted while unseen
+    tr.tracks = [coasting, fresh]
+    tr._merge_duplicates()
+    assert [t.track_id for t in tr.tracks] == [99]
+    # Two robots 0.5 m apart stay two tracks.
+    b = a + np.array([0.0, 0.5, 0.0])
+    tr = Tracker(P)
+    for k in range(30):
+        tr.step(k * DT, [det(a, rng), det(b, rng)])
+    assert len(tr.tracks) == 2
