@@ -4,7 +4,8 @@
 # a bearing error of 0.9 +- 0.9 deg (rms about 1.3 deg) on rendered robots 0.5-3 m away, so
 # 4e-4 rad^2 here.  With 1e-6 the association gate rejects the right detection most frames
 # and every frame starts new tracks.  gate_probability 0.9999: see cbc_estimation.tracks (at
-# 0.99 one true detection in a hundred starts a duplicate track).
+# 0.99 one true detection in a hundred starts a duplicate track).  merge_distance_m is not set:
+# it follows diameter_m (two tracks closer than one robot diameter follow one robot).
 /**:
   ros__parameters:
     sigma_p2: 0.05
@@ -15,4 +16,3 @@
     track_timeout_s: 1.0
     gate_probability: 0.9999
     min_hits: 3
-    merge_distance_m: 0.3      # one robot diameter: two tracks closer than this follow one robot

@@ -24,7 +24,7 @@ from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_report
 from cbc_sim.ros_convert import stamp_to_ns
 
 from .plkf import PLKFParams
-from .tracks import DEFAULT_GATE_PROBABILITY, DEFAULT_MERGE_DISTANCE_M, Detection, Tracker
+from .tracks import DEFAULT_GATE_PROBABILITY, Detection, Tracker
 
 
 class EstimatorNode(Node):
@@ -43,8 +43,8 @@ class EstimatorNode(Node):
                        0.5, 0.99999)
         self.min_hits = declare(self, "min_hits", 3, "publish a track once it has this many measurements "
                                 "(a false detection seldom repeats)", 1, 1000)
-        merge = declare(self, "merge_distance_m", DEFAULT_MERGE_DISTANCE_M, "tracks closer than this follow one "
-                        "robot and are merged, m (0 = never)", 0.0, 5.0)
+        merge = declare(self, "merge_distance_m", params.diameter_m, "tracks closer than this follow one "
+                        "robot and are merged, m (default: diameter_m; 0 = never)", 0.0, 5.0)
         self.frame_id = declare(self, "frame_id", "", "frame of the output; empty = the detections' frame")
         self.tracker = Tracker(params, timeout_s=timeout, gate_probability=gate, merge_distance_m=merge)
         self.pub = self.create_publisher(NeighborArray, "neighbors", QoSProfile(depth=10))

@@ -16,8 +16,9 @@ Per frame of selected detections (stamp t):
      skewed towards far readings, so its tail is heavier than the Gaussian's);
   6. matched tracks are updated, unmatched detections start new tracks (new ids, never
      reused), unmatched tracks coast on their prediction;
-  7. tracks whose positions are closer than `merge_distance_m` (default: one robot
-     diameter, the closest two robots' centres can be) follow the same robot: the one
+  7. tracks whose positions are closer than `merge_distance_m` (default: the neighbours'
+     diameter `PLKFParams.diameter_m`, the closest two robots' centres can be) follow the
+     same robot: the one
      measured this frame is kept over a coasting one, then the one with more measurements
      (stable ids); the other is deleted.  Without this, a neighbour that the attention
      drops for a few frames came back as a second track while the first still coasted,
@@ -37,7 +38,6 @@ from scipy.stats import chi2
 from .plkf import PLKF, MeasurementError, PLKFParams, check_measurement
 
 DEFAULT_GATE_PROBABILITY = 0.9999
-DEFAULT_MERGE_DISTANCE_M = 0.3      # the robots' diameter (cbc_sim RobotParams.diameter_m)
 
 
 @dataclass
@@ -72,10 +72,11 @@ class Rejections:
 class Tracker:
     def __init__(self, params: PLKFParams | None = None, timeout_s: float = 1.0,
                  gate_probability: float = DEFAULT_GATE_PROBABILITY,
-                 merge_distance_m: float = DEFAULT_MERGE_DISTANCE_M) -> None:
+                 merge_distance_m: float | None = None) -> None:
         self.params = (params or PLKFParams()).validate()
         self.timeout_s = timeout_s
-        self.merge_distance_m = merge_distance_m     # 0 disables merging
+        # None: one neighbour diameter; 0 disables merging.
+        self.merge_distance_m = self.params.diameter_m if merge_distance_m is None else merge_distance_m
         self.gate = float(chi2.ppf(gate_probability, 3))
         self.tracks: list[Track] = []
         self.next_id = 0

@@ -1,5 +1,7 @@
 """PLKF and track management."""
 
+from copy import deepcopy
+
 import numpy as np
 import pytest
 
@@ -202,7 +204,6 @@ def test_one_track_per_robot():
     assert len(tracks) == 1 and tracks[0].track_id == 0
     assert len(split_boxes(Tracker(P, merge_distance_m=0.0))) == 2
     # A coasting track yields to a measured one on the same robot, even a younger one.
-    from copy import deepcopy
     tr = Tracker(P)
     for k in range(10):
         tr.step(k * DT, [det(a, rng)])

@@ -313,6 +313,7 @@ def expert_law_scores(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, params
     import itertools
 
     from cbc_sim.expert import migration_velocity, pair_pulls
+    from cbc_sim.kinematics import clip_speed
     from cbc_sim.params import ExpertParams
     try:
         expert = ExpertParams(**params["expert"])
@@ -334,9 +335,7 @@ def expert_law_scores(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, params
         p = pos[lo:hi].reshape(-1, n, 2).astype(np.float64)
         pulls = pair_pulls(p, expert)[:, rows, others]                                  # [R, N, N-1, 2]
         u = np.einsum("km,rnmc->rnkc", bits, pulls)
-        u = u + migration_velocity(p, destination, expert)[:, :, None, :]
-        speed = np.linalg.norm(u, axis=-1, keepdims=True)
-        u = u * np.minimum(1.0, max_speed / np.maximum(speed, 1e-12))
+        u = clip_speed(u + migration_velocity(p, destination, expert)[:, :, None, :], max_speed)
         err = np.linalg.norm(u - vel[lo:hi].reshape(-1, n, 1, 2), axis=-1)              # [R, N, K]
         valid = np.repeat(slot_valid[lo:hi], t_, axis=0)                                 # [R, N, N-1]
         allowed = ~np.any((bits[None, None] > 0) & ~valid[:, :, None, :], axis=-1)      # [R, N, K]

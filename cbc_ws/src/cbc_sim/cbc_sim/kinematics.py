@@ -28,15 +28,19 @@ def body_to_world(vec_body: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     return rotate(vec_body, yaw)
 
 
+def clip_speed(vel: np.ndarray, max_speed_mps: float) -> np.ndarray:
+    """Scale planar velocities [..., 2] down to |v| <= max_speed, direction kept."""
+    speed = np.linalg.norm(vel, axis=-1, keepdims=True)
+    return vel * np.minimum(1.0, max_speed_mps / np.maximum(speed, 1e-12))
+
+
 def clip_command(cmd_body: np.ndarray, max_speed_mps: float, max_omega_radps: float) -> np.ndarray:
     """Clip |(vx, vy)| to max_speed (direction kept) and |omega| to max_omega.
 
     Non-finite commands become zero: a robot never integrates NaN.
     """
     cmd = np.where(np.isfinite(cmd_body), cmd_body, 0.0)
-    speed = np.linalg.norm(cmd[..., :2], axis=-1, keepdims=True)
-    scale = np.minimum(1.0, max_speed_mps / np.maximum(speed, 1e-12))
-    return np.concatenate([cmd[..., :2] * scale,
+    return np.concatenate([clip_speed(cmd[..., :2], max_speed_mps),
                            np.clip(cmd[..., 2:3], -max_omega_radps, max_omega_radps)], axis=-1)
 
 
