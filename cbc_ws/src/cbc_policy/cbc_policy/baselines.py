@@ -299,22 +299,18 @@ def distance_scores(pos: np.ndarray, mask: np.ndarray) -> np.ndarray:
 LEARNED = {"nri": NRI, "dnri": DNRI, "gat": GAT}
 
 
-MAX_LAW_ORACLE_AGENTS = 12      # it enumerates 2^(N-1) neighbour subsets per agent
-
-
 def expert_law_scores(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, params: dict,
-                      tol_mps: float = 1e-3, sims_per_chunk: int = 8) -> np.ndarray:
+                      tol_mps: float = 1e-3) -> np.ndarray:
     """1.0 on the edges of each row's best-fitting neighbour subset, else 0 [S, T, N, N].
 
     `params` is the dataset's meta "params" (SimParams.to_dict()): the expert's law
     (`expert`), the speed limit (`robot.max_speed_mps`) and the migration destination
-    (`scenario.destination_m`).  Vectorised over subsets; the loop is over chunks of sims.
+    (`scenario.destination_m`).  The subset search is `pair_law.best_neighbour_subsets`.
     """
-    import itertools
-
     from cbc_sim.expert import migration_velocity, pair_pulls
-    from cbc_sim.kinematics import clip_speed
     from cbc_sim.params import ExpertParams
+
+    from .pair_law import MAX_SEARCH_AGENTS, best_neighbour_subsets
     try:
         expert = ExpertParams(**params["expert"])
         max_speed = float(params["robot"]["max_speed_mps"])
@@ -322,29 +318,11 @@ def expert_law_scores(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, params
     except (KeyError, TypeError) as exc:
         raise ValueError(f"meta.params lacks the expert law ({exc}): expected SimParams.to_dict()") from None
     s_, t_, n, _ = pos.shape
-    if n > MAX_LAW_ORACLE_AGENTS:
+    if n > MAX_SEARCH_AGENTS:
         raise ValueError(f"{n} agents: the expert-law oracle enumerates 2^(N-1) subsets, at most "
-                         f"{MAX_LAW_ORACLE_AGENTS} agents")
-    others = np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=int)   # [N, N-1]
-    bits = np.array(list(itertools.product([0.0, 1.0], repeat=n - 1)))                  # [K, N-1]
-    slot_valid = (mask[:, :, None] & mask[:, others])                                   # [S, N, N-1]
-    rows = np.arange(n)[:, None]
-    out = np.zeros((s_, t_, n, n), np.float32)
-    for lo in range(0, s_, sims_per_chunk):
-        hi = min(s_, lo + sims_per_chunk)
-        p = pos[lo:hi].reshape(-1, n, 2).astype(np.float64)
-        pulls = pair_pulls(p, expert)[:, rows, others]                                  # [R, N, N-1, 2]
-        u = np.einsum("km,rnmc->rnkc", bits, pulls)
-        u = clip_speed(u + migration_velocity(p, destination, expert)[:, :, None, :], max_speed)
-        err = np.linalg.norm(u - vel[lo:hi].reshape(-1, n, 1, 2), axis=-1)              # [R, N, K]
-        valid = np.repeat(slot_valid[lo:hi], t_, axis=0)                                 # [R, N, N-1]
-        allowed = ~np.any((bits[None, None] > 0) & ~valid[:, :, None, :], axis=-1)      # [R, N, K]
-        err = np.where(allowed, err, np.inf)
-        best = err.argmin(-1)                                                            # [R, N]
-        fits = np.take_along_axis(err, best[..., None], -1)[..., 0] <= tol_mps
-        chosen = bits[best] * fits[..., None]                                            # [R, N, N-1]
-        adj = np.zeros((len(p), n, n), np.float32)
-        np.put_along_axis(adj, np.broadcast_to(others, chosen.shape), chosen, axis=-1)
-        present = np.repeat(mask[lo:hi], t_, axis=0)
-        out[lo:hi] = (adj * present[:, :, None]).reshape(hi - lo, t_, n, n)
-    return out
+                         f"{MAX_SEARCH_AGENTS} agents")
+    p = pos.reshape(-1, n, 2).astype(np.float64)
+    adj, _ = best_neighbour_subsets(pair_pulls(p, expert), vel.reshape(-1, n, 2).astype(np.float64),
+                                    np.repeat(mask, t_, axis=0), max_speed,
+                                    offset=migration_velocity(p, destination, expert), tol_mps=tol_mps)
+    return adj.reshape(s_, t_, n, n)

@@ -7,7 +7,11 @@ wall time per seed, machine) beside each row.  VAEs use argmax edges; score-base
 methods (GAT attention, velocity correlation, the distance oracle) get the threshold
 maximising validation F1.  The two oracles are upper bounds, not baselines: the distance
 oracle for range rules, the expert-law oracle (it knows the simulator's law) for any method
-that explains velocities by interactions.  Writes bench_graph.md / .json and f1_vs_agents.png.
+that explains velocities by interactions.  The pair-law consensus (`pair_law.py`) is not an
+oracle: it fits a pairwise strength w(d) and every row's neighbour subset from the training
+split's trajectories alone (no graph labels), in a basis of distance powers that holds the
+simulator's law.  It counts as a baseline, not as an upper bound.
+Writes bench_graph.md / .json and f1_vs_agents.png.
 """
 
 from __future__ import annotations
@@ -25,12 +29,12 @@ from cbc_sim.results import machine_info, results_dir, write_results
 from .edge_metric import EdgeCounts, best_threshold, count_edges, counts_by_agent_number
 
 LEARNED_METHODS = ("gvae", "dnri", "nri", "gat")
-SCORE_METHODS = ("velocity_correlation", "distance_oracle", "expert_law_oracle", "all_positive")
+SCORE_METHODS = ("pair_law", "velocity_correlation", "distance_oracle", "expert_law_oracle", "all_positive")
 ORACLES = ("distance_oracle", "expert_law_oracle")
 LABELS = {"gvae": "GVAE (ours)", "dnri": "dNRI", "nri": "NRI", "gat": "GAT (attention)",
           "velocity_correlation": "velocity correlation", "distance_oracle": "distance oracle (upper bound, range)",
           "expert_law_oracle": "expert-law oracle (upper bound: knows the law)",
-          "all_positive": "all positive"}
+          "pair_law": "pair-law consensus (no labels, not a network)", "all_positive": "all positive"}
 THRESHOLDED = {"gat", "velocity_correlation", "distance_oracle"}
 
 
@@ -72,6 +76,18 @@ def run_scores(method: str, data: dict) -> dict:
     if method == "all_positive":
         s = np.ones(data["test"].adj.shape, np.float32)
         return {"scores": s, "threshold": 0.5, "seconds": 0.0, "epochs": 0}
+    if method == "pair_law":                # fitted on the training split; binary scores
+        from .pair_law import fit_pair_law
+        train = data["train"]
+        try:
+            law = fit_pair_law(train.pos, train.vel, train.mask, seed=0)
+        except ValueError as exc:
+            from cbc_sim.errors import InputError
+            raise InputError(train.path, "vel", str(exc)) from None
+        test = data["test"]
+        adj, _ = law.neighbours(test.pos, test.vel, test.mask)
+        return {"scores": adj, "threshold": 0.5, "seconds": time.monotonic() - t0, "epochs": 0,
+                "law": law.to_dict()}
     if method == "expert_law_oracle":       # binary scores: no threshold to choose
         test = data["test"]
         try:
@@ -96,7 +112,7 @@ def summarise(results: list, test) -> dict:
         per_seed.append(c.as_dict() | {"threshold": r["threshold"], "seconds": r["seconds"]})
         for n, cn in counts_by_agent_number(pred, test.adj, test.mask).items():
             per_n.setdefault(n, []).append(cn.f1)
-    out = {"seeds": per_seed, "epochs": results[0]["epochs"],
+    out = {"seeds": per_seed, "epochs": results[0]["epochs"], **({"law": results[0]["law"]} if "law" in results[0] else {}),
            "seconds_per_seed": float(np.mean([r["seconds"] for r in results]))}
     for k in ("precision", "recall", "f1"):
         vals = [s[k] for s in per_seed]

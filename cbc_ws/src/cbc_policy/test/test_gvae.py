@@ -163,6 +163,37 @@ def test_expert_law_oracle_bad_input():
         expert_law_scores(big, big, np.ones((1, 13), bool), SimParams().to_dict())
 
 
+def test_pair_law_is_found_without_labels(data):
+    # Consensus fit on the training split's trajectories only: it must find the simulator's
+    # law (gain 0.5, -gain * spacing^3 on 1/d^3, nothing on the other basis functions) and
+    # with it the test graph, with no edge on the leader's row (no subset explains its path).
+    from cbc_policy.pair_law import BASIS, fit_pair_law
+    from cbc_sim.params import ExpertParams
+    splits = load_dataset(data)
+    train, test = splits["train"], splits["test"]
+    law = fit_pair_law(train.pos, train.vel, train.mask, seed=0, trials=1500)
+    e = ExpertParams()
+    truth = np.zeros(len(BASIS))
+    truth[BASIS.index("1")], truth[BASIS.index("1/d^3")] = e.flock_gain, -e.flock_gain * e.spacing_m ** 3
+    np.testing.assert_allclose(law.coef, truth, atol=1e-3)
+    adj, explained = law.neighbours(test.pos, test.vel, test.mask)
+    c = count_edges(adj > 0.5, test.adj, test.mask)
+    assert c.precision > 0.99 and c.recall > 0.95
+    leader = np.broadcast_to((test.extra["role"] == 1)[:, None, :], adj.shape[:3])
+    assert adj[leader].sum() == 0 and not explained[leader].any()
+
+
+def test_pair_law_bad_input():
+    from cbc_policy.pair_law import best_neighbour_subsets, fit_pair_law
+    with pytest.raises(ValueError, match=r"\[S, T, N, 2\]"):
+        fit_pair_law(np.zeros((2, 5, 3, 2)), np.zeros((2, 5, 3, 3)), np.ones((2, 3), bool))
+    with pytest.raises(ValueError, match="moving rows"):          # a swarm that never moves
+        fit_pair_law(np.random.default_rng(0).normal(size=(2, 5, 3, 2)), np.zeros((2, 5, 3, 2)),
+                     np.ones((2, 3), bool))
+    with pytest.raises(ValueError, match="at most 12 agents"):
+        best_neighbour_subsets(np.zeros((1, 13, 13, 2)), np.zeros((1, 13, 2)), np.ones((1, 13), bool), 0.2)
+
+
 @pytest.mark.xfail(strict=True, reason="known defect (issue 4): after 250 steps on one batch of 8 simulations "
                    "the GVAE's edge F1 is 0.42 (precision 0.31, recall 0.62): it keeps edges the pull decoder "
                    "tolerates instead of the graph")
