@@ -176,8 +176,12 @@ def run(args) -> int:
     for m, s in summary.items():
         seeds = len(s["seeds"])
         pm = lambda k: f"{100 * s[k]:.1f} +- {100 * s[k + '_std']:.1f}" if seeds > 1 else f"{100 * s[k]:.1f}"
-        budget = (f"{n_train} sims x {s['epochs']} epochs, {s['seconds_per_seed'] / 60:.1f} min/seed"
-                  if m in LEARNED_METHODS else ("no training" if m != "velocity_correlation" else "no training"))
+        if m in LEARNED_METHODS:
+            budget = f"{n_train} sims x {s['epochs']} epochs, {s['seconds_per_seed'] / 60:.1f} min/seed"
+        elif m == "pair_law":
+            budget = f"fit on the train split without labels, then search: {s['seconds_per_seed']:.0f} s"
+        else:
+            budget = "no training"
         rows.append([LABELS[m], pm("precision"), pm("recall"), pm("f1"), seeds, budget])
     ns = sorted({n for s in summary.values() for n in s["f1_by_agents"]})
     by_n_rows = [[LABELS[m]] + [f"{100 * s['f1_by_agents'][n][0]:.1f}" if n in s["f1_by_agents"] else "-" for n in ns]

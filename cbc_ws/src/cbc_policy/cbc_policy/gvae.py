@@ -54,7 +54,13 @@ over every neighbour subset instead of Gumbel samples, nor a posterior over whol
 nor leaving the leader out of the loss, nor hard EM with exact row posteriors moved
 validation F1 out of 0.43-0.60.  With the law itself as the decoder, a per-edge
 (factorised) posterior reaches F1 0.63 by gradient and a posterior over whole rows 0.88:
-the per-edge family also limits what inference can find.
+the per-edge family also limits what inference can find.  Two runs of this encoder against a
+frozen decoder (10 epochs, cpu sizes) split the blame: with a pull decoder trained on the true
+graph it reaches validation F1 0.77 (followers' rows P 0.79 R 0.82; the leader's row, outside
+the loss, adds false positives); with the exact law as decoder (`pair_law`, fitted without
+labels) only 0.55-0.60, because a near-deterministic likelihood gives the relaxed samples poor
+gradients.  So a right decoder is needed but not enough.  The law itself is found without
+labels by a consensus search (`pair_law.fit_pair_law`, F1 0.99 on the same data).
 
 Normalisation is part of the model: mean/scale buffers fitted on the training data
 and saved in the checkpoint, so data in other units or sizes need no preprocessing.

@@ -15,9 +15,9 @@ Why not gradient descent: alternating "best subset per row" and "least squares f
 from random coefficients lands in wrong fixed points (measured on the flocking benchmark, 3-agent
 sims: 12 of 12 restarts, median residual 0.03-0.1 m/s against 2e-8 at the law).  So the fit is a
 consensus search first (RANSAC): solve c from 3 random rows with a random neighbour subset each,
-keep the c that explains the most rows within `tol_mps`, then refine it by hard EM on the rows it
-explains.  The search samples the sims with the fewest agents, where a guessed subset is right
-most often; the refinement adds sims of up to 6 agents.  Rows that no subset explains (an agent following its own plan, the leader) get no
+refine the few c that explain the most rows within `tol_mps` by hard EM on the rows they explain,
+and keep the one that explains the most after refinement.  Minimal samples come from the sims with the fewest agents, where a guessed subset is
+right most often; candidates are scored and refined on sims of up to 6 agents.  Rows that no subset explains (an agent following its own plan, the leader) get no
 neighbours: they are the `explained == False` rows of `best_neighbour_subsets`.
 
 Used by the GVAE as its decoder's warm start (gvae.py) and, on its own, as a row of
@@ -133,6 +133,13 @@ def _rows(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, sims: np.ndarray) 
                  np.repeat(mask[sims][:, :n], t_, axis=0))
 
 
+def _informative(rows: _Rows, max_speed: float) -> np.ndarray:
+    """Rows that say something about w(d): moving (a still agent is fitted by the empty set)
+    and below the clip (a clipped one only by its direction)."""
+    speed = np.linalg.norm(rows.vel, axis=-1)
+    return rows.present & (speed > 0.05 * max_speed) & (speed < 0.97 * max_speed)
+
+
 def _search(rows: _Rows, coef: np.ndarray, max_speed: float, tol: float):
     return best_neighbour_subsets(np.einsum("rnmkc,k->rnmc", rows.feat, coef), rows.vel, rows.present,
                                   max_speed, tol_mps=tol)
@@ -145,8 +152,8 @@ def _least_squares(rows: _Rows, adj: np.ndarray, use: np.ndarray) -> np.ndarray:
     return coef
 
 
-def fit_pair_law(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, seed: int = 0, trials: int = 3000,
-                 score_rows: int = 1500, tol_fraction: float = 0.005, refine_iterations: int = 10,
+def fit_pair_law(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, seed: int = 0, trials: int = 2000,
+                 score_rows: int = 800, refine_candidates: int = 5, tol_fraction: float = 0.005, refine_iterations: int = 10,
                  refine_sims: int = 400) -> PairLaw:
     """Fit w(d) and the speed clip from trajectories pos, vel [S, T, N, 2] (m, m/s), mask [S, N].
 
@@ -162,17 +169,33 @@ def fit_pair_law(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, seed: int =
     tol = tol_fraction * max_speed
     counts = mask.sum(1)
     fewest = np.nonzero(counts == counts[counts >= 2].min())[0][:refine_sims]
-    rows = _rows(pos, vel, mask, fewest)
-    row_speed = np.linalg.norm(rows.vel, axis=-1)
-    # Rows at the clip say little about the strength; still ones say nothing (the empty set fits).
-    informative = rows.present & (row_speed > 0.05 * max_speed) & (row_speed < 0.97 * max_speed)
+    rows = _rows(pos, vel, mask, fewest)                  # minimal samples come from here
+    # Candidates are scored and refined on sims of up to 6 agents: over the narrow range of
+    # distances in a few small sims, the distance powers are nearly collinear and wrong laws
+    # explain as many rows as the right one (measured on a 32-sim dataset with three 3-agent sims).
+    wide = _rows(pos, vel, mask, np.nonzero((counts >= 2) & (counts <= max(6, counts[fewest[0]])))[0][:refine_sims])
+    informative, wide_informative = _informative(rows, max_speed), _informative(wide, max_speed)
     candidates = np.argwhere(informative)
     if len(candidates) < 3:
         raise ValueError("fewer than 3 moving rows below the top speed: nothing to fit a pair law on")
-    scored = rng.choice(len(rows.vel), min(score_rows, len(rows.vel)), replace=False)
-    score_set = _Rows(rows.feat[scored], rows.vel[scored], rows.present[scored])
-    moving = informative[scored]
-    best_coef, best_fraction = None, -1.0
+    scored = rng.choice(len(wide.vel), min(score_rows, len(wide.vel)), replace=False)
+    score_set = _Rows(wide.feat[scored], wide.vel[scored], wide.present[scored])
+    moving = wide_informative[scored]
+
+    def explained_fraction(coef: np.ndarray) -> float:
+        adj, res = _search(score_set, coef, max_speed, tol)
+        return float(((res <= tol) & (adj.sum(-1) > 0))[moving].mean())
+
+    def refined(coef: np.ndarray) -> np.ndarray:           # hard EM from a consensus
+        for _ in range(refine_iterations):
+            adj, res = _search(wide, coef, max_speed, tol)
+            use = wide_informative & (res <= tol) & (adj.sum(-1) > 0)
+            if use.sum() < 3:
+                break
+            coef = _least_squares(wide, adj, use)
+        return coef
+
+    found = []                                             # (fraction, coef) of every trial
     for _ in range(trials):
         eqs, targets = [], []
         for r, i in candidates[rng.choice(len(candidates), 3, replace=False)]:
@@ -183,22 +206,11 @@ def fit_pair_law(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, seed: int =
             eqs.append(rows.feat[r, i, subset].sum(0).T)                   # [2, K]
             targets.append(rows.vel[r, i])
         coef, *_ = np.linalg.lstsq(np.concatenate(eqs), np.concatenate(targets), rcond=None)
-        adj, res = _search(score_set, coef, max_speed, tol)
-        fraction = float(((res <= tol) & (adj.sum(-1) > 0))[moving].mean())
-        if fraction > best_fraction:
-            best_coef, best_fraction = coef, fraction
-    # Hard EM from the consensus, on more sims (up to 6 agents) than the search used: over the
-    # narrow range of distances in the smallest sims the distance powers are nearly collinear.
-    coef = best_coef
-    refine = _rows(pos, vel, mask, np.nonzero((counts >= 2) & (counts <= max(6, counts[fewest[0]])))[0][:refine_sims])
-    refine_speed = np.linalg.norm(refine.vel, axis=-1)
-    refine_informative = refine.present & (refine_speed > 0.05 * max_speed) & (refine_speed < 0.97 * max_speed)
-    for _ in range(refine_iterations):
-        adj, res = _search(refine, coef, max_speed, tol)
-        use = refine_informative & (res <= tol) & (adj.sum(-1) > 0)
-        if use.sum() < 3:
-            break
-        coef = _least_squares(refine, adj, use)
-    adj, res = _search(score_set, coef, max_speed, tol)
-    fraction = float(((res <= tol) & (adj.sum(-1) > 0))[moving].mean())
+        found.append((explained_fraction(coef), coef))
+    # Refine the best few and keep the best refined one: a wrong law can explain as many rows
+    # as the right one before refinement (slow rows fit many laws), but not after it.
+    found.sort(key=lambda fc: -fc[0])
+    finals = [refined(coef) for _, coef in found[:refine_candidates]]
+    scores = [explained_fraction(coef) for coef in finals]
+    coef, fraction = finals[int(np.argmax(scores))], float(max(scores))
     return PairLaw(coef=coef, max_speed_mps=max_speed, tol_mps=tol, inlier_fraction=fraction)

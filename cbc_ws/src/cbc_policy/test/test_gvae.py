@@ -194,6 +194,18 @@ def test_pair_law_bad_input():
         best_neighbour_subsets(np.zeros((1, 13, 13, 2)), np.zeros((1, 13, 2)), np.ones((1, 13), bool), 0.2)
 
 
+def test_bench_graph_writes_the_table_with_the_non_learning_rows(data, tmp_path):
+    from cbc_policy import bench_graph
+    assert bench_graph.main(["--data", str(data), "--methods", "pair_law,expert_law_oracle,all_positive",
+                             "--results", str(tmp_path)]) == 0
+    out = tmp_path / "bench_graph"
+    summary = json.loads((out / "bench_graph.json").read_text())["figures"]["summary"]
+    assert summary["pair_law"]["f1"] > 0.95 and summary["all_positive"]["precision"] < 0.6
+    assert len(summary["pair_law"]["law"]["coef"]) == 5
+    assert "pair-law consensus" in (out / "bench_graph.md").read_text() and (out / "f1_vs_agents.png").exists()
+    assert bench_graph.main(["--data", str(data), "--methods", "pair_law,nope", "--results", str(tmp_path)]) == 2
+
+
 @pytest.mark.xfail(strict=True, reason="known defect (issue 4): after 250 steps on one batch of 8 simulations "
                    "the GVAE's edge F1 is 0.42 (precision 0.31, recall 0.62): it keeps edges the pull decoder "
                    "tolerates instead of the graph")
