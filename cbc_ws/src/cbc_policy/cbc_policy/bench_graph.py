@@ -28,10 +28,11 @@ from cbc_sim.results import machine_info, results_dir, write_results
 
 from .edge_metric import EdgeCounts, best_threshold, count_edges, counts_by_agent_number
 
-LEARNED_METHODS = ("gvae", "dnri", "nri", "gat")
+LEARNED_METHODS = ("gvae", "gvae_exact", "dnri", "nri", "gat")
 SCORE_METHODS = ("pair_law", "velocity_correlation", "distance_oracle", "expert_law_oracle", "all_positive")
 ORACLES = ("distance_oracle", "expert_law_oracle")
-LABELS = {"gvae": "GVAE (ours)", "dnri": "dNRI", "nri": "NRI", "gat": "GAT (attention)",
+LABELS = {"gvae": "GVAE (ours)",
+          "gvae_exact": "GVAE, pair-law decoder, exact-posterior fit (not the paper's training)", "dnri": "dNRI", "nri": "NRI", "gat": "GAT (attention)",
           "velocity_correlation": "velocity correlation", "distance_oracle": "distance oracle (upper bound, range)",
           "expert_law_oracle": "expert-law oracle (upper bound: knows the law)",
           "pair_law": "pair-law consensus (no labels, not a network)", "all_positive": "all positive"}
@@ -41,7 +42,9 @@ THRESHOLDED = {"gat", "velocity_correlation", "distance_oracle"}
 def train_config(method: str, epochs: int | None, seed: int):
     from .baselines import BaselineConfig
     from .gvae import GVAEConfig
-    cfg = GVAEConfig.preset("cpu") if method == "gvae" else BaselineConfig()
+    cfg = GVAEConfig.preset("cpu") if method.startswith("gvae") else BaselineConfig()
+    if method == "gvae_exact":
+        cfg.posterior_fit = "exact"
     if epochs is not None:
         cfg.epochs = epochs
     cfg.seed = seed
@@ -58,7 +61,7 @@ def run_learned(method: str, seed: int, data: dict, run_dir: Path, epochs: int |
         seconds = json.loads(done.read_text())["seconds"]
     else:
         torch.manual_seed(seed)
-        model = build_model(method, cfg.to_dict())
+        model = build_model("gvae" if method.startswith("gvae") else method, cfg.to_dict())
         meta = {"max_agents": data["train"].n_agents, "dt_s": data["train"].dt}
         res = train(model, cfg, data["train"], data["val"], run_dir, progress=True, meta=meta)
         seconds = res.seconds
@@ -127,7 +130,7 @@ def plot_f1_vs_agents(out: Path, summary: dict, baseline: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    for method in ("gvae", baseline):
+    for method in ("gvae", "gvae_exact", baseline):
         if method not in summary:
             continue
         ns = sorted(summary[method]["f1_by_agents"])
@@ -167,7 +170,7 @@ def run(args) -> int:
         s = summary[method]
         print(f"{LABELS[method]}: P {s['precision']:.3f} R {s['recall']:.3f} F1 {s['f1']:.3f} +- {s['f1_std']:.3f}",
               flush=True)
-    baselines = [m for m in summary if m not in ("gvae", "all_positive") + ORACLES]
+    baselines = [m for m in summary if m not in ("gvae", "gvae_exact", "all_positive") + ORACLES]
     strongest = max(baselines, key=lambda m: summary[m]["f1"]) if baselines else None
     plot_f1_vs_agents(out, summary, strongest)
     info = machine_info()

@@ -110,6 +110,12 @@ def train(model, config, train_traj: Trajectories, val_traj: Trajectories, out_d
     x_train, m_train = trajectories_tensors(train_traj)
     x_val, m_val = trajectories_tensors(val_traj)
     model.normalizer.fit(x_train, m_train)
+    if hasattr(model, "fit_decoder") and not resume:        # a decoder fitted before training
+        try:
+            model.fit_decoder(x_train, m_train)
+        except ValueError as exc:
+            raise InputError(getattr(train_traj, "path", "training split"), "vel",
+                             f"cannot fit the decoder: {exc}") from None
     model.to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     start_epoch, history, best = 0, [], math.inf

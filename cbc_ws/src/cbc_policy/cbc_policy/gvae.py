@@ -62,6 +62,14 @@ labels) only 0.55-0.60, because a near-deterministic likelihood gives the relaxe
 gradients.  So a right decoder is needed but not enough.  The law itself is found without
 labels by a consensus search (`pair_law.fit_pair_law`, F1 0.99 on the same data).
 
+Exact-posterior variant (`posterior_fit = "exact"`, not the paper's scheme; `cbc gvae train
+--posterior-fit exact`, row "gvae_exact" of `cbc bench graph`): the same encoder and prior, but
+the decoder is the pair law fitted without labels (PairLawDecoder), and instead of the
+reparameterised ELBO the posterior is fitted by cross-entropy to the decoder's exact posterior,
+enumerated per row (amortised inference of a known posterior, as in wake-sleep); the learned
+prior is fitted to the posterior.  Measured against the ELBO with the same frozen decoder, on
+the flocking benchmark's validation split: F1 0.86 after 6 epochs, against 0.53-0.60.
+
 Normalisation is part of the model: mean/scale buffers fitted on the training data
 and saved in the checkpoint, so data in other units or sizes need no preprocessing.
 Everything is vectorised over batch, time and agent pairs; the only Python loop is the
@@ -94,6 +102,7 @@ class GVAEConfig:
     prior_warmup_epochs: int = 5  # KL to a fixed sparse prior first (see the module docstring)
     warmup_edge_prior: float = 0.1  # p(interaction) of that prior and of the untrained edge heads
     far_pull: bool = False        # w(d) tends to a learned constant > 0 far away (PullGRUDecoder; off in presets)
+    posterior_fit: str = "elbo"   # "elbo" (the paper's) | "exact": pair-law decoder, posterior fitted to its exact posterior
     weight_decay: float = 0.0
     grad_clip: float = 1.0
     seed: int = 0
@@ -268,6 +277,44 @@ class PullGRUDecoder(nn.Module):
         return torch.stack(preds, 1)
 
 
+class PairLawDecoder(nn.Module):
+    """The pair law of `pair_law.py` as the decoder: v_i = clip(sum_j z_ij w(|r_ij|) r_ij), its
+    coefficients fitted on the training split without labels (`fit`) and kept in the checkpoint.
+
+    It is exact enough to enumerate: `exact_posterior` gives, per row, the neighbour subset that
+    reproduces the velocity within the law's tolerance, and no edge on a row that no subset
+    explains (an outlier likelihood: such a row's posterior is the sparse prior's mode).
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.register_buffer("coef", torch.zeros(5, dtype=torch.float64))
+        self.register_buffer("max_speed_mps", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("tol_mps", torch.zeros((), dtype=torch.float64))
+
+    def law(self):
+        from .pair_law import PairLaw
+        return PairLaw(self.coef.cpu().numpy(), float(self.max_speed_mps), float(self.tol_mps))
+
+    def fit(self, x: torch.Tensor, mask: torch.Tensor, seed: int) -> None:
+        """x [S, T, N, 4] raw (m, m/s), mask [S, N]."""
+        from .pair_law import fit_pair_law
+        xs = x.cpu().double().numpy()
+        law = fit_pair_law(xs[..., :2], xs[..., 2:], mask.cpu().numpy(), seed=seed)
+        self.coef.copy_(torch.from_numpy(law.coef))
+        self.max_speed_mps.fill_(law.max_speed_mps)
+        self.tol_mps.fill_(law.tol_mps)
+
+    @torch.no_grad()
+    def exact_posterior(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Edges [B, T, N, N] (0/1) of each row's explaining subset, from raw x [B, T, N, 4]."""
+        if float(self.max_speed_mps) <= 0:
+            raise RuntimeError("the pair-law decoder has no law yet: fit it on the training split first")
+        xs = x.cpu().double().numpy()
+        adj, _ = self.law().neighbours(xs[..., :2], xs[..., 2:], mask.cpu().numpy())
+        return torch.from_numpy(adj).to(x.device, x.dtype)
+
+
 def gaussian_nll(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, sigma2: float) -> torch.Tensor:
     """Sum over steps and features of (x - x_hat)^2 / (2 sigma^2), per present agent."""
     w = mask[:, None, :, None].to(pred.dtype)
@@ -308,7 +355,10 @@ class GVAE(nn.Module):
         self.encoder = EdgeConvAttentionEncoder(config.hidden, config.heads)
         self.embed = mlp([2 * config.heads, config.hidden, config.hidden])
         self.temporal = TemporalEdgeLogits(config.hidden, config.hidden)
-        self.decoder = PullGRUDecoder(config.hidden, config.far_pull)
+        if config.posterior_fit not in ("elbo", "exact"):
+            raise ValueError(f"posterior_fit {config.posterior_fit!r}: expected 'elbo' or 'exact'")
+        self.decoder = (PairLawDecoder() if config.posterior_fit == "exact"
+                        else PullGRUDecoder(config.hidden, config.far_pull))
         self.warmup = False           # set by the training loop (prior warm-up epochs)
         with torch.no_grad():         # both edge heads start at the warm-up prior
             start = edge_prior_logits(config.warmup_edge_prior)
@@ -323,10 +373,22 @@ class GVAE(nn.Module):
         emb = self.embed(self.encoder(xn, valid))
         return self.temporal(emb, valid)
 
+    def fit_decoder(self, x: torch.Tensor, mask: torch.Tensor) -> None:
+        """Before training: the pair-law decoder is fitted on the training split (no labels)."""
+        if isinstance(self.decoder, PairLawDecoder):
+            self.decoder.fit(x, mask, self.config.seed)
+
     def loss(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, dict]:
         valid = pair_mask(mask)
         xn = self.normalizer(x)
         prior, post = self.temporal(self.embed(self.encoder(xn, valid)), valid)
+        if isinstance(self.decoder, PairLawDecoder):
+            # q fitted to the decoder's exact posterior (cross-entropy), the learned prior to q.
+            target = self.decoder.exact_posterior(x, mask).long()
+            ce = F.cross_entropy(post.reshape(-1, EDGE_TYPES), target.reshape(-1), reduction="none")
+            fit = (ce.view(target.shape) * valid[:, None]).sum() / mask.sum().clamp_min(1)
+            kl = categorical_kl(post.detach(), prior, valid, mask)
+            return fit + kl, {"posterior_fit": float(fit.detach()), "kl": float(kl.detach())}
         z = F.gumbel_softmax(post, tau=self.config.tau, hard=False)[..., 1]
         z = z * valid[:, None].to(z.dtype)
         pred = self.decoder(xn, z)

@@ -30,7 +30,7 @@ def cmd_train(args) -> int:
     from .gvae import GVAEConfig
     data = load_dataset(args.data, splits=("train", "val"), min_steps=MIN_STEPS)
     config = GVAEConfig.preset(args.preset)
-    for key in ("epochs", "seed", "batch_size", "lr"):
+    for key in ("epochs", "seed", "batch_size", "lr", "posterior_fit"):
         if getattr(args, key) is not None:
             setattr(config, key, getattr(args, key))
     torch.manual_seed(config.seed)
@@ -92,6 +92,9 @@ def build_parser():
     t.add_argument("--batch-size", dest="batch_size", type=int, default=None, help="override the batch size")
     t.add_argument("--lr", type=float, default=None, help="override the Adam learning rate")
     t.add_argument("--seed", type=int, default=None, help="training seed (default: the preset's, 0)")
+    t.add_argument("--posterior-fit", dest="posterior_fit", default=None, choices=["elbo", "exact"],
+                   help="elbo: the paper's training (default); exact: pair-law decoder fitted without labels, "
+                        "posterior fitted to its exact posterior")
     t.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
     t.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available); torchrun for DDP")
     t.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: all cores)")

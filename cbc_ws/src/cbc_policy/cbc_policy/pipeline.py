@@ -39,6 +39,7 @@ DEFAULT = {
     "seed": 0, "bag_duration_s": 60.0, "graph_sims": 1000, "gvae_epochs": 24, "detector_scenes": 1000,
     "detector_epochs": 5, "attention_epochs": 15, "policy_sims": 40, "policy_epochs": 15,
     "closed_loop_s": 30.0, "eval_episodes": 5, "eval_duration_s": 30.0, "graph": "gvae",
+    "posterior_fit": "elbo",
 }
 
 
@@ -106,14 +107,15 @@ class Pipeline:
 
     def graph(self):
         s = self.s
-        key = digest("gvae", s["graph_sims"], s["gvae_epochs"], s["seed"], REPO / "cbc_ws/src/cbc_policy/cbc_policy/gvae.py")
+        key = digest("gvae", s["graph_sims"], s["gvae_epochs"], s["seed"], s["posterior_fit"],
+                     REPO / "cbc_ws/src/cbc_policy/cbc_policy/gvae.py", REPO / "cbc_ws/src/cbc_policy/cbc_policy/pair_law.py")
 
         def make(tmp: Path):
             tmp.mkdir(parents=True)
             self.sh(["sim", "dataset", "--out", tmp / "data", "--sims", s["graph_sims"], "--seed", s["seed"],
                      "--workers", 2, "--quiet"], "gvae_dataset")
             self.sh(["gvae", "train", "--data", tmp / "data", "--out", tmp / "run", "--epochs", s["gvae_epochs"],
-                     "--seed", s["seed"]], "gvae_train")
+                     "--seed", s["seed"], "--posterior-fit", s["posterior_fit"]], "gvae_train")
         self.gvae_dir = self.cached("gvae", key, make)
         self.gvae = self.gvae_dir / "run" / "best.pt"
         self.graph_bag = self.out / "bags" / "graph"
@@ -314,7 +316,7 @@ def write_report(p: Pipeline) -> None:
 
 
 def run(args) -> int:
-    settings = dict(DEFAULT, seed=args.seed, graph=args.graph)
+    settings = dict(DEFAULT, seed=args.seed, graph=args.graph, posterior_fit=args.posterior_fit)
     base = Path(args.results) if args.results else REPO / "results"
     out = base / f"demo_{time.strftime('%Y%m%d_%H%M%S')}"
     k = 0
@@ -348,4 +350,7 @@ def main(argv=None) -> int:
     p.add_argument("--graph", default="gvae", choices=["gvae", "truth"],
                    help="interaction graph the attention labels and the policy imitate: the GVAE's (CBC) or, "
                         "for comparison, the simulator's true graph")
+    p.add_argument("--posterior-fit", dest="posterior_fit", default="elbo", choices=["elbo", "exact"],
+                   help="how the GVAE is trained (cbc gvae train --posterior-fit): elbo, the paper's; exact, "
+                        "a pair-law decoder fitted without labels and the posterior fitted to its exact posterior")
     return cli_util.run(p, argv)

@@ -194,6 +194,36 @@ def test_pair_law_bad_input():
         best_neighbour_subsets(np.zeros((1, 13, 13, 2)), np.zeros((1, 13, 2)), np.ones((1, 13), bool), 0.2)
 
 
+def test_exact_posterior_gvae_learns_the_graph(data, tmp_path):
+    # posterior_fit="exact": the pair-law decoder is fitted on the training split (no labels)
+    # and the encoder's posterior is fitted to the decoder's exact posterior.
+    torch.manual_seed(0)
+    splits = load_dataset(data)
+    cfg = GVAEConfig(hidden=32, heads=4, batch_size=4, epochs=30, window=12, lr=3e-3, posterior_fit="exact")
+    model = build_model("gvae", cfg.to_dict())
+    train(model, cfg, splits["train"], splits["val"], tmp_path / "run", progress=False)
+    test = splits["test"]
+    prob = predict_edges(model, test)
+    c = count_edges(prob > 0.5, test.adj, test.mask)
+    all_positive = count_edges(np.ones(test.adj.shape, bool), test.adj, test.mask)
+    assert c.f1 > all_positive.f1 + 0.15            # measured: 0.745 against 0.411
+    reloaded, _ = model_from_checkpoint(tmp_path / "run" / "last.pt")
+    np.testing.assert_allclose(reloaded.decoder.coef.numpy()[[0, 4]], [0.5, -0.256], atol=1e-3)
+    np.testing.assert_allclose(predict_edges(reloaded, test), prob, atol=1e-6)
+
+
+def test_exact_posterior_gvae_bad_input(data, tmp_path):
+    with pytest.raises(ValueError, match="posterior_fit"):
+        GVAE(tiny_config(posterior_fit="exactly"))
+    splits = load_dataset(data)
+    still = copy.copy(splits["train"])
+    still.vel = np.zeros_like(still.vel)             # nothing moves: no law to fit
+    cfg = tiny_config(posterior_fit="exact")
+    with pytest.raises(InputError, match="'vel'.*moving rows"):
+        train(GVAE(cfg), cfg, still, splits["val"], tmp_path / "run", progress=False)
+    assert not (tmp_path / "run" / "last.pt").exists()
+
+
 def test_bench_graph_writes_the_table_with_the_non_learning_rows(data, tmp_path):
     from cbc_policy import bench_graph
     assert bench_graph.main(["--data", str(data), "--methods", "pair_law,expert_law_oracle,all_positive",
