@@ -305,12 +305,13 @@ def expert_law_scores(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, params
 
     `params` is the dataset's meta "params" (SimParams.to_dict()): the expert's law
     (`expert`), the speed limit (`robot.max_speed_mps`) and the migration destination
-    (`scenario.destination_m`).  The subset search is `pair_law.best_neighbour_subsets`.
+    (`scenario.destination_m`).  The subset search (and its agent limit) is
+    `pair_law.best_neighbour_subsets`.
     """
     from cbc_sim.expert import migration_velocity, pair_pulls
     from cbc_sim.params import ExpertParams
 
-    from .pair_law import MAX_SEARCH_AGENTS, best_neighbour_subsets
+    from .pair_law import best_neighbour_subsets
     try:
         expert = ExpertParams(**params["expert"])
         max_speed = float(params["robot"]["max_speed_mps"])
@@ -318,9 +319,6 @@ def expert_law_scores(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, params
     except (KeyError, TypeError) as exc:
         raise ValueError(f"meta.params lacks the expert law ({exc}): expected SimParams.to_dict()") from None
     s_, t_, n, _ = pos.shape
-    if n > MAX_SEARCH_AGENTS:
-        raise ValueError(f"{n} agents: the expert-law oracle enumerates 2^(N-1) subsets, at most "
-                         f"{MAX_SEARCH_AGENTS} agents")
     p = pos.reshape(-1, n, 2).astype(np.float64)
     adj, _ = best_neighbour_subsets(pair_pulls(p, expert), vel.reshape(-1, n, 2).astype(np.float64),
                                     np.repeat(mask, t_, axis=0), max_speed,

@@ -32,7 +32,8 @@ LEARNED_METHODS = ("gvae", "gvae_exact", "dnri", "nri", "gat")
 SCORE_METHODS = ("pair_law", "velocity_correlation", "distance_oracle", "expert_law_oracle", "all_positive")
 ORACLES = ("distance_oracle", "expert_law_oracle")
 LABELS = {"gvae": "GVAE (ours)",
-          "gvae_exact": "GVAE, pair-law decoder, exact-posterior fit (not the paper's training)", "dnri": "dNRI", "nri": "NRI", "gat": "GAT (attention)",
+          "gvae_exact": "GVAE, pair-law decoder, exact-posterior fit (not the paper's training)",
+          "dnri": "dNRI", "nri": "NRI", "gat": "GAT (attention)",
           "velocity_correlation": "velocity correlation", "distance_oracle": "distance oracle (upper bound, range)",
           "expert_law_oracle": "expert-law oracle (upper bound: knows the law)",
           "pair_law": "pair-law consensus (no labels, not a network)", "all_positive": "all positive"}
@@ -115,7 +116,8 @@ def summarise(results: list, test) -> dict:
         per_seed.append(c.as_dict() | {"threshold": r["threshold"], "seconds": r["seconds"]})
         for n, cn in counts_by_agent_number(pred, test.adj, test.mask).items():
             per_n.setdefault(n, []).append(cn.f1)
-    out = {"seeds": per_seed, "epochs": results[0]["epochs"], **({"law": results[0]["law"]} if "law" in results[0] else {}),
+    out = {"seeds": per_seed, "epochs": results[0]["epochs"],
+           **({"law": results[0]["law"]} if "law" in results[0] else {}),
            "seconds_per_seed": float(np.mean([r["seconds"] for r in results]))}
     for k in ("precision", "recall", "f1"):
         vals = [s[k] for s in per_seed]

@@ -85,6 +85,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .pair_law import BASIS, PairLaw, fit_pair_law
+
 STATE_DIM = 4           # x, y, vx, vy
 EDGE_TYPES = 2          # 0 = no interaction, 1 = interaction
 
@@ -288,17 +290,15 @@ class PairLawDecoder(nn.Module):
 
     def __init__(self) -> None:
         super().__init__()
-        self.register_buffer("coef", torch.zeros(5, dtype=torch.float64))
+        self.register_buffer("coef", torch.zeros(len(BASIS), dtype=torch.float64))
         self.register_buffer("max_speed_mps", torch.zeros((), dtype=torch.float64))
         self.register_buffer("tol_mps", torch.zeros((), dtype=torch.float64))
 
-    def law(self):
-        from .pair_law import PairLaw
+    def law(self) -> PairLaw:
         return PairLaw(self.coef.cpu().numpy(), float(self.max_speed_mps), float(self.tol_mps))
 
     def fit(self, x: torch.Tensor, mask: torch.Tensor, seed: int) -> None:
         """x [S, T, N, 4] raw (m, m/s), mask [S, N]."""
-        from .pair_law import fit_pair_law
         xs = x.cpu().double().numpy()
         law = fit_pair_law(xs[..., :2], xs[..., 2:], mask.cpu().numpy(), seed=seed)
         self.coef.copy_(torch.from_numpy(law.coef))

@@ -89,6 +89,11 @@ def best_neighbour_subsets(pulls: np.ndarray, vel: np.ndarray, present: np.ndarr
     return adj, residual
 
 
+def _pulls(feat: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """sum_k c_k phi_k(|r_ij|) r_ij [R, N, N, 2] from pair features [R, N, N, K, 2]."""
+    return np.einsum("rnmkc,k->rnmc", feat, coef)
+
+
 @dataclass
 class PairLaw:
     coef: np.ndarray                 # [K] basis coefficients (1/s and powers of m)
@@ -98,11 +103,7 @@ class PairLaw:
 
     def pulls(self, pos: np.ndarray) -> np.ndarray:
         """w(|r_ij|) r_ij [R, N, N, 2] from positions [R, N, 2]."""
-        return np.einsum("rnmkc,k->rnmc", pair_features(pos), self.coef)
-
-    def strength(self, dist_m: np.ndarray) -> np.ndarray:
-        """w(d) (1/s)."""
-        return pair_basis(dist_m) @ self.coef
+        return _pulls(pair_features(pos), self.coef)
 
     def neighbours(self, pos: np.ndarray, vel: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Graph [S, T, N, N] and explained rows [S, T, N] of trajectories (pos, vel [S, T, N, 2])."""
@@ -141,8 +142,7 @@ def _informative(rows: _Rows, max_speed: float) -> np.ndarray:
 
 
 def _search(rows: _Rows, coef: np.ndarray, max_speed: float, tol: float):
-    return best_neighbour_subsets(np.einsum("rnmkc,k->rnmc", rows.feat, coef), rows.vel, rows.present,
-                                  max_speed, tol_mps=tol)
+    return best_neighbour_subsets(_pulls(rows.feat, coef), rows.vel, rows.present, max_speed, tol_mps=tol)
 
 
 def _least_squares(rows: _Rows, adj: np.ndarray, use: np.ndarray) -> np.ndarray:
@@ -153,8 +153,8 @@ def _least_squares(rows: _Rows, adj: np.ndarray, use: np.ndarray) -> np.ndarray:
 
 
 def fit_pair_law(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, seed: int = 0, trials: int = 2000,
-                 score_rows: int = 800, refine_candidates: int = 5, tol_fraction: float = 0.005, refine_iterations: int = 10,
-                 refine_sims: int = 400) -> PairLaw:
+                 score_rows: int = 800, refine_candidates: int = 5, tol_fraction: float = 0.005,
+                 refine_iterations: int = 10, refine_sims: int = 400) -> PairLaw:
     """Fit w(d) and the speed clip from trajectories pos, vel [S, T, N, 2] (m, m/s), mask [S, N].
 
     tol_fraction: a row is explained when its residual is below this fraction of the top speed.
