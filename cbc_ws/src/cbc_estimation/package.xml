@@ -12,6 +12,8 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>cbc_msgs</exec_depend>
   <exec_depend>cbc_sim</exec_depend>
+  <!-- cbc bench plkf only: the detector measurements -->
+  <exec_depend>cbc_perception</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
 

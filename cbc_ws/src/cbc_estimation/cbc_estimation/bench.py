@@ -1,13 +1,23 @@
 """`cbc bench plkf`: neighbour estimation on the simulator, PLKF against two baselines.
 
-Episodes of the expert `two_groups` scenario at 30 Hz; every robot observes the
-neighbours it can see (within the detection range, line of sight not blocked) through
-synthetic detections at the PLKF's noise model (bearing std sqrt(sigma_mu^2), field
-angle std sqrt(sigma_omega^2)), with its own odometry.  Methods, on the same
-detections:
+Episodes of the expert `two_groups` scenario at 30 Hz; every robot measures its
+neighbours with its own odometry and one of two measurement sources, each episode
+recorded once so that every filter runs on the very same measurements:
+  synthetic  every neighbour it can see (within the detection range, line of sight not
+             blocked) at the PLKF's noise model (bearing std sqrt(sigma_mu^2) per axis,
+             field angle std sqrt(sigma_omega^2)): the filter's own assumptions;
+  detector   the chain's real measurements: the four camera frames rendered as sim_node
+             renders them, stitched, the detector ONNX model, boxes turned into bearings
+             and field angles as detector_node does.  Every box goes to the tracker (no
+             attention); each is scored against the robot that fills most of it in the
+             renderer's id buffer, and a box on no robot measures no error.
+Methods, on the same measurements:
   PLKF                 the tracker of this package (association, births, coasting);
   bearing-only KF      an EKF on azimuth/elevation only (box size unused);
   raw triangulation    z = (l / theta) g per frame, velocity by frame differences.
+A third table measures the measurements themselves (recall of the visible neighbours,
+false boxes, bearing and field-angle errors), i.e. what R should assume; on the detector
+a PLKF with R's two noise levels fitted to the detector (on the tuning seeds) runs too.
 Errors are taken against the true relative position (robot centre at mid-height, from
 the camera) and the true relative velocity in the observer's body frame, for
 neighbours within 3 m; "converged" leaves out each track's first second.  NEES is the
@@ -18,9 +28,9 @@ a 95% interval of that average that treats each track as one cluster of correlat
 samples (cluster-robust standard error): "dof in track CI" is the consistency test that
 these correlated samples support.
 
-Process noise: the PLKF runs twice on the same detections, with the paper's Q and with
+Process noise: the PLKF runs twice on the same measurements, with the paper's Q and with
 Q tuned for these robots: the paper's (sigma_p^2, sigma_v^2) times one scale, found by
-bisection on other episodes (seeds + 1000) so that the average planar NEES (x, y, vx,
+bisection on the synthetic measurements of other episodes (seeds + 1000) so that the average planar NEES (x, y, vx,
 vy) equals its 4 degrees of freedom.  Planar, because the robots drive on the ground:
 their z and vz are exactly constant, so the vz part of the NEES is near 0 for any Q.
 
@@ -31,12 +41,14 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 from scipy.stats import chi2
 
 from cbc_sim import cli_util
+from cbc_sim.errors import InputError
 from cbc_sim.graphs import vision_graph
 from cbc_sim.kinematics import rotate
 from cbc_sim.params import SimParams
@@ -45,7 +57,7 @@ from cbc_sim.scenarios import make_swarm
 
 from .bearing_only import BearingOnlyKF
 from .plkf import PLKFParams, pseudo_measurement, yaw_rotation
-from .synthetic import noisy_detection
+from .synthetic import noisy_detection, true_field_angle
 from .tracks import Detection, Tracker
 
 GOAL_MEAN_M, GOAL_STD_M = 0.078, 0.035
@@ -59,47 +71,142 @@ def relative_truth(pos, yaw, vel, i, j, center_dz):
     return np.r_[p, center_dz], np.r_[v, 0.0]
 
 
-def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_range_m: float,
-                baselines: bool = True) -> dict:
+@dataclass
+class Observation:
+    """What robot i measures at one step: (unit bearing [3], field angle rad, true robot or -1) per
+    detection, and the robots it could see (within range, line of sight free)."""
+    detections: list
+    visible: np.ndarray
+
+
+@dataclass
+class Step:
+    t_s: float
+    pos: np.ndarray             # [N, 2] world
+    yaw: np.ndarray             # [N]
+    vel: np.ndarray             # [N, 2] world
+    yaw_rate: np.ndarray        # [N] rad/s
+    odom_cmd: np.ndarray        # [N, 2] body-frame velocity command of the last step (odometry)
+    observations: list          # [N] Observation
+
+
+class SyntheticCamera:
+    """Detections of every visible neighbour at the PLKF's noise model (cbc_estimation.synthetic)."""
+    name = "synthetic"
+
+    def __init__(self, params: PLKFParams) -> None:
+        self.params = params
+
+    def observe(self, pos, yaw, vel, visible, center_dz, rng) -> list:
+        out = []
+        for i in range(len(pos)):
+            sources = np.nonzero(visible[i])[0]
+            dets = []
+            for j in sources:
+                g, th = noisy_detection(relative_truth(pos, yaw, vel, i, j, center_dz)[0], self.params, rng)
+                dets.append((g, th, int(j)))
+            out.append(Observation(dets, sources))
+        return out
+
+
+class DetectorCamera:
+    """The chain's own measurements: every robot's four camera frames rendered as the simulator
+    node renders them, stitched, run through the detector ONNX model and turned into bearings and
+    field angles by the detector node's conversion (cbc_perception.detector.panorama_measurements).
+    Each box is labelled with the robot that covers most of its pixels in the renderer's id
+    buffer (-1: a box on no robot, a false detection), for scoring only."""
+    name = "detector"
+
+    def __init__(self, model: Path, seed: int, profile: str = "cpu", noise_std: float = 2.0,
+                 threads: int = 2) -> None:
+        from cbc_perception.detector import panorama_measurements
+        from cbc_perception.detector_cli import OnnxDetector
+        from cbc_perception.stitch import Stitcher
+        from cbc_sim.camera import load_rig
+        from cbc_sim.render import Renderer, RenderOptions
+        self.panorama_measurements = panorama_measurements
+        self.detector = OnnxDetector(model, threads)
+        self.rig = load_rig(None, profile)
+        self.stitcher = Stitcher(self.rig)
+        self.renderer = Renderer(self.rig, SimParams().robot, seed, RenderOptions(randomize=False, noise_std=noise_std))
+
+    def observe(self, pos, yaw, vel, visible, center_dz, rng) -> list:
+        frames, id_frames, _ = self.renderer.render_swarm(pos, yaw)
+        out = []
+        for i in range(len(pos)):
+            pano, _ = self.stitcher.stitch(list(frames[i]))
+            ids = self.stitcher.stitch_ids(id_frames[i])
+            boxes, _, bearings, angles = self.panorama_measurements(*self.detector.detect(pano), self.rig.panorama)
+            dets = [(g, float(th), box_robot(ids, b)) for g, th, b in zip(bearings, angles, boxes)]
+            out.append(Observation(dets, np.nonzero(visible[i])[0]))
+        return out
+
+
+def box_robot(id_panorama: np.ndarray, box: np.ndarray) -> int:
+    """The robot whose id-buffer pixels fill most of `box` (panorama px), or -1 for none."""
+    h, w = id_panorama.shape
+    x0, y0 = max(int(np.floor(box[0])), 0), max(int(np.floor(box[1])), 0)
+    x1, y1 = min(int(np.ceil(box[2])), w), min(int(np.ceil(box[3])), h)
+    ids = id_panorama[y0:y1, x0:x1].ravel()
+    ids = ids[ids > 0]
+    return int(np.bincount(ids).argmax()) - 1 if ids.size else -1
+
+
+def record_episode(seed: int, duration_s: float, camera, detection_range_m: float) -> list:
+    """One expert two_groups episode at 30 Hz with every robot's observations, so that every
+    filter runs on the very same measurements."""
     sim = SimParams()
     sim.scenario.name = "two_groups"
     sim.validate()
     rng = np.random.default_rng(seed)
     swarm = make_swarm(sim, 1, rng)
-    n, dt = swarm.n_agents, sim.dt_s
     center_dz = sim.robot.height_m / 2 - 0.2          # robot centre relative to the camera height
+    cmd = np.zeros((swarm.n_agents, 3))
+    steps = []
+    for k in range(int(duration_s / sim.dt_s)):
+        pos, yaw, vel = swarm.pos[0].copy(), swarm.yaw[0].copy(), swarm.vel[0].copy()
+        # odometry measures the rotation that happened (heading disturbance included)
+        yaw_rate = np.zeros(len(pos)) if swarm.yaw_rate is None else swarm.yaw_rate[0].copy()
+        visible = vision_graph(swarm.pos, swarm.mask, detection_range_m, sim.robot.diameter_m)[0]
+        steps.append(Step(k * sim.dt_s, pos, yaw, vel, yaw_rate, cmd[:, :2].copy(),
+                          camera.observe(pos, yaw, vel, visible, center_dz, rng)))
+        cmd_all, _ = swarm.expert_command()
+        swarm.step(cmd_all)
+        cmd = cmd_all[0]
+    return steps
+
+
+def run_filters(steps: list, params: PLKFParams, detection_range_m: float, baselines: bool = True,
+                episode: int = 0) -> dict:
+    """Every filter over one recorded episode; errors against the truth of the robot each
+    detection comes from, for neighbours within the detection range."""
+    n = len(steps[0].pos)
+    dt = steps[1].t_s - steps[0].t_s if len(steps) > 1 else SimParams().dt_s
+    center_dz = SimParams().robot.height_m / 2 - 0.2
     trackers = [Tracker(params, timeout_s=1.0) for _ in range(n)]
     bearing_only = [dict() for _ in range(n)]          # source -> (filter, born_s)
-    raw_prev = [dict() for _ in range(n)]              # source -> (z, t)
+    raw_prev = [dict() for _ in range(n)]              # source -> z
     out = defaultdict(list)
-    cmd = np.zeros((n, 3))
-    for k in range(int(duration_s / dt)):
-        t = k * dt
-        pos, yaw = swarm.pos[0], swarm.yaw[0]
-        # odometry measures the rotation that happened (heading disturbance included)
-        yaw_rate = np.zeros(n) if swarm.yaw_rate is None else swarm.yaw_rate[0]
-        vel = swarm.vel[0]
-        seen = vision_graph(swarm.pos, swarm.mask, detection_range_m, sim.robot.diameter_m)[0]
+    for step in steps:
+        t, pos, yaw, vel = step.t_s, step.pos, step.yaw, step.vel
         for i in range(n):
-            sources = np.nonzero(seen[i])[0]
-            truths = {j: relative_truth(pos, yaw, vel, i, j, center_dz) for j in sources}
-            dets = [noisy_detection(truths[j][0], params, rng) for j in sources]
+            obs = step.observations[i]
+            labels = [j for _, _, j in obs.detections]
+            truths = {j: relative_truth(pos, yaw, vel, i, j, center_dz) for j in set(labels) if j >= 0}
             tr = trackers[i]
-            tr.set_odometry(cmd[i, :2], float(yaw_rate[i]))
-            tr.step(t, [Detection(g, th) for g, th in dets])
+            tr.set_odometry(step.odom_cmd[i], float(step.yaw_rate[i]))
+            tr.step(t, [Detection(g, th) for g, th, _ in obs.detections])
             for track in tr.tracks:
-                if track.detection_index < 0:
-                    continue
-                j = sources[track.detection_index]
-                p_true, v_true = truths[j]
+                if track.detection_index < 0 or labels[track.detection_index] < 0:
+                    continue                                   # coasting, or measured by a false box
+                p_true, v_true = truths[labels[track.detection_index]]
                 if np.linalg.norm(p_true[:2]) > detection_range_m:
                     continue
                 err = np.r_[track.filter.position - p_true, track.filter.velocity - v_true]
-                conv = t - track.born_s >= CONVERGE_S
                 out["plkf_pos"].append(np.linalg.norm(err[:3]))
                 out["plkf_vel"].append(np.linalg.norm(err[3:5]))
-                out["plkf_conv"].append(conv)
-                out["plkf_track"].append((seed, i, track.track_id))
+                out["plkf_conv"].append(t - track.born_s >= CONVERGE_S)
+                out["plkf_track"].append((episode, i, track.track_id))
                 P = track.filter.covariance
                 out["plkf_nees"].append(float(err @ np.linalg.solve(P, err)))
                 out["plkf_nees_pos"].append(float(err[:3] @ np.linalg.solve(P[:3, :3], err[:3])))
@@ -110,12 +217,16 @@ def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_rang
             if not baselines:
                 continue
             # bearing-only EKF, associated by the true source (an easier task than the PLKF's)
-            dyaw = float(yaw_rate[i]) * dt
+            dyaw = float(step.yaw_rate[i]) * dt
             bo = bearing_only[i]
             for j in list(bo):
                 if j not in truths:
                     del bo[j]
-            for j, (g, th) in zip(sources, dets):
+            rp, new = raw_prev[i], {}
+            for g, th, j in obs.detections:
+                if j < 0 or j in new:
+                    continue                   # a false box, or a second box on the same robot
+                p_true, v_true = truths[j]
                 if j in bo:
                     f, born = bo[j]
                     f.predict(dt, dyaw)
@@ -123,28 +234,54 @@ def run_episode(seed: int, duration_s: float, params: PLKFParams, detection_rang
                 else:
                     bo[j] = (BearingOnlyKF(g, params), t)
                 f, born = bo[j]
-                p_true, v_true = truths[j]
+                z = pseudo_measurement(g, th, params.diameter_m)
+                new[j] = z
+                if np.linalg.norm(p_true[:2]) > detection_range_m:
+                    continue
                 out["bo_pos"].append(np.linalg.norm(f.position - p_true))
                 out["bo_vel"].append(np.linalg.norm((f.velocity - v_true)[:2]))
                 out["bo_conv"].append(t - born >= CONVERGE_S)
-            # raw per-frame triangulation
-            rp = raw_prev[i]
-            new = {}
-            for j, (g, th) in zip(sources, dets):
-                z = pseudo_measurement(g, th, params.diameter_m)
-                p_true, v_true = truths[j]
+                # raw per-frame triangulation
                 out["raw_pos"].append(np.linalg.norm(z - p_true))
                 if j in rp:
                     z_prev = yaw_rotation(-dyaw) @ rp[j]
                     out["raw_vel"].append(np.linalg.norm(((z - z_prev) / dt - v_true)[:2]))
-                new[j] = z
             raw_prev[i] = new
-        cmd_all, _ = swarm.expert_command()
-        swarm.step(cmd_all)
-        cmd = cmd_all[0]
     out["rejections"] = [sum(tr.rejections.total for tr in trackers)]
     out["tracks_started"] = [sum(tr.next_id for tr in trackers)]
     return out
+
+
+def measurement_figures(records: list, detection_range_m: float) -> dict:
+    """How good the measurements themselves are, against the truth of the robot each comes from:
+    detection recall of the visible neighbours within range, false boxes, and the bearing and
+    field-angle errors (the R model's sigma_mu and sigma_omega, measured)."""
+    center_dz = SimParams().robot.height_m / 2 - 0.2
+    diameter = PLKFParams().diameter_m
+    visible = found = false = boxes = 0
+    bearing_err, angle_err = [], []
+    for steps in records:
+        for step in steps:
+            for i, obs in enumerate(step.observations):
+                near = [j for j in obs.visible
+                        if np.linalg.norm(step.pos[j] - step.pos[i]) <= detection_range_m]
+                labels = {j for _, _, j in obs.detections}
+                visible += len(near)
+                found += sum(j in labels for j in near)
+                boxes += len(obs.detections)
+                false += sum(j < 0 for _, _, j in obs.detections)
+                for g, th, j in obs.detections:
+                    if j < 0 or j not in near:
+                        continue
+                    p = relative_truth(step.pos, step.yaw, step.vel, i, j, center_dz)[0]
+                    bearing_err.append(np.arccos(np.clip(g @ (p / np.linalg.norm(p)), -1.0, 1.0)))
+                    angle_err.append(th - float(true_field_angle(p, diameter)))
+    be, ae = np.asarray(bearing_err), np.asarray(angle_err)
+    return {"visible_within_range": visible, "recall": found / max(visible, 1), "boxes": boxes,
+            "false_boxes": false, "false_box_share": false / max(boxes, 1),
+            "bearing_error_rms_rad": float(np.sqrt(np.mean(be ** 2))) if be.size else float("nan"),
+            "field_angle_error_mean_rad": float(ae.mean()) if ae.size else float("nan"),
+            "field_angle_error_std_rad": float(ae.std()) if ae.size else float("nan"), "n": int(be.size)}
 
 
 def stats(values, mask=None) -> tuple[float, float, int]:
@@ -154,10 +291,11 @@ def stats(values, mask=None) -> tuple[float, float, int]:
     return (float(a.mean()), float(a.std()), int(a.size)) if a.size else (float("nan"), float("nan"), 0)
 
 
-def simulate(params: PLKFParams, seeds: list, duration_s: float, range_m: float, baselines: bool = True) -> dict:
+def simulate(params: PLKFParams, records: dict, range_m: float, baselines: bool = True) -> dict:
+    """Every filter over recorded episodes {seed: steps}, the figures pooled."""
     merged = defaultdict(list)
-    for seed in seeds:
-        for key, val in run_episode(seed, duration_s, params, range_m, baselines).items():
+    for seed, steps in records.items():
+        for key, val in run_filters(steps, params, range_m, baselines, seed).items():
             merged[key] += val
     return merged
 
@@ -166,8 +304,7 @@ def scaled_q(params: PLKFParams, scale: float) -> PLKFParams:
     return replace(params, sigma_p2=params.sigma_p2 * scale, sigma_v2=params.sigma_v2 * scale).validate()
 
 
-def tune_q_scale(params: PLKFParams, seeds: list, duration_s: float, range_m: float,
-                 iterations: int = 8) -> tuple[float, list]:
+def tune_q_scale(params: PLKFParams, records: dict, range_m: float, iterations: int = 8) -> tuple[float, list]:
     """Scale of (sigma_p^2, sigma_v^2) at which the average planar NEES is 4 (its dof).
 
     Bisection on log10(scale) in [-4, 0]: a larger Q makes the filter more cautious, so
@@ -176,21 +313,36 @@ def tune_q_scale(params: PLKFParams, seeds: list, duration_s: float, range_m: fl
     lo, hi, tried = -4.0, 0.0, []
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
-        anees = float(np.mean(simulate(scaled_q(params, 10 ** mid), seeds, duration_s, range_m,
+        anees = float(np.mean(simulate(scaled_q(params, 10 ** mid), records, range_m,
                                        baselines=False)["plkf_nees_planar"]))
         tried.append((10 ** mid, anees))
         lo, hi = (lo, mid) if anees < 4.0 else (mid, hi)
     return 10 ** (0.5 * (lo + hi)), tried
 
 
-def error_rows(name: str, key: str, merged: dict, figures: dict, figure_key: str) -> list:
+ERROR_COLUMNS = ["pos mean (m)", "pos std (m)", "pos median (m)", "pos p95 (m)", "vel mean (m/s)",
+                 "vel std (m/s)", "n"]
+ERROR_KEYS = ["pos_mean_m", "pos_std_m", "pos_median_m", "pos_p95_m", "vel_mean_mps", "vel_std_mps", "n"]
+
+
+def error_summary(pos, vel, mask=None) -> dict:
+    """Position and velocity error figures; the median and 95th percentile because the
+    detector's errors are heavy-tailed (a mean and std alone hide that)."""
+    pm, ps, cnt = stats(pos, mask)
+    vm, vs, _ = stats(vel, mask)
+    a = np.asarray(pos, float)
+    if mask is not None:
+        a = a[np.asarray(mask, bool)]
+    med, p95 = (float(np.median(a)), float(np.percentile(a, 95))) if a.size else (float("nan"), float("nan"))
+    return dict(zip(ERROR_KEYS, [pm, ps, med, p95, vm, vs, cnt]))
+
+
+def error_rows(name: str, key: str, merged: dict, figures: dict, figure_key: str, converged: bool = True) -> list:
     rows = []
-    for label, mask in (("all", None), ("converged", merged[f"{key}_conv"])):
-        pm, ps, cnt = stats(merged[f"{key}_pos"], mask)
-        vm, vs, _ = stats(merged[f"{key}_vel"], mask)
-        rows.append([name, label, pm, ps, vm, vs, cnt])
-        figures[f"{figure_key}_{label}"] = {"pos_mean_m": pm, "pos_std_m": ps, "vel_mean_mps": vm, "vel_std_mps": vs,
-                                            "n": cnt}
+    parts = [("all", None)] + ([("converged", merged[f"{key}_conv"])] if converged else [])
+    for label, mask in parts:
+        f = figures[f"{figure_key}_{label}"] = error_summary(merged[f"{key}_pos"], merged[f"{key}_vel"], mask)
+        rows.append([name, label] + [f[k] for k in ERROR_KEYS])
     return rows
 
 
@@ -220,75 +372,125 @@ def consistency_rows(name: str, merged: dict) -> list:
     return rows
 
 
+def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[list, list]:
+    """Error and NEES rows of one measurement source; its figures go into `figures`."""
+    rows, consistency = [], []
+    for name, key, p, merged in merged_by_filter:
+        rows += [[label] + r for r in error_rows(name, "plkf", merged, figures, key)]
+        parts = consistency_rows(name, merged)
+        consistency += [[label] + r for r in parts]
+        figures[key] = {"sigma_p2": p.sigma_p2, "sigma_v2": p.sigma_v2, "sigma_mu2": p.sigma_mu2,
+                        "sigma_omega2": p.sigma_omega2,
+                        "nees": {row[1]: dict(zip(["average", "average_converged", "median", "band_low", "band_high",
+                                                   "dof", "in_band", "track_ci_low", "track_ci_high",
+                                                   "dof_in_track_ci"], row[2:])) for row in parts},
+                        "tracks_started": sum(merged["tracks_started"]), "rejections": sum(merged["rejections"])}
+    merged = merged_by_filter[0][3]
+    rows += [[label] + r for r in error_rows("bearing-only KF", "bo", merged, figures, "bo")]
+    rows += [[label] + r for r in error_rows("raw triangulation", "raw", merged, figures, "raw", converged=False)]
+    return rows, consistency
+
+
 def run(args) -> int:
     paper = PLKFParams(sigma_p2=args.sigma_p2, sigma_v2=args.sigma_v2).validate()
+    cameras = [("synthetic", lambda seed: SyntheticCamera(paper))]
+    if args.detector != "none":
+        model = Path(args.detector)
+        if not model.is_file():
+            raise InputError(model, None, "no such detector model (--detector): expected a detector.onnx made by "
+                             "`cbc detector train --out DIR`, or --detector none to leave the detector rows out")
+        cameras.append(("detector", lambda seed: DetectorCamera(model, seed)))
     t0 = time.monotonic()
     seeds = [args.seed + e for e in range(args.episodes)]
     filters = [("PLKF (paper Q)", "plkf", paper)]
     tuned = None
     if args.tune:
+        # tuned on synthetic detections of other episodes: the filter's own noise model
         tune_seeds = [args.seed + 1000 + e for e in range(args.tune_episodes)]
-        scale, tried = tune_q_scale(paper, tune_seeds, args.duration, args.range)
+        tune_records = {s: record_episode(s, args.duration, SyntheticCamera(paper), args.range) for s in tune_seeds}
+        scale, tried = tune_q_scale(paper, tune_records, args.range)
         tuned = scaled_q(paper, scale)
         filters.append((f"PLKF (tuned Q, x{scale:.3g})", "plkf_tuned", tuned))
-    runs = [(name, key, p, simulate(p, seeds, args.duration, args.range, baselines=(key == "plkf")))
-            for name, key, p in filters]
+    rows, consistency, measured, figures, plotted = [], [], [], {}, {}
+    for label, camera in cameras:
+        records = {s: record_episode(s, args.duration, camera(s), args.range) for s in seeds}
+        source_filters = list(filters)
+        if label != "synthetic" and args.tune:
+            # R's two noise levels measured on this source's own tuning episodes, Q the paper's
+            fit = measurement_figures([record_episode(s, args.duration, camera(s), args.range) for s in tune_seeds],
+                                      args.range)
+            fitted = replace(paper, sigma_mu2=fit["bearing_error_rms_rad"] ** 2 / 2,
+                             sigma_omega2=fit["field_angle_error_std_rad"] ** 2).validate()
+            source_filters.append((f"PLKF (paper Q, R fitted: sigma_mu^2 {fitted.sigma_mu2:.3g}, sigma_omega^2 "
+                                   f"{fitted.sigma_omega2:.3g})", "plkf_fitted_r", fitted))
+        runs = [(name, key, p, simulate(p, records, args.range, baselines=(key == "plkf")))
+                for name, key, p in source_filters]
+        fig = figures if label == "synthetic" else figures.setdefault(label, {})
+        r, c = source_figures(label, runs, fig)
+        rows += r
+        consistency += c
+        m = fig["measurements"] = measurement_figures(list(records.values()), args.range)
+        measured.append([label, m["boxes"], m["false_box_share"], m["recall"],
+                         1e3 * m["bearing_error_rms_rad"] / np.sqrt(2), 1e3 * m["field_angle_error_mean_rad"],
+                         1e3 * m["field_angle_error_std_rad"], m["n"]])
+        plotted[label] = runs[0][3]
     seconds = time.monotonic() - t0
-    rows, figures, consistency = [], {}, []
-    for name, key, p, merged in runs:
-        rows += error_rows(name, "plkf", merged, figures, key)
-        parts = consistency_rows(name, merged)
-        consistency += parts
-        figures[key] = {"sigma_p2": p.sigma_p2, "sigma_v2": p.sigma_v2,
-                        "nees": {row[1]: dict(zip(["average", "average_converged", "median", "band_low", "band_high",
-                                                   "dof", "in_band", "track_ci_low", "track_ci_high",
-                                                   "dof_in_track_ci"], row[2:])) for row in parts},
-                        "tracks_started": sum(merged["tracks_started"]), "rejections": sum(merged["rejections"])}
-    merged = runs[0][3]
-    rows += error_rows("bearing-only KF", "bo", merged, figures, "bo")
-    pm, ps, cnt = stats(merged["raw_pos"])
-    vm, vs, _ = stats(merged["raw_vel"])
-    rows.append(["raw triangulation", "all", pm, ps, vm, vs, cnt])
-    figures["raw"] = {"pos_mean_m": pm, "pos_std_m": ps, "vel_mean_mps": vm, "vel_std_mps": vs, "n": cnt}
     figures.update({"episodes": args.episodes, "duration_s": args.duration, "seconds": seconds,
+                    "detector_model": None if args.detector == "none" else str(args.detector),
                     "goal": {"pos_mean_m": GOAL_MEAN_M, "pos_std_m": GOAL_STD_M}})
     if tuned is not None:
         figures["tuning"] = {"seeds": tune_seeds, "scale": scale, "tried": [{"scale": a, "planar_anees": b}
                                                                            for a, b in tried]}
-    plot(results_dir("bench_plkf", args.results), merged)
-    k = len(merged["plkf_nees"])
+    plot(results_dir("bench_plkf", args.results), plotted)
+    k = len(plotted["synthetic"]["plkf_nees"])
     notes = (f"{args.episodes} episodes x {args.duration:.0f} s of two_groups at 30 Hz "
-             f"(seeds {seeds[0]}..{seeds[-1]}), every robot observing its visible neighbours within {args.range} m; "
-             f"{figures['plkf']['tracks_started']} PLKF tracks started; computed in {seconds:.0f} s. "
+             f"(seeds {seeds[0]}..{seeds[-1]}), every robot observing its neighbours within {args.range} m; "
+             f"{figures['plkf']['tracks_started']} PLKF tracks started on the synthetic detections; computed in "
+             f"{seconds:.0f} s. Measurements: 'synthetic' = every visible neighbour (line of sight free) at the "
+             f"PLKF's noise model; 'detector' = every robot's four cameras rendered as sim_node renders them "
+             f"(noise std 2), stitched and run through {args.detector}, boxes turned into bearings and field "
+             f"angles as detector_node does (no attention: every detection goes to the tracker), each box scored "
+             f"against the robot that fills most of it (false boxes measure no error); its 'R fitted' filter takes "
+             f"sigma_mu^2 and sigma_omega^2 from the detector's errors on the tuning episodes' seeds. "
              f"Goal: mean position error <= {GOAL_MEAN_M} m with std <= {GOAL_STD_M} m, and the average NEES inside "
-             f"its 95% band (here over {k} samples per filter). Paper Q: sigma_p^2 {paper.sigma_p2:g} m^2/s, "
-             f"sigma_v^2 {paper.sigma_v2:g} m^2/s^3.")
+             f"its 95% band (here over {k} synthetic samples per filter). Paper Q: sigma_p^2 {paper.sigma_p2:g} "
+             f"m^2/s, sigma_v^2 {paper.sigma_v2:g} m^2/s^3.")
     if tuned is not None:
         notes += (f" Tuned Q: x{scale:.3g} of the paper's (sigma_p^2 {tuned.sigma_p2:.3g}, sigma_v^2 "
                   f"{tuned.sigma_v2:.3g}), bisected on {len(tune_seeds)} other episodes (seeds "
-                  f"{tune_seeds[0]}..{tune_seeds[-1]}) for an average planar NEES of 4.")
-    write_results("bench_plkf", "cbc bench plkf: neighbour estimation from synthetic detections (paper noise levels)",
-                  [("Errors within 3 m", ["method", "samples", "pos mean (m)", "pos std (m)", "vel mean (m/s)",
-                                          "vel std (m/s)", "n"], rows),
-                   ("PLKF consistency (NEES)", ["filter", "part", "average", "average (converged)", "median",
-                                                "95% band low", "95% band high", "dof", "average in band",
-                                                "track CI low", "track CI high", "dof in track CI"],
-                    consistency)], figures, args.results, notes)
+                  f"{tune_seeds[0]}..{tune_seeds[-1]}, synthetic detections) for an average planar NEES of 4.")
+    notes += (f" The PLKF's R assumes a bearing error of {1e3 * np.sqrt(paper.sigma_mu2):.3g} mrad per axis and a "
+              f"field-angle error of {1e3 * np.sqrt(paper.sigma_omega2):.3g} mrad (the paper's sigma_mu^2, "
+              f"sigma_omega^2); the measurements table gives what each source really has.")
+    write_results("bench_plkf", "cbc bench plkf: neighbour estimation from synthetic and detector measurements",
+                  [("Errors within 3 m", ["measurements", "method", "samples"] + ERROR_COLUMNS, rows),
+                   ("PLKF consistency (NEES)", ["measurements", "filter", "part", "average", "average (converged)",
+                                                "median", "95% band low", "95% band high", "dof", "average in band",
+                                                "track CI low", "track CI high", "dof in track CI"], consistency),
+                   ("Measurements of the neighbours within 3 m", ["measurements", "boxes", "false-box share",
+                                                                   "recall of visible", "bearing error per axis (mrad)",
+                                                                   "field-angle bias (mrad)",
+                                                                   "field-angle std (mrad)", "n"], measured)],
+                  figures, args.results, notes)
     return 0
 
 
-def plot(out, merged) -> None:
+def plot(out, by_source: dict) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(5.5, 3.5))
     bins = np.linspace(0, 0.5, 60)
-    for key, label in (("plkf_pos", "PLKF"), ("bo_pos", "bearing-only KF"), ("raw_pos", "raw triangulation")):
-        ax.hist(np.clip(merged[key], 0, 0.5), bins=bins, histtype="step", density=True, label=label)
+    for source, merged in by_source.items():
+        style = "-" if source == "synthetic" else ":"
+        for key, label in (("plkf_pos", "PLKF"), ("bo_pos", "bearing-only KF"), ("raw_pos", "raw triangulation")):
+            if merged[key]:
+                ax.hist(np.clip(merged[key], 0, 0.5), bins=bins, histtype="step", density=True, ls=style,
+                        label=f"{label} ({source})")
     ax.axvline(GOAL_MEAN_M, color="k", ls="--", label="goal mean 0.078 m")
     ax.set_xlabel("position error (m), neighbours within 3 m")
     ax.set_ylabel("density")
-    ax.legend()
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "position_error.png", dpi=110)
     plt.close(fig)
@@ -308,5 +510,8 @@ def main(argv=None) -> int:
     p.add_argument("--no-tune", dest="tune", action="store_false",
                    help="skip the run with Q tuned for a planar NEES of 4 (the paper's Q only)")
     p.add_argument("--tune-episodes", type=int, default=2, help="episodes (other seeds) the Q scale is tuned on")
+    p.add_argument("--detector", default="models/detector_cpu.onnx",
+                   help="detector ONNX model for the detector-measurement rows (default: the committed cpu model, "
+                        "relative to the repository root); none = synthetic measurements only")
     p.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
     return cli_util.run(p, argv)

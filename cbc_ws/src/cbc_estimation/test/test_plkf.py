@@ -1,6 +1,7 @@
 """PLKF and track management."""
 
 from copy import deepcopy
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -156,11 +157,16 @@ def test_field_angle_of_robot():
     assert true_field_angle(np.array([1.0, 0.0, 0.0]), 0.3) == pytest.approx(2 * np.arcsin(0.15))
 
 
+REPO = Path(__file__).resolve().parents[4]
+DETECTOR = REPO / "models" / "detector_cpu.onnx"
+
+
 def test_bench_writes_its_tables_and_figures(tmp_path):
     import json
 
     from cbc_estimation import bench
-    assert bench.main(["--episodes", "1", "--duration", "3", "--results", str(tmp_path)]) == 0
+    assert bench.main(["--episodes", "1", "--duration", "3", "--detector", str(DETECTOR),
+                       "--results", str(tmp_path)]) == 0
     out = tmp_path / "bench_plkf"
     figures = json.loads((out / "bench_plkf.json").read_text())["figures"]
     parts = {"state (6-D)", "position (3-D)", "velocity (3-D)", "planar (x, y, vx, vy)"}
@@ -172,8 +178,40 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     assert figures["plkf_tuned"]["sigma_v2"] / figures["plkf_tuned"]["sigma_p2"] == pytest.approx(2.0)
     planar = figures["plkf_tuned"]["nees"]["planar (x, y, vx, vy)"]
     assert planar["track_ci_low"] < planar["average"] < planar["track_ci_high"]
-    assert "PLKF consistency (NEES)" in (out / "bench_plkf.md").read_text()
+    # the measurement table finds the synthetic source's noise where the model puts it
+    synth = figures["measurements"]
+    assert synth["recall"] == 1.0 and synth["false_boxes"] == 0
+    assert synth["bearing_error_rms_rad"] / np.sqrt(2) == pytest.approx(np.sqrt(P.sigma_mu2), rel=0.1)
+    assert synth["field_angle_error_std_rad"] == pytest.approx(np.sqrt(P.sigma_omega2), rel=0.1)
+    # the detector's rows: the committed model on rendered frames, scored against the robot of each box
+    det_fig = figures["detector"]
+    assert det_fig["measurements"]["recall"] > 0.8 and det_fig["measurements"]["n"] > 100
+    assert det_fig["plkf_converged"]["n"] > 100 and 0 < det_fig["plkf_converged"]["pos_mean_m"] < 0.5
+    fitted = det_fig["plkf_fitted_r"]
+    assert fitted["sigma_mu2"] > P.sigma_mu2 and fitted["sigma_omega2"] > P.sigma_omega2
+    text = (out / "bench_plkf.md").read_text()
+    assert "PLKF consistency (NEES)" in text and "| detector | PLKF (paper Q) | converged |" in text
     assert (out / "position_error.png").exists()
+
+
+def test_bench_refuses_a_missing_detector_model(tmp_path, capsys):
+    from cbc_estimation import bench
+    missing = tmp_path / "no_detector.onnx"
+    assert bench.main(["--episodes", "1", "--duration", "1", "--detector", str(missing),
+                       "--results", str(tmp_path / "res")]) == 2
+    err = capsys.readouterr().err
+    assert str(missing) in err and "--detector" in err
+    assert not (tmp_path / "res").exists()                # refused before any work
+
+
+def test_box_robot_is_the_robot_filling_the_box():
+    from cbc_estimation.bench import box_robot
+    ids = np.zeros((20, 40), np.uint8)
+    ids[5:15, 10:20] = 3                                  # robot 2 (ids are index + 1)
+    ids[5:15, 18:22] = 5                                  # robot 4 in front of its edge
+    assert box_robot(ids, np.array([9.5, 4.0, 20.5, 16.0])) == 2
+    assert box_robot(ids, np.array([30.0, 0.0, 39.0, 19.0])) == -1          # a box on no robot
+    assert box_robot(ids, np.array([-5.0, -5.0, 12.0, 8.0])) == 2           # clipped to the image
 
 
 def test_track_clustered_interval_widens_with_correlated_samples():

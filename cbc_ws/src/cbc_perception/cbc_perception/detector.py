@@ -13,7 +13,8 @@ Labels: a Gaussian at each box centre on the output grid (sigma from the box siz
 size and offset at the centre cell.  Loss: CenterNet's focal loss on the heatmap,
 L1 on size and offset at the centres.
 Decoding (numpy, outside the graph): 3x3 local maxima of the heatmap above a score
-threshold, top-K.  Boxes are in panorama pixels.
+threshold, top-K.  Boxes are in panorama pixels.  Before measuring, the copies of a robot
+that the panorama's wrap margin shows twice are reduced to one (drop_wrap_duplicates).
 From a box to the PLKF's measurement: the unit bearing is the panorama direction of
 the box centre (cbc_sim.camera.Panorama.bearing) and the field angle the horizontal
 angle the box spans (width x 2 pi / width_core), i.e. the angle the robot's diameter
@@ -145,6 +146,44 @@ def decode(raw: np.ndarray, score_threshold: float, max_detections: int, stride:
         boxes = np.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2], -1).reshape(-1, 4)
         out.append((boxes, scores))
     return out
+
+
+def drop_wrap_duplicates(boxes: np.ndarray, scores: np.ndarray, panorama,
+                         min_overlap: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """One box per robot view: (boxes [K, 4], scores [K]) in panorama px, wrap copies dropped.
+
+    The panorama repeats `wrap_px` columns at each end so that a robot on the seam is seen
+    whole at least once; it is then seen twice, and one copy is often cut by the image
+    edge.  A cut box is narrow, so its field angle puts the robot far away: on the
+    simulator 10% of the robots seen within 3 m had such a second box (cbc bench plkf).
+    Of two boxes that overlap once one is shifted by the core width (the narrower box at
+    least `min_overlap` inside the wider), the wider is kept, then the higher-scored.
+    """
+    boxes = np.asarray(boxes, float).reshape(-1, 4)
+    scores = np.asarray(scores, float).reshape(-1)
+    if len(boxes) < 2 or panorama.wrap_px == 0:
+        return boxes, scores
+    width, height = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
+    order = np.lexsort((-scores, -width))                  # widest first, then best score
+    keep = np.ones(len(boxes), bool)
+    for rank, a in enumerate(order):
+        if not keep[a]:
+            continue
+        for b in order[rank + 1:]:
+            for shift in (panorama.width_core_px, -panorama.width_core_px):
+                ix = min(boxes[a, 2], boxes[b, 2] + shift) - max(boxes[a, 0], boxes[b, 0] + shift)
+                iy = min(boxes[a, 3], boxes[b, 3]) - max(boxes[a, 1], boxes[b, 1])
+                if ix > 0 and iy > 0 and ix * iy >= min_overlap * width[b] * height[b]:
+                    keep[b] = False
+    return boxes[keep], scores[keep]
+
+
+def panorama_measurements(boxes: np.ndarray, scores: np.ndarray, panorama):
+    """Detector boxes of one panorama (px) -> (boxes, scores, unit bearings [K, 3], field
+    angles [K] rad), one per robot view: what detector_node publishes and the PLKF takes."""
+    boxes, scores = drop_wrap_duplicates(boxes, scores, panorama)
+    bearings, angles = box_measurements(boxes, panorama)
+    return boxes, scores, bearings, angles
 
 
 def box_measurements(boxes: np.ndarray, panorama, scale_x: float = 1.0, scale_y: float = 1.0):

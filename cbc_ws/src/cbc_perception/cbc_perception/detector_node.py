@@ -19,7 +19,7 @@ from cbc_sim.errors import ConfigError, InputError
 from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
 from cbc_sim.ros_convert import detection_array_msg, image_array, stamp_to_ns
 
-from .detector import box_measurements
+from .detector import panorama_measurements
 from .detector_cli import OnnxDetector
 
 
@@ -51,8 +51,7 @@ class DetectorNode(Node):
                 self.get_logger().warning(f"panorama: dropped a frame: {exc.problem}")
             return
         with Timed(self.stats):
-            boxes, scores = self.detector.detect(img)
-            bearings, angles = box_measurements(boxes, self.panorama)
+            boxes, scores, bearings, angles = panorama_measurements(*self.detector.detect(img), self.panorama)
             out = detection_array_msg(stamp_to_ns(msg.header.stamp), msg.header.frame_id, boxes, scores, bearings,
                                       angles, None, img.shape[:2])
             self.pub.publish(out)

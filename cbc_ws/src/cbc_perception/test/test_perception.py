@@ -106,6 +106,43 @@ def test_a_rendered_robot_is_detected_within_two_degrees_of_its_bearing(rel_xy):
     assert 0.5 * expected_angle < angles[0] < 1.6 * expected_angle
 
 
+@pytest.mark.parametrize("azimuth_rad", [np.pi, np.pi - 0.25, -np.pi + 0.2])
+def test_a_robot_on_the_panorama_seam_is_measured_once(azimuth_rad):
+    """The wrap margin shows a robot near the seam twice (one copy often cut by the edge):
+    the detector node's conversion keeps one box, with the right bearing and size."""
+    from cbc_perception.detector import panorama_measurements
+    rig = load_rig(None, "cpu")
+    robot = RobotParams()
+    rel_xy = 1.2 * np.array([np.cos(azimuth_rad), np.sin(azimuth_rad)])
+    images, _, _ = Renderer(rig, robot, 0, RenderOptions(randomize=False, noise_std=2.0)).render(
+        np.zeros(2), 0.0, rel_xy[None])
+    panorama, _ = Stitcher(rig).stitch(list(images))
+    raw_boxes, raw_scores = OnnxDetector(REPO / "models" / "detector_cpu.onnx").detect(panorama)
+    assert len(raw_boxes) == 2, "expected the robot's two wrap copies from the raw detector"
+    boxes, _, bearings, angles = panorama_measurements(raw_boxes, raw_scores, rig.panorama)
+    assert len(boxes) == 1
+    truth = np.r_[rel_xy, robot.height_m / 2 - rig.camera_height_m]
+    err_deg = np.degrees(np.arccos(np.clip(bearings[0] @ truth / np.linalg.norm(truth), -1, 1)))
+    assert err_deg < 2.0
+    expected_angle = robot.diameter_m / 1.2
+    assert 0.7 * expected_angle < angles[0] < 1.4 * expected_angle
+
+
+def test_wrap_duplicates_keep_the_wider_copy_and_leave_overlapping_robots_alone():
+    from cbc_perception.detector import drop_wrap_duplicates
+    from cbc_sim.camera import Panorama
+    pano = Panorama(width_core_px=512, height_px=96, wrap_px=16)
+    cut = [540.0, 40.0, 544.0, 60.0]                      # a robot cut by the right edge ...
+    whole = [20.0, 40.0, 40.0, 60.0]                      # ... seen whole at the left end
+    other = [30.0, 38.0, 52.0, 62.0]                      # a second robot overlapping it in the same view
+    boxes, scores = drop_wrap_duplicates(np.array([cut, whole, other]), np.array([0.9, 0.8, 0.7]), pano)
+    assert boxes.tolist() == [whole, other] and scores.tolist() == [0.8, 0.7]
+    # no wrap margin: nothing is a copy
+    flat = Panorama(width_core_px=512, height_px=96, wrap_px=0)
+    assert len(drop_wrap_duplicates(np.array([cut, whole]), np.array([0.9, 0.8]), flat)[0]) == 2
+    assert drop_wrap_duplicates(np.zeros((0, 4)), np.zeros(0), pano)[0].shape == (0, 4)
+
+
 @pytest.mark.parametrize("stride", [2, 4])
 def test_detector_targets_decode_back_to_their_boxes(stride):
     """encode_targets and decode agree on the output grid at either stride: the target
