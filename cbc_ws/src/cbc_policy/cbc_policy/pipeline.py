@@ -7,7 +7,9 @@ prints, from its inputs; a stage whose inputs are unchanged reuses its cached ou
                      graph F1 on the dataset's test split beside two baselines
   3. labels          cbc labels (GVAE graph and true graph)
   4. models          cbc detector train, cbc attention train (GVAE labels), cbc policy train
-                     (two_groups expert data, GVAE selection)
+                     (two_groups expert data with the followers pushed off their motion,
+                     --push-std, so that it shows the expert recovering from close neighbours;
+                     GVAE selection)
   5. closed loop     cbc launch --mode cloned --lockstep --record (full perception chain)
   6. evaluation      oracle AE/TE/AMD of every selection (cbc bench policy), closed-loop metrics
   7. report          tables, plots, bags, per-node compute statistics, report.html
@@ -37,7 +39,8 @@ REPO = Path(os.environ.get("CBC_ROOT", Path(__file__).resolve().parents[4]))
 # The embedded default, sized to finish in under 20 minutes on a 2-core CPU.
 DEFAULT = {
     "seed": 0, "bag_duration_s": 60.0, "graph_sims": 1000, "gvae_epochs": 24, "detector_scenes": 1000,
-    "detector_epochs": 5, "attention_epochs": 15, "policy_sims": 40, "policy_epochs": 15,
+    "detector_epochs": 5, "attention_epochs": 15, "policy_sims": 40, "policy_epochs": 60,
+    "policy_push_std_mps": 0.3,
     "closed_loop_s": 30.0, "eval_episodes": 5, "eval_duration_s": 30.0, "graph": "gvae",
     "posterior_fit": "elbo",
 }
@@ -139,12 +142,14 @@ class Pipeline:
             ["attention", "train", "--labels", self.labels_dir, "--out", tmp,
              "--use", "graph" if s["graph"] == "gvae" else "truth",
              "--epochs", s["attention_epochs"], "--seed", s["seed"], "--quiet"], "attention_train"))
-        pkey = digest("policy", s["policy_sims"], s["policy_epochs"], s["seed"], self.gvae, s["graph"])
+        pkey = digest("policy", s["policy_sims"], s["policy_epochs"], s["policy_push_std_mps"], s["seed"], self.gvae,
+                      s["graph"])
 
         def make_policy(tmp: Path):
             tmp.mkdir(parents=True)
             self.sh(["sim", "dataset", "--scenario", "two_groups", "--sims", s["policy_sims"], "--steps", 300,
-                     "--stride", 1, "--seed", s["seed"] + 5, "--out", tmp / "data", "--workers", 2, "--quiet"], "policy_data")
+                     "--stride", 1, "--seed", s["seed"] + 5, "--push-std", s["policy_push_std_mps"],
+                     "--out", tmp / "data", "--workers", 2, "--quiet"], "policy_data")
             self.sh(["policy", "train", "--data", tmp / "data", "--selection", s["graph"], "--gvae", self.gvae,
                      "--out", tmp / "policy.npz", "--epochs", s["policy_epochs"]], "policy_train")
         self.policy_dir = self.cached("policy", pkey, make_policy)

@@ -48,7 +48,8 @@ def add_world_options(p) -> None:
 def cmd_dataset(args) -> int:
     from .dataset import DatasetSpec, write_dataset
     params = sim_params(args)
-    spec = DatasetSpec(sims=args.sims, steps=args.steps, stride=args.stride, seed=args.seed)
+    spec = DatasetSpec(sims=args.sims, steps=args.steps, stride=args.stride, seed=args.seed,
+                       push_std_mps=args.push_std, push_time_s=args.push_time)
     spec.validate()
     if args.workers < 1:
         raise ConfigError("--workers", args.workers, "an integer >= 1")
@@ -102,6 +103,10 @@ def build_parser():
     d.add_argument("--sims", type=int, default=5000, help="number of simulations S")
     d.add_argument("--steps", type=int, default=50, help="stored steps T per simulation")
     d.add_argument("--stride", type=int, default=5, help="simulator steps per stored step")
+    d.add_argument("--push-std", type=float, default=0.0,
+                   help="followers pushed by a random velocity disturbance of this std, m/s (positions only; "
+                        "vel and action stay the expert's command): shows the expert recovering; 0 = off")
+    d.add_argument("--push-time", type=float, default=1.0, help="correlation time of the push, s")
     d.add_argument("--workers", type=int, default=1, help="worker processes (output is identical for any number)")
     d.add_argument("--overwrite", action="store_true", help="replace an existing output")
     d.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError, InputError
-from .params import SimParams
+from .params import FOLLOWER, SimParams
 from .scenarios import RULE_NAMES, make_swarm
 
 SPLITS = (("train", 0.8), ("val", 0.1), ("test", 0.1))
@@ -48,8 +48,21 @@ class DatasetSpec:
     steps: int
     stride: int = 5          # simulator steps per stored step (dt = stride * params.dt_s)
     seed: int = 0
+    # Followers pushed off their commanded motion by a random velocity disturbance (std m/s,
+    # Ornstein-Uhlenbeck with correlation time push_time_s), as in DART (Laskey et al. 2017):
+    # the expert then shows how it recovers from states it would never reach by itself (a
+    # neighbour at 0.4 m: <1% of undisturbed two_groups steps), which a clone must know.  The
+    # push moves the positions only: `vel` and `action` stay what the expert commanded, so
+    # the flocking law holds exactly on every stored step.  0 = off (the files are then
+    # byte-identical to those of a dataset without the option).
+    push_std_mps: float = 0.0
+    push_time_s: float = 1.0
 
     def validate(self) -> None:
+        if not (self.push_std_mps >= 0 and np.isfinite(self.push_std_mps)):
+            raise ConfigError("push_std_mps", self.push_std_mps, "a finite value >= 0 m/s")
+        if not (self.push_time_s > 0 and np.isfinite(self.push_time_s)):
+            raise ConfigError("push_time_s", self.push_time_s, "a finite value > 0 s")
         if self.sims < 10:
             raise ConfigError("sims", self.sims, "at least 10 simulations (80/10/10 split)")
         if self.steps < 2:
@@ -70,6 +83,7 @@ def simulate_chunk(params: SimParams, spec: DatasetSpec, chunk: int, n_sims: int
         "action": np.zeros((b, t_total, n, 3), np.float32),
         "adj": np.zeros((b, t_total, n, n), np.uint8),
     }
+    push = FollowerPush(spec, swarm, chunk) if spec.push_std_mps > 0 else None
     for t in range(t_total):
         for k in range(spec.stride):
             cmd, adj = swarm.expert_command()
@@ -81,11 +95,30 @@ def simulate_chunk(params: SimParams, spec: DatasetSpec, chunk: int, n_sims: int
             swarm.step(cmd)
             if k == 0:
                 out["vel"][:, t] = swarm.vel
+            if push is not None:
+                push.apply(swarm, params.dt_s)
     out["mask"] = swarm.mask.copy()
     out["role"] = swarm.role.copy()
     out["group"] = swarm.group.copy()
     out["rule"] = swarm.rule.copy()
     return out
+
+
+class FollowerPush:
+    """The followers' velocity disturbance (world frame, Ornstein-Uhlenbeck), from its own
+    random stream so that the rest of the simulation draws what it draws without it."""
+
+    def __init__(self, spec: DatasetSpec, swarm, chunk: int) -> None:
+        self.rng = np.random.default_rng([spec.seed, chunk, 1])
+        self.std, self.tau = spec.push_std_mps, spec.push_time_s
+        self.follower = (swarm.role == FOLLOWER) & swarm.mask
+        self.v = self.rng.normal(0.0, self.std, swarm.pos.shape) * self.follower[..., None]
+
+    def apply(self, swarm, dt_s: float) -> None:
+        swarm.pos += self.v * dt_s
+        a = np.exp(-dt_s / self.tau)
+        self.v = a * self.v + self.std * np.sqrt(1 - a * a) * self.rng.normal(size=self.v.shape)
+        self.v *= self.follower[..., None]
 
 
 def _simulate_chunk_args(args):
@@ -178,6 +211,8 @@ def write_dataset(out: Path, params: SimParams, spec: DatasetSpec, workers: int 
         meta = {"format_version": FORMAT_VERSION, "params": params.to_dict(),
                 "sims": spec.sims, "steps": spec.steps, "stride": spec.stride, "seed": spec.seed,
                 "dt_s": params.dt_s * spec.stride, "rule_names": list(RULE_NAMES), "command": command}
+        if spec.push_std_mps > 0:
+            meta.update(push_std_mps=spec.push_std_mps, push_time_s=spec.push_time_s)
         sizes = {}
         for split, idx in split_indices(spec.sims).items():
             arrays = {k: v[idx] for k, v in data.items()}

@@ -95,3 +95,40 @@ def test_constant_graph_may_be_stored_per_simulation(tmp_path, small):
     path = write_variant(tmp_path, small, adj=base["adj"][:, 0])
     tr = ds.load_split(path)
     assert tr.adj.shape == base["adj"].shape and (tr.adj[:, 5] == base["adj"][:, 0]).all()
+
+
+def test_pushed_followers_come_closer_and_the_law_still_holds(tmp_path):
+    """--push-std moves the followers off their commanded motion: the data then holds close
+    neighbours (what a clone must learn to back off from), while every stored command is
+    still the expert's own for the stored state."""
+    from cbc_sim.params import FOLLOWER
+    from cbc_sim.scenarios import follower_velocity
+    params = SimParams()
+    params.scenario.name = "two_groups"
+    share_close = {}
+    for push in (0.0, 0.3):
+        out = tmp_path / f"push{push}"
+        ds.write_dataset(out, params, ds.DatasetSpec(sims=10, steps=150, stride=1, seed=3, push_std_mps=push),
+                         progress=False)
+        tr = ds.load_dataset(out)["train"]
+        gap = np.linalg.norm(tr.pos[:, :, 1] - tr.pos[:, :, 2], axis=-1)
+        share_close[push] = float((gap < 0.5).mean())
+        law = follower_velocity(tr.pos.reshape(-1, *tr.pos.shape[2:]), tr.adj.reshape(-1, *tr.adj.shape[2:]).astype(bool),
+                                params).reshape(tr.vel.shape)
+        follower = (tr.extra["role"] == FOLLOWER)[:, None, :, None]
+        speed = np.linalg.norm(law, axis=-1, keepdims=True)
+        unclipped = speed < params.robot.max_speed_mps - 1e-3
+        assert np.allclose(np.where(follower & unclipped, tr.vel - law, 0.0), 0.0, atol=1e-4)
+        if push:
+            assert tr.meta["push_std_mps"] == push and tr.meta["push_time_s"] == 1.0
+        else:
+            assert "push_std_mps" not in tr.meta
+    assert share_close[0.3] > share_close[0.0] + 0.01
+
+
+@pytest.mark.parametrize("field,value", [("push_std_mps", -0.1), ("push_std_mps", float("nan")),
+                                         ("push_time_s", 0.0)])
+def test_bad_push_refused(field, value):
+    spec = ds.DatasetSpec(sims=10, steps=5, **{field: value})
+    with pytest.raises(ConfigError, match=field):
+        spec.validate()
