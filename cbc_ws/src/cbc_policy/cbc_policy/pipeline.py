@@ -42,7 +42,7 @@ DEFAULT = {
     "detector_epochs": 5, "attention_epochs": 15, "policy_sims": 40, "policy_epochs": 60,
     "policy_push_std_mps": 0.3,
     "closed_loop_s": 30.0, "eval_episodes": 5, "eval_duration_s": 30.0, "graph": "gvae",
-    "posterior_fit": "elbo",
+    "posterior_fit": "exact",
 }
 
 
@@ -355,7 +355,8 @@ def main(argv=None) -> int:
     p.add_argument("--graph", default="gvae", choices=["gvae", "truth"],
                    help="interaction graph the attention labels and the policy imitate: the GVAE's (CBC) or, "
                         "for comparison, the simulator's true graph")
-    p.add_argument("--posterior-fit", dest="posterior_fit", default="elbo", choices=["elbo", "exact"],
-                   help="how the GVAE is trained (cbc gvae train --posterior-fit): elbo, the paper's; exact, "
-                        "a pair-law decoder fitted without labels and the posterior fitted to its exact posterior")
+    p.add_argument("--posterior-fit", dest="posterior_fit", default="exact", choices=["elbo", "exact"],
+                   help="how the GVAE is trained (cbc gvae train --posterior-fit): exact (the default), a "
+                        "pair-law decoder fitted without labels and the posterior fitted to its exact posterior; "
+                        "elbo, the paper's scheme, which on this data learns every edge on (graph F1 0.49)")
     return cli_util.run(p, argv)
