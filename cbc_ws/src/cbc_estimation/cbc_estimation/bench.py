@@ -30,8 +30,8 @@ these correlated samples support.
 
 Process noise: the PLKF runs twice on the same measurements, with the paper's Q and with
 Q tuned for these robots: the paper's (sigma_p^2, sigma_v^2) times one scale, found by
-bisection on the synthetic measurements of other episodes (seeds + 1000) so that the average planar NEES (x, y, vx,
-vy) equals its 4 degrees of freedom.  Planar, because the robots drive on the ground:
+bisection on the synthetic measurements of other episodes (seeds + 1000) so that the
+average planar NEES (x, y, vx, vy) equals its 4 degrees of freedom.  Planar, because the robots drive on the ground:
 their z and vz are exactly constant, so the vz part of the NEES is near 0 for any Q.
 
 Goal (issue 6, the paper's figure): mean position error <= 0.078 m, std <= 0.035 m.
@@ -62,6 +62,7 @@ from .tracks import Detection, Tracker
 
 GOAL_MEAN_M, GOAL_STD_M = 0.078, 0.035
 CONVERGE_S = 1.0
+CENTER_DZ_M = SimParams().robot.height_m / 2 - 0.2     # robot centre relative to the camera height
 
 
 def relative_truth(pos, yaw, vel, i, j, center_dz):
@@ -92,18 +93,17 @@ class Step:
 
 class SyntheticCamera:
     """Detections of every visible neighbour at the PLKF's noise model (cbc_estimation.synthetic)."""
-    name = "synthetic"
 
     def __init__(self, params: PLKFParams) -> None:
         self.params = params
 
-    def observe(self, pos, yaw, vel, visible, center_dz, rng) -> list:
+    def observe(self, pos, yaw, vel, visible, rng) -> list:
         out = []
         for i in range(len(pos)):
             sources = np.nonzero(visible[i])[0]
             dets = []
             for j in sources:
-                g, th = noisy_detection(relative_truth(pos, yaw, vel, i, j, center_dz)[0], self.params, rng)
+                g, th = noisy_detection(relative_truth(pos, yaw, vel, i, j, CENTER_DZ_M)[0], self.params, rng)
                 dets.append((g, th, int(j)))
             out.append(Observation(dets, sources))
         return out
@@ -115,7 +115,6 @@ class DetectorCamera:
     field angles by the detector node's conversion (cbc_perception.detector.panorama_measurements).
     Each box is labelled with the robot that covers most of its pixels in the renderer's id
     buffer (-1: a box on no robot, a false detection), for scoring only."""
-    name = "detector"
 
     def __init__(self, model: Path, seed: int, profile: str = "cpu", noise_std: float = 2.0,
                  threads: int = 2) -> None:
@@ -130,7 +129,7 @@ class DetectorCamera:
         self.stitcher = Stitcher(self.rig)
         self.renderer = Renderer(self.rig, SimParams().robot, seed, RenderOptions(randomize=False, noise_std=noise_std))
 
-    def observe(self, pos, yaw, vel, visible, center_dz, rng) -> list:
+    def observe(self, pos, yaw, vel, visible, rng) -> list:
         frames, id_frames, _ = self.renderer.render_swarm(pos, yaw)
         out = []
         for i in range(len(pos)):
@@ -160,7 +159,6 @@ def record_episode(seed: int, duration_s: float, camera, detection_range_m: floa
     sim.validate()
     rng = np.random.default_rng(seed)
     swarm = make_swarm(sim, 1, rng)
-    center_dz = sim.robot.height_m / 2 - 0.2          # robot centre relative to the camera height
     cmd = np.zeros((swarm.n_agents, 3))
     steps = []
     for k in range(int(duration_s / sim.dt_s)):
@@ -169,7 +167,7 @@ def record_episode(seed: int, duration_s: float, camera, detection_range_m: floa
         yaw_rate = np.zeros(len(pos)) if swarm.yaw_rate is None else swarm.yaw_rate[0].copy()
         visible = vision_graph(swarm.pos, swarm.mask, detection_range_m, sim.robot.diameter_m)[0]
         steps.append(Step(k * sim.dt_s, pos, yaw, vel, yaw_rate, cmd[:, :2].copy(),
-                          camera.observe(pos, yaw, vel, visible, center_dz, rng)))
+                          camera.observe(pos, yaw, vel, visible, rng)))
         cmd_all, _ = swarm.expert_command()
         swarm.step(cmd_all)
         cmd = cmd_all[0]
@@ -182,7 +180,6 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
     detection comes from, for neighbours within the detection range."""
     n = len(steps[0].pos)
     dt = steps[1].t_s - steps[0].t_s if len(steps) > 1 else SimParams().dt_s
-    center_dz = SimParams().robot.height_m / 2 - 0.2
     trackers = [Tracker(params, timeout_s=1.0) for _ in range(n)]
     bearing_only = [dict() for _ in range(n)]          # source -> (filter, born_s)
     raw_prev = [dict() for _ in range(n)]              # source -> z
@@ -192,7 +189,7 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
         for i in range(n):
             obs = step.observations[i]
             labels = [j for _, _, j in obs.detections]
-            truths = {j: relative_truth(pos, yaw, vel, i, j, center_dz) for j in set(labels) if j >= 0}
+            truths = {j: relative_truth(pos, yaw, vel, i, j, CENTER_DZ_M) for j in set(labels) if j >= 0}
             tr = trackers[i]
             tr.set_odometry(step.odom_cmd[i], float(step.yaw_rate[i]))
             tr.step(t, [Detection(g, th) for g, th, _ in obs.detections])
@@ -252,19 +249,18 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
     return out
 
 
-def measurement_figures(records: list, detection_range_m: float) -> dict:
+def measurement_figures(records: list) -> dict:
     """How good the measurements themselves are, against the truth of the robot each comes from:
-    detection recall of the visible neighbours within range, false boxes, and the bearing and
-    field-angle errors (the R model's sigma_mu and sigma_omega, measured)."""
-    center_dz = SimParams().robot.height_m / 2 - 0.2
+    detection recall of the visible neighbours (Observation.visible: within the detection
+    range, line of sight free), false boxes, and the bearing and field-angle errors (the R
+    model's sigma_mu and sigma_omega, measured)."""
     diameter = PLKFParams().diameter_m
     visible = found = false = boxes = 0
     bearing_err, angle_err = [], []
     for steps in records:
         for step in steps:
             for i, obs in enumerate(step.observations):
-                near = [j for j in obs.visible
-                        if np.linalg.norm(step.pos[j] - step.pos[i]) <= detection_range_m]
+                near = set(obs.visible.tolist())
                 labels = {j for _, _, j in obs.detections}
                 visible += len(near)
                 found += sum(j in labels for j in near)
@@ -273,7 +269,7 @@ def measurement_figures(records: list, detection_range_m: float) -> dict:
                 for g, th, j in obs.detections:
                     if j < 0 or j not in near:
                         continue
-                    p = relative_truth(step.pos, step.yaw, step.vel, i, j, center_dz)[0]
+                    p = relative_truth(step.pos, step.yaw, step.vel, i, j, CENTER_DZ_M)[0]
                     bearing_err.append(np.arccos(np.clip(g @ (p / np.linalg.norm(p)), -1.0, 1.0)))
                     angle_err.append(th - float(true_field_angle(p, diameter)))
     be, ae = np.asarray(bearing_err), np.asarray(angle_err)
@@ -417,8 +413,7 @@ def run(args) -> int:
         source_filters = list(filters)
         if label != "synthetic" and args.tune:
             # R's two noise levels measured on this source's own tuning episodes, Q the paper's
-            fit = measurement_figures([record_episode(s, args.duration, camera(s), args.range) for s in tune_seeds],
-                                      args.range)
+            fit = measurement_figures([record_episode(s, args.duration, camera(s), args.range) for s in tune_seeds])
             fitted = replace(paper, sigma_mu2=fit["bearing_error_rms_rad"] ** 2 / 2,
                              sigma_omega2=fit["field_angle_error_std_rad"] ** 2).validate()
             source_filters.append((f"PLKF (paper Q, R fitted: sigma_mu^2 {fitted.sigma_mu2:.3g}, sigma_omega^2 "
@@ -429,7 +424,7 @@ def run(args) -> int:
         r, c = source_figures(label, runs, fig)
         rows += r
         consistency += c
-        m = fig["measurements"] = measurement_figures(list(records.values()), args.range)
+        m = fig["measurements"] = measurement_figures(list(records.values()))
         measured.append([label, m["boxes"], m["false_box_share"], m["recall"],
                          1e3 * m["bearing_error_rms_rad"] / np.sqrt(2), 1e3 * m["field_angle_error_mean_rad"],
                          1e3 * m["field_angle_error_std_rad"], m["n"]])
