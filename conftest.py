@@ -85,6 +85,15 @@ class NodeProcess:
         self._log.flush()
         return self.log_path.read_text(errors="replace")
 
+    def wait_for_output(self, text: str, timeout_s: float) -> None:
+        """Block until `text` appears in the process's output; fail the test (with the
+        output) after `timeout_s` or if the process exits first."""
+        deadline = time.monotonic() + timeout_s
+        while text not in self.output():
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                pytest.fail(f"{' '.join(self.cmd[:1])}: no {text!r} within {timeout_s} s; output:\n{self.output()[-3000:]}")
+            time.sleep(0.1)
+
     def interrupt(self) -> None:
         if self.proc.poll() is None:
             os.kill(self.proc.pid, signal.SIGINT)

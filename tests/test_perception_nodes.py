@@ -63,6 +63,8 @@ def test_stitcher_detector_attention_nodes_on_a_bag(ros_processes, tmp_path):
                              {**common, "model": str(REPO / "models" / "detector_cpu.onnx")}, ros_args=ros)
     attention = ros_processes("cbc_perception", "attention_node",
                               {**common, "model": str(REPO / "models" / "attention_cpu.onnx")}, ros_args=ros)
+    for topic in topics:     # the recorder connected to every node's output before the first frame
+        rec.wait_for_output(f"publisher(s) on {topic}", timeout_s=60)
     player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "frames"), "startup_wait_s": 3.0,
                                                       "wait_for_subscribers": True})
     assert player.wait(timeout=90) == 0, player.output()

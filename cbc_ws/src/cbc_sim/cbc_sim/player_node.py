@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import time
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -50,7 +51,8 @@ class PlayerNode(Node):
         self.t0_bag = None
         self.pending = None
         self.count = 0
-        self.create_timer(0.002, self.tick)
+        # the player is the clock source: it paces itself on wall time, whatever use_sim_time says
+        self.create_timer(0.002, self.tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"playing {len(conns)} topics of {bag} at {self.rate}x")
 
     def tick(self) -> None:

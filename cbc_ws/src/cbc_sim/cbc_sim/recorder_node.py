@@ -5,6 +5,9 @@ one of `topics` (shell-style patterns: '*' matches any run of characters, '/'
 included, e.g. '/robot_*/odom'; empty = every topic),
 discovering new topics as they appear, and writes them stamped with the node's
 clock (sim time under use_sim_time).  The bag is renamed into place on shutdown.
+Each time a topic's subscription matches a publisher it logs
+"matched N publisher(s) on TOPIC", so a caller can start its data source only once
+the recorder is really connected (subscribing is not yet receiving).
 
     ros2 run cbc_sim recorder_node --ros-args -p out:=bags/run1 -p "topics:=['/swarm/*']"
 """
@@ -15,6 +18,8 @@ import fnmatch
 import importlib
 
 import rclpy.logging
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -41,7 +46,9 @@ class RecorderNode(Node):
         self.bag = BagWriter(out)
         self.subscribed = {}
         self.heard = set()
-        self.create_timer(0.2, self.discover)
+        # topic discovery runs on wall time: under use_sim_time a ROS-clock timer would not fire
+        # before the first /clock message, and the recorder would miss the start of the run
+        self.create_timer(0.2, self.discover, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"recording {self.patterns or 'all topics'} into {out}")
 
     def wanted(self, topic: str) -> bool:
@@ -62,7 +69,12 @@ class RecorderNode(Node):
             msgtype = types[0]
             self.subscribed[topic] = self.create_subscription(
                 message_class(msgtype), topic, lambda data, t=topic, m=msgtype: self.on_message(t, m, data),
-                qos, raw=True)
+                qos, raw=True,
+                event_callbacks=SubscriptionEventCallbacks(matched=lambda info, t=topic: self.on_matched(t, info)))
+
+    def on_matched(self, topic: str, info) -> None:
+        if info.current_count_change > 0:
+            self.get_logger().info(f"matched {info.current_count} publisher(s) on {topic}")
 
     def on_message(self, topic: str, msgtype: str, data: bytes) -> None:
         if topic not in self.heard:
