@@ -19,6 +19,12 @@ From a box to the PLKF's measurement: the unit bearing is the panorama direction
 the box centre (cbc_sim.camera.Panorama.bearing) and the field angle the horizontal
 angle the box spans (width x 2 pi / width_core), i.e. the angle the robot's diameter
 subtends on the cylinder.
+Width calibration: a detector's size head can be biased where its training looks differ
+from the ones it runs on (the demo's small detector, 1000 scenes x 5 epochs, drew robots
+0.6-1 m away 17-23% too wide on the simulator's nominal look, so the PLKF put them 15%
+too close and the cloned swarm kept 20% too far apart).  `fit_width_calibration` fits
+the median true/predicted width ratio per predicted-width bin on held-out scenes of the
+deployment look; `calibrate_box_widths` applies it (centre kept) before any measurement.
 """
 
 from __future__ import annotations
@@ -194,6 +200,60 @@ def box_measurements(boxes: np.ndarray, panorama, scale_x: float = 1.0, scale_y:
     v = (boxes[:, 1] + boxes[:, 3]) / 2 * scale_y
     bearings = panorama.bearing(u, v).reshape(-1, 3)
     return bearings, panorama.angle_of_width((boxes[:, 2] - boxes[:, 0]) * scale_x)
+
+
+def matched_widths(predictions: list, truths: list, iou_threshold: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """(predicted widths [M], true widths [M]) px of every predicted box whose best-IoU true box
+    overlaps it by at least `iou_threshold`: predictions [(boxes, scores)], truths [boxes]."""
+    pred_w, true_w = [], []
+    for (boxes, _), gt in zip(predictions, truths):
+        if not len(boxes) or not len(gt):
+            continue
+        iou = box_iou(boxes, gt)
+        best = iou.argmax(1)
+        hit = iou[np.arange(len(boxes)), best] >= iou_threshold
+        pred_w.append(boxes[hit, 2] - boxes[hit, 0])
+        true_w.append(gt[best[hit], 2] - gt[best[hit], 0])
+    cat = lambda xs: np.concatenate(xs) if xs else np.zeros(0)
+    return cat(pred_w), cat(true_w)
+
+
+def fit_width_calibration(pred_w_px: np.ndarray, true_w_px: np.ndarray, bins: int = 8,
+                          min_per_bin: int = 20) -> list:
+    """[[predicted width px, true / predicted ratio], ...] knots, sorted by width: the median ratio
+    in each of up to `bins` equal-count bins of predicted width (fewer when there are fewer than
+    `min_per_bin` boxes per bin; [] = no calibration when there are fewer than that in all)."""
+    pred_w_px, true_w_px = np.asarray(pred_w_px, float), np.asarray(true_w_px, float)
+    ok = (pred_w_px > 0) & (true_w_px > 0)
+    pred_w_px, true_w_px = pred_w_px[ok], true_w_px[ok]
+    bins = min(bins, len(pred_w_px) // min_per_bin)
+    if bins < 1:
+        return []
+    order = np.argsort(pred_w_px)
+    knots = []
+    for part in np.array_split(order, bins):
+        knots.append([float(np.median(pred_w_px[part])), float(np.median(true_w_px[part] / pred_w_px[part]))])
+    return knots
+
+
+def calibrated_widths(width_px: np.ndarray, knots: list) -> np.ndarray:
+    """Widths corrected by the knots' ratio, interpolated in log width (the end ratios beyond)."""
+    width_px = np.asarray(width_px, float)
+    if not knots:
+        return width_px
+    k = np.asarray(knots, float)
+    ratio = np.interp(np.log(np.maximum(width_px, 1e-6)), np.log(k[:, 0]), k[:, 1])
+    return width_px * ratio
+
+
+def calibrate_box_widths(boxes: np.ndarray, knots: list) -> np.ndarray:
+    """Boxes [K, 4] with their widths corrected (centre and height kept)."""
+    boxes = np.asarray(boxes, float).reshape(-1, 4)
+    if not knots or not len(boxes):
+        return boxes
+    cx = (boxes[:, 0] + boxes[:, 2]) / 2
+    half = calibrated_widths(boxes[:, 2] - boxes[:, 0], knots) / 2
+    return np.stack([cx - half, boxes[:, 1], cx + half, boxes[:, 3]], -1)
 
 
 def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:

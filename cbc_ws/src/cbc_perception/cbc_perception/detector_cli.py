@@ -3,6 +3,12 @@
   cbc detector train --out RUN [--profile cpu|paper] [--scenes 3000]   -> RUN/detector.pt, .onnx, eval.json
   cbc detector eval --model RUN/detector.onnx [--scenes 300 --seed 999]  (mAP@0.5 on held-out scenes)
   cbc detector export --run RUN                                          (ONNX opset 17, static shape)
+  cbc detector calibrate --model RUN/detector.onnx [--scenes 300 --seed 998]  (box-width calibration)
+
+Training ends with the width calibration (detector.fit_width_calibration) fitted on
+held-out scenes of the simulator's nominal look, the one sim_node renders; it is stored
+in the ONNX file's metadata ("width_calibration") and applied by OnnxDetector.detect.
+On real cameras, recalibrate on labelled frames of their look.
 
 Held-out scenes use seeds the training never saw (different worlds, looks and poses).
 """
@@ -21,11 +27,11 @@ from cbc_sim import cli_util
 from cbc_sim.camera import load_rig
 from cbc_sim.errors import InputError
 
-from .detector import (DetectorConfig, average_precision, build_net, decode, detector_loss,
-                       encode_targets)
+from .detector import (DetectorConfig, average_precision, build_net, calibrate_box_widths, decode,
+                       detector_loss, encode_targets, fit_width_calibration, matched_widths)
 from .scenes import random_scenes
 
-TRAIN_SEED_BASE, EVAL_SEED = 1000, 999
+TRAIN_SEED_BASE, EVAL_SEED, CALIBRATION_SEED = 1000, 999, 998
 
 
 def to_input(panorama: np.ndarray, config: DetectorConfig) -> np.ndarray:
@@ -53,7 +59,7 @@ def make_set(rig, config: DetectorConfig, n: int, seed: int, progress: bool):
 
 
 def train(out: Path, profile: str, scenes: int, epochs: int | None, seed: int, progress: bool = True,
-          eval_scenes: int = 300) -> dict:
+          eval_scenes: int = 300, calibration_scenes: int = 300) -> dict:
     import torch
     torch.set_num_threads(os.cpu_count() or 1)
     torch.manual_seed(seed)
@@ -92,8 +98,9 @@ def train(out: Path, profile: str, scenes: int, epochs: int | None, seed: int, p
     seconds = time.monotonic() - t0
     torch.save({"config": config.to_dict(), "state_dict": net.state_dict(), "profile": profile}, out / "detector.pt")
     onnx_path = export(out)
+    calibration = calibrate(onnx_path, profile, calibration_scenes, CALIBRATION_SEED, progress)
     result = evaluate(onnx_path, profile, eval_scenes, EVAL_SEED, progress)
-    result.update({"train_scenes": scenes, "epochs": config.epochs, "train_seconds": seconds, "profile": profile,
+    result.update({"calibration": calibration, "train_scenes": scenes, "epochs": config.epochs, "train_seconds": seconds, "profile": profile,
                    "command": cli_util.command_line("cbc detector")})
     (out / "eval.json").write_text(json.dumps(result, indent=1))
     return result
@@ -134,15 +141,48 @@ class OnnxDetector:
         from .onnx_runtime import OnnxModel
         self.model = OnnxModel(path, threads, "cbc detector train --out models/detector", kind="detector")
         self.config = DetectorConfig(**self.model.config)
+        # [[panorama px, ratio], ...]; a model exported before calibration existed has none
+        self.width_calibration = json.loads(self.model.meta.get("width_calibration", "[]"))
 
-    def detect(self, panorama: np.ndarray):
-        """(boxes [K, 4] in panorama px, scores [K]) of one RGB panorama."""
+    def detect(self, panorama: np.ndarray, calibrated: bool = True):
+        """(boxes [K, 4] in panorama px, scores [K]) of one RGB panorama; box widths corrected by
+        the model's width calibration unless `calibrated` is False."""
         x = to_input(panorama, self.config)[None]
         boxes, scores = decode(self.model(x), self.config.score_threshold, self.config.max_detections,
                                self.config.output_stride)[0]
         sx = panorama.shape[1] / self.config.input_width
         sy = panorama.shape[0] / self.config.input_height
-        return boxes * np.array([sx, sy, sx, sy]), scores
+        boxes = boxes * np.array([sx, sy, sx, sy])
+        return (calibrate_box_widths(boxes, self.width_calibration) if calibrated else boxes), scores
+
+
+def width_figures(pred_w_px: np.ndarray, true_w_px: np.ndarray) -> dict:
+    """How far predicted box widths are from the true ones (matched boxes, IoU >= 0.5)."""
+    ratio = np.asarray(pred_w_px) / np.maximum(np.asarray(true_w_px), 1e-9)
+    if not ratio.size:
+        return {"matched_boxes": 0, "width_ratio_median": float("nan"), "width_error_abs_median": float("nan")}
+    return {"matched_boxes": int(ratio.size), "width_ratio_median": float(np.median(ratio)),
+            "width_error_abs_median": float(np.median(np.abs(ratio - 1.0)))}
+
+
+def calibrate(model_path: Path, profile: str, scenes: int, seed: int, progress: bool = True) -> dict:
+    """Fit the width calibration on `scenes` nominal-look scenes (seed `seed`), store it in the
+    model file's metadata and return the knots and the width figures before and after."""
+    from tqdm import tqdm
+    from .onnx_runtime import set_metadata
+    det = OnnxDetector(model_path, threads=os.cpu_count() or 1)
+    rig = load_rig(None, profile)
+    raw, truths = [], []
+    for pano, boxes, _ in tqdm(random_scenes(rig, scenes, seed, randomize=False), total=scenes,
+                               desc="calibration scenes", disable=not progress, dynamic_ncols=True):
+        raw.append(det.detect(pano, calibrated=False))
+        truths.append(boxes)
+    knots = fit_width_calibration(*matched_widths(raw, truths))
+    corrected = [(calibrate_box_widths(b, knots), s) for b, s in raw]
+    set_metadata(model_path, {"width_calibration": json.dumps(knots)})
+    return {"knots": knots, "scenes": scenes, "seed": seed, "look": "nominal (randomize=False)",
+            "before": width_figures(*matched_widths(raw, truths)),
+            "after": width_figures(*matched_widths(corrected, truths))}
 
 
 def evaluate(model_path: Path, profile: str, scenes: int, seed: int, progress: bool = True) -> dict:
@@ -156,19 +196,33 @@ def evaluate(model_path: Path, profile: str, scenes: int, seed: int, progress: b
         preds.append((b, s))
         truths.append(boxes)
     ap = average_precision(preds, truths, 0.5)
-    return {"map50": ap, "eval_scenes": scenes, "eval_seed": seed, "boxes": int(sum(len(t) for t in truths))}
+    operating = [(b[s >= det.config.score_threshold], s[s >= det.config.score_threshold]) for b, s in preds]
+    return {"map50": ap, "eval_scenes": scenes, "eval_seed": seed, "boxes": int(sum(len(t) for t in truths)),
+            "width": width_figures(*matched_widths(operating, truths))}
 
 
 def cmd_train(args) -> int:
-    r = train(Path(args.out), args.profile, args.scenes, args.epochs, args.seed, not args.quiet, args.eval_scenes)
+    r = train(Path(args.out), args.profile, args.scenes, args.epochs, args.seed, not args.quiet, args.eval_scenes,
+              args.calibration_scenes)
+    c = r["calibration"]
     print(f"detector -> {args.out}: mAP@0.5 {r['map50']:.3f} on {r['eval_scenes']} held-out scenes "
-          f"({r['train_seconds']:.0f} s training)")
+          f"({r['train_seconds']:.0f} s training); width calibration on {c['scenes']} nominal-look scenes: "
+          f"predicted/true width median {c['before']['width_ratio_median']:.3f} -> {c['after']['width_ratio_median']:.3f}")
     return 0
 
 
 def cmd_eval(args) -> int:
     r = evaluate(Path(args.model), args.profile, args.scenes, args.seed, not args.quiet)
     print(json.dumps(r))
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    r = calibrate(Path(args.model), args.profile, args.scenes, args.seed, not args.quiet)
+    b, a = r["before"], r["after"]
+    print(f"width calibration -> {args.model}: {len(r['knots'])} knots from {a['matched_boxes']} boxes; "
+          f"predicted/true width median {b['width_ratio_median']:.3f} -> {a['width_ratio_median']:.3f}, "
+          f"|error| median {b['width_error_abs_median']:.3f} -> {a['width_error_abs_median']:.3f}")
     return 0
 
 
@@ -187,6 +241,8 @@ def build_parser():
     t.add_argument("--epochs", type=int, default=None, help="override the profile's epochs")
     t.add_argument("--seed", type=int, default=0, help="seed (scenes and training)")
     t.add_argument("--eval-scenes", dest="eval_scenes", type=int, default=300, help="held-out scenes for mAP")
+    t.add_argument("--calibration-scenes", dest="calibration_scenes", type=int, default=300,
+                   help="nominal-look scenes for the box-width calibration (0 = none)")
     t.add_argument("--quiet", action="store_true", help="no progress bars")
     e = cli_util.add_command(sub, "eval", cmd_eval, "mAP@0.5 on held-out rendered scenes (onnxruntime)")
     e.add_argument("--model", required=True, help="detector.onnx")
@@ -194,6 +250,13 @@ def build_parser():
     e.add_argument("--scenes", type=int, default=300, help="held-out scenes")
     e.add_argument("--seed", type=int, default=EVAL_SEED, help="scene seed (training uses 1000 + seed)")
     e.add_argument("--quiet", action="store_true", help="no progress bars")
+    c = cli_util.add_command(sub, "calibrate", cmd_calibrate,
+                             "fit the box-width calibration on nominal-look scenes and store it in the model")
+    c.add_argument("--model", required=True, help="detector.onnx (rewritten in place, metadata only)")
+    c.add_argument("--profile", default="cpu", choices=["cpu", "paper"], help="camera profile of the scenes")
+    c.add_argument("--scenes", type=int, default=300, help="calibration scenes")
+    c.add_argument("--seed", type=int, default=CALIBRATION_SEED, help="scene seed (eval uses 999, training 1000 + seed)")
+    c.add_argument("--quiet", action="store_true", help="no progress bars")
     x = cli_util.add_command(sub, "export", cmd_export, "export RUN/detector.pt to RUN/detector.onnx")
     x.add_argument("--run", required=True, help="run directory")
     return p

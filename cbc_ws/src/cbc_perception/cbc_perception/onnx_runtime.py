@@ -25,6 +25,25 @@ def export_onnx(net, input_chw: tuple, path: Path, output_name: str, metadata: d
     return path
 
 
+def set_metadata(path: Path, updates: dict) -> None:
+    """Add or replace metadata entries (str -> str) of an ONNX file; the file is replaced
+    atomically, so an interrupted write leaves the old model whole."""
+    import onnx
+    path = Path(path)
+    try:
+        model = onnx.load(str(path))
+    except Exception as exc:
+        raise InputError(path, None, f"not a loadable ONNX model ({exc})") from None
+    kept = [e for e in model.metadata_props if e.key not in updates]
+    del model.metadata_props[:]
+    model.metadata_props.extend(kept)
+    for key, value in updates.items():
+        model.metadata_props.append(onnx.StringStringEntryProto(key=key, value=value))
+    tmp = path.with_name(path.name + ".tmp")
+    onnx.save(model, str(tmp))
+    tmp.replace(path)
+
+
 class OnnxModel:
     def __init__(self, path: Path | str, threads: int = 1, make_command: str = "", kind: str | None = None) -> None:
         """kind: the `cbc_model` metadata the file must carry ("detector", "attention"), if any."""

@@ -143,6 +143,67 @@ def test_wrap_duplicates_keep_the_wider_copy_and_leave_overlapping_robots_alone(
     assert drop_wrap_duplicates(np.zeros((0, 4)), np.zeros(0), pano)[0].shape == (0, 4)
 
 
+def test_width_calibration_undoes_a_width_dependent_bias():
+    from cbc_perception.detector import calibrate_box_widths, calibrated_widths, fit_width_calibration
+    rng = np.random.default_rng(0)
+    true_w = rng.uniform(4.0, 60.0, 2000)
+    # the size head draws mid-sized robots 20% too wide and small ones 5% too narrow
+    pred_w = true_w * np.where(true_w > 20.0, 1.2, 0.95) * rng.normal(1.0, 0.02, true_w.size)
+    knots = fit_width_calibration(pred_w, true_w)
+    assert len(knots) == 8 and all(a[0] < b[0] for a, b in zip(knots, knots[1:]))
+    assert abs(knots[0][1] - 1 / 0.95) < 0.02 and abs(knots[-1][1] - 1 / 1.2) < 0.02
+    fixed = calibrated_widths(pred_w, knots)
+    far_from_step = np.abs(true_w - 20.0) > 5.0
+    assert np.median(np.abs(fixed / true_w - 1)[far_from_step]) < 0.02
+    boxes = np.array([[100.0, 10.0, 124.0, 40.0]])
+    out = calibrate_box_widths(boxes, [[24.0, 0.5]])            # ratio 0.5 everywhere: half as wide
+    assert out.tolist() == [[106.0, 10.0, 118.0, 40.0]]        # centre and rows kept
+    assert calibrate_box_widths(boxes, []).tolist() == boxes.tolist()
+    assert fit_width_calibration(pred_w[:19], true_w[:19]) == []  # too few boxes: no calibration
+    assert len(fit_width_calibration(pred_w[:50], true_w[:50])) == 2
+
+
+def test_a_detector_applies_the_width_calibration_stored_in_its_file(tmp_path):
+    import json
+    import shutil
+    from cbc_perception.onnx_runtime import set_metadata
+    model = tmp_path / "detector.onnx"
+    shutil.copy(REPO / "models" / "detector_cpu.onnx", model)
+    rig = load_rig(None, "cpu")
+    renderer = Renderer(rig, RobotParams(), 0, RenderOptions(randomize=False, noise_std=0.0))
+    frames, _, _ = renderer.render(np.zeros(2), 0.0, np.array([[0.9, 0.3]]), np.array([1]))
+    pano, _ = Stitcher(rig).stitch(list(frames))
+    before = OnnxDetector(model)
+    raw, _ = before.detect(pano)
+    assert before.width_calibration == [] and len(raw) == 1      # the committed model carries none
+    set_metadata(model, {"width_calibration": json.dumps([[10.0, 0.5]])})
+    after = OnnxDetector(model)
+    assert after.model.meta["cbc_model"] == "detector"            # the other metadata is kept
+    boxes, _ = after.detect(pano)
+    assert np.allclose(boxes[:, 2] - boxes[:, 0], 0.5 * (raw[:, 2] - raw[:, 0]))
+    assert np.allclose(after.detect(pano, calibrated=False)[0], raw)
+    bad = tmp_path / "not_a_model.onnx"
+    bad.write_text("nothing")
+    with pytest.raises(InputError, match="not_a_model.onnx.*not a loadable ONNX model"):
+        set_metadata(bad, {"width_calibration": "[]"})
+    assert bad.read_text() == "nothing"
+
+
+def test_cbc_detector_calibrate_stores_knots_in_the_model(tmp_path, capsys):
+    import json
+    import shutil
+    from cbc_perception import detector_cli
+    model = tmp_path / "detector.onnx"
+    shutil.copy(REPO / "models" / "detector_cpu.onnx", model)
+    assert detector_cli.main(["calibrate", "--model", str(model), "--scenes", "30", "--quiet"]) == 0
+    assert "width calibration ->" in capsys.readouterr().out
+    knots = OnnxDetector(model).width_calibration
+    # the committed detector's widths are nearly right already: every knot within 15% of 1
+    assert len(knots) >= 2 and all(0.85 < r < 1.15 for _, r in knots)
+    assert detector_cli.main(["calibrate", "--model", str(tmp_path / "none.onnx"), "--scenes", "3", "--quiet"]) == 2
+    assert "none.onnx" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("stride", [2, 4])
 def test_detector_targets_decode_back_to_their_boxes(stride):
     """encode_targets and decode agree on the output grid at either stride: the target

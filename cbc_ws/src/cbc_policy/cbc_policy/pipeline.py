@@ -133,7 +133,8 @@ class Pipeline:
     def models(self):
         s = self.s
         dkey = digest("detector", s["detector_scenes"], s["detector_epochs"], s["seed"],
-                      REPO / "cbc_ws/src/cbc_perception/cbc_perception/detector.py")
+                      REPO / "cbc_ws/src/cbc_perception/cbc_perception/detector.py",
+                      REPO / "cbc_ws/src/cbc_perception/cbc_perception/detector_cli.py")
         self.detector_dir = self.cached("detector", dkey, lambda tmp: self.sh(
             ["detector", "train", "--out", tmp, "--scenes", s["detector_scenes"], "--epochs", s["detector_epochs"],
              "--seed", s["seed"], "--quiet"], "detector_train"))
@@ -154,7 +155,9 @@ class Pipeline:
                      "--out", tmp / "policy.npz", "--epochs", s["policy_epochs"]], "policy_train")
         self.policy_dir = self.cached("policy", pkey, make_policy)
         det = json.loads((self.detector_dir / "eval.json").read_text())
-        return f"(detector mAP@0.5 {det['map50']:.3f})"
+        width = det["calibration"]
+        return (f"(detector mAP@0.5 {det['map50']:.3f}; box width / true, nominal look: "
+                f"{width['before']['width_ratio_median']:.3f} -> {width['after']['width_ratio_median']:.3f} calibrated)")
 
     def closed_loop(self):
         s = self.s
