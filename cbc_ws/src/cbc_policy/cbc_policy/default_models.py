@@ -129,19 +129,24 @@ RECIPES = [
              "positions and velocities, the GVAE's input, do not depend on it)"),
     Recipe(
         model="policy_cpu.npz",
-        commands=["cbc sim dataset --scenario two_groups --sims 100 --steps 300 --stride 1 --seed 5 "
-                  "--out results/data/two_groups_policy --workers 2 --quiet --overwrite",
-                  "cbc policy train --data results/data/two_groups_policy --selection truth "
-                  "--out models/policy_cpu.npz --epochs 15"],
+        commands=["cbc sim dataset --scenario two_groups --sims 100 --steps 300 --stride 1 --seed 5 --push-std 0.3 "
+                  "--out results/data/two_groups_policy_push --workers 2 --quiet",
+                  "cbc policy train --data results/data/two_groups_policy_push --selection truth "
+                  "--out models/policy_cpu.npz --epochs 60"],
         artifact="models/policy_cpu.npz", seed=0,
-        inputs=["results/data/two_groups_policy/train.npz", "results/data/two_groups_policy/val.npz"],
+        inputs=["results/data/two_groups_policy_push/train.npz", "results/data/two_groups_policy_push/val.npz"],
         quality=Metric("npz_meta", "models/policy_cpu.npz", "val_action_error", False, 0.0),
-        tiny_commands=["cbc sim dataset --scenario two_groups --sims 10 --steps 300 --stride 1 --seed 5 "
+        tiny_commands=["cbc sim dataset --scenario two_groups --sims 10 --steps 300 --stride 1 --seed 5 --push-std 0.3 "
                        "--out {tmp}/two_groups --workers 1 --quiet",
                        "cbc policy train --data {tmp}/two_groups --selection truth --out {tmp}/policy.npz --epochs 3"],
         tiny_artifact="{tmp}/policy.npz",
         tiny_metric=Metric("npz_meta", "{tmp}/policy.npz", "val_action_error", False, 0.01),
-        note="trained on the true graph; `--selection gvae` is what `cbc demo` trains"),
+        note="trained on the true graph; `--selection gvae` is what `cbc demo` trains. The data pushes the "
+             "followers off their motion (--push-std 0.3), as the demo's does, so that the clone has seen the expert "
+             "back off from close neighbours. `cbc policy eval --policy truth=models/policy_cpu.npz --episodes 5 "
+             "--duration 30` (oracle): AE 0.0363 +- 0.0062, TE 0.03 m, AMD 0.87 m, closest pair 0.69 m; the previous "
+             "model (undisturbed data, 15 epochs, val action error 0.0228): AE 0.0548 +- 0.0097, TE 0.04 m, AMD 0.87 m, "
+             "closest pair 0.67 m"),
 ]
 
 

@@ -36,10 +36,12 @@ from cbc_sim.results import machine_info, markdown_table
 
 REPO = Path(os.environ.get("CBC_ROOT", Path(__file__).resolve().parents[4]))
 
-# The embedded default, sized to finish in under 20 minutes on a 2-core CPU.
+# The embedded default, sized to finish in under 20 minutes on a 2-core CPU.  detector_epochs 10,
+# not 5 (+90 s): at 5 the detector drew robots closer than 0.4 m at 0.63 of their width (range
+# 1.6x too far, the closed-loop collision of one launch seed in five), at 10 at 0.88.
 DEFAULT = {
     "seed": 0, "bag_duration_s": 60.0, "graph_sims": 1000, "gvae_epochs": 24, "detector_scenes": 1000,
-    "detector_epochs": 5, "attention_epochs": 15, "policy_sims": 40, "policy_epochs": 60,
+    "detector_epochs": 10, "attention_epochs": 15, "policy_sims": 40, "policy_epochs": 60,
     "policy_push_std_mps": 0.3,
     "closed_loop_s": 30.0, "eval_episodes": 5, "eval_duration_s": 30.0, "graph": "gvae",
     "posterior_fit": "exact",
