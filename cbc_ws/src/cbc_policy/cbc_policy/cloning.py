@@ -5,7 +5,9 @@ role, mask) or from a recorded bag (/swarm/ground_truth and /robot_<i>/expert_cm
 The neighbour set of each sample comes from the chosen selection:
   truth   the expert's own interaction graph (adj)
   range   within 1.6 m;  knn: the 2 nearest;  vision: seen within 3 m, not occluded
-  gvae    the graph a trained GVAE infers from the trajectories ("ours")
+  gvae    the graph a trained GVAE infers from the trajectories ("ours"); the policy file
+          also carries a selector fitted to that graph from positions alone (fit_selector,
+          cbc_policy.selector), what oracle-mode evaluation selects with
 The expert's actions were produced with the true graph, so any other selection
 clones the expert from the wrong neighbours: that gap is what the evaluation measures.
 
@@ -28,6 +30,7 @@ from cbc_sim.kinematics import rotate
 from cbc_sim.params import FOLLOWER, SimParams
 
 from .policy import PolicyConfig, batch_features, build_torch_policy, export_policy
+from .selector import PairSelector, fit_pair_selector
 
 SELECTIONS = ("gvae", "range", "knn", "vision", "truth")
 
@@ -160,8 +163,9 @@ def cloning_samples(ep: Episodes, graph: np.ndarray, n_max: int):
 
 
 def train_policy(features: np.ndarray, actions: np.ndarray, config: PolicyConfig, out: Path, meta: dict,
-                 progress: bool = True) -> dict:
-    """Train the MLP with MSE (90/10 split of the samples); write the .npz policy."""
+                 progress: bool = True, extra_arrays: dict | None = None) -> dict:
+    """Train the MLP with MSE (90/10 split of the samples); write the .npz policy (with any extra
+    arrays)."""
     import torch
     if len(features) < 10:
         raise InputError(meta.get("data", "data"), "samples", f"only {len(features)} follower steps with "
@@ -204,5 +208,27 @@ def train_policy(features: np.ndarray, actions: np.ndarray, config: PolicyConfig
     zero_err = float(np.linalg.norm(actions[val], axis=1).mean())
     meta = {**meta, "val_action_error": history[-1], "val_zero_action_error": zero_err,
             "samples": int(len(features)), "seconds": time.monotonic() - t0}
-    export_policy(model, config, out, meta)
+    export_policy(model, config, out, meta, extra_arrays)
     return meta
+
+
+def fit_selector(ep: Episodes, graph: np.ndarray, val_fraction: float = 0.1) -> tuple[PairSelector, dict]:
+    """The oracle-mode selector (cbc_policy.selector) for a selection's graph [S, T, N, N]: fitted
+    on the first sims, scored (pooled edge P/R/F1 on the followers' rows) on the last
+    `val_fraction` of them, then refitted on all."""
+    from .edge_metric import count_edges
+    s, t, n, _ = ep.pos.shape
+    flat = lambda a: a.reshape(-1, *a.shape[2:])
+    steps_mask = lambda m: np.repeat(m, t, axis=0)
+    rows = np.broadcast_to(ep.follower[:, None, :], (s, t, n))
+    n_val = max(1, int(round(s * val_fraction))) if s > 1 else 0
+    fit = slice(0, s - n_val)
+    sel = fit_pair_selector(flat(ep.pos[fit]), steps_mask(ep.mask[fit]), flat(graph[fit]), flat(rows[fit]))
+    figures = {}
+    if n_val:
+        v = slice(s - n_val, s)
+        pred = sel(flat(ep.pos[v]), steps_mask(ep.mask[v])).reshape(graph[v].shape) & rows[v][..., None]
+        c = count_edges(pred, graph[v] & rows[v][..., None], ep.mask[v]).as_dict()
+        figures = {"selector_val_precision": c["precision"], "selector_val_recall": c["recall"],
+                   "selector_val_f1": c["f1"]}
+    return fit_pair_selector(flat(ep.pos), steps_mask(ep.mask), flat(graph), flat(rows)), figures

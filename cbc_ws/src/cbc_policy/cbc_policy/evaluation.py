@@ -3,7 +3,9 @@
 Episodes of `two_groups` (or `flocking`) run twice from the same start and seed: once
 with the expert, once with the followers driven by the cloned policy, whose
 neighbours are selected online by the same method it was trained with, on the true
-states (oracle: no perception).  Leaders keep their path and walkers wander
+states (oracle: no perception); for "gvae" that is the policy's selector, fitted to the
+GVAE graph of its training data from the current geometry, as the attention net is from the
+current images (cbc_policy.selector says why not the GVAE itself).  Leaders keep their path and walkers wander
 identically in both runs.  Per episode:
 
   AE   mean over follower steps of |pi_hat(s) - pi(s)| (L2 norm of the action error,
@@ -59,8 +61,9 @@ def closest_pair_m(pos: np.ndarray, mask: np.ndarray | None = None) -> np.ndarra
     return d.min(axis=(1, 2))
 
 
-def online_selection(swarm, selection: str, sim: SimParams, gvae=None) -> np.ndarray:
-    """Neighbour sets [B, N, N] of followers chosen online on the true states."""
+def online_selection(swarm, selection: str, sim: SimParams, gvae=None, selector=None) -> np.ndarray:
+    """Neighbour sets [B, N, N] of followers chosen online on the true states; "gvae" with the
+    policy's own selector (cbc_policy.selector) when it has one, else the GVAE run online."""
     from cbc_sim.graphs import knn_graph, range_graph, vision_graph
     if selection == "truth":
         g = swarm.graph()
@@ -70,6 +73,8 @@ def online_selection(swarm, selection: str, sim: SimParams, gvae=None) -> np.nda
         g = knn_graph(swarm.pos, swarm.mask, sim.graph.k_nearest)
     elif selection == "vision":
         g = vision_graph(swarm.pos, swarm.mask, sim.graph.detection_range_m, sim.robot.diameter_m)
+    elif selection == "gvae" and selector is not None:
+        g = selector(swarm.pos, swarm.mask)
     elif selection == "gvae":
         g = gvae.current()
     else:
@@ -133,7 +138,9 @@ def evaluate(policy: PolicyWeights, selection: str, sim: SimParams, episodes: in
     sim.validate()
     expert = make_swarm(sim, episodes, np.random.default_rng(seed))
     clone = make_swarm(sim, episodes, np.random.default_rng(seed))
-    gvae = OnlineGVAE(gvae_ckpt, sim.dt_s) if selection == "gvae" else None
+    # a policy with its own selector needs no GVAE online; older gvae policies run it on the clone
+    # (circular: see cbc_policy.selector)
+    gvae = OnlineGVAE(gvae_ckpt, sim.dt_s) if selection == "gvae" and policy.selector is None else None
     fol = clone.role == FOLLOWER
     g1 = group_one(clone)
     iu = np.triu_indices(int(g1.sum()), 1)
@@ -145,7 +152,7 @@ def evaluate(policy: PolicyWeights, selection: str, sim: SimParams, episodes: in
         expert_cmd_in_clone, _ = clone.expert_command()
         if gvae is not None:
             gvae.observe(clone.pos, clone.vel, clone.mask)
-        sel = online_selection(clone, selection, sim, gvae)
+        sel = online_selection(clone, selection, sim, gvae, policy.selector)
         act = policy_actions(policy, clone, sel)
         cmd_c = np.where(fol[..., None], act, expert_cmd_in_clone)
         cmd_c = clip_command(cmd_c, sim.robot.max_speed_mps, sim.robot.max_omega_radps)

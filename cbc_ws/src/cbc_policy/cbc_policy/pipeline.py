@@ -146,7 +146,7 @@ class Pipeline:
              "--use", "graph" if s["graph"] == "gvae" else "truth",
              "--epochs", s["attention_epochs"], "--seed", s["seed"], "--quiet"], "attention_train"))
         pkey = digest("policy", s["policy_sims"], s["policy_epochs"], s["policy_push_std_mps"], s["seed"], self.gvae,
-                      s["graph"])
+                      s["graph"], *(REPO / "cbc_ws/src/cbc_policy/cbc_policy" / f for f in ("cloning.py", "selector.py")))
 
         def make_policy(tmp: Path):
             tmp.mkdir(parents=True)

@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .selector import PairSelector
+
 from cbc_sim.errors import InputError
 
 FEATURES_PER_NEIGHBOR = 4
@@ -135,6 +137,8 @@ class PolicyWeights:
         self.in_scale, self.out_scale = arrays["in_scale"], arrays["out_scale"]
         self.meta = meta
         self.n_max = int(meta["n_max"])
+        # who to interact with on true states, learned with the policy (gvae policies; else None)
+        self.selector = PairSelector.from_arrays(arrays)
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
         h = np.asarray(features, np.float32) / self.in_scale
@@ -152,13 +156,15 @@ class PolicyWeights:
         return self(f[None])[0].astype(float)
 
 
-def export_policy(model, config: PolicyConfig, path: Path, meta: dict) -> Path:
-    """Write the weights and meta data as one .npz (no pickles)."""
+def export_policy(model, config: PolicyConfig, path: Path, meta: dict, extra_arrays: dict | None = None) -> Path:
+    """Write the weights, any extra arrays (the oracle-mode selector's) and the meta data as one
+    .npz (no pickles)."""
     import json
     sd = {k: v.detach().cpu().numpy() for k, v in model.state_dict().items()}
     arrays = {"in_scale": sd["in_scale"], "out_scale": sd["out_scale"]}
     for k, layer in enumerate((0, 2, 4)):
         arrays[f"w{k}"], arrays[f"b{k}"] = sd[f"net.{layer}.weight"], sd[f"net.{layer}.bias"]
+    arrays.update(extra_arrays or {})
     arrays["meta"] = np.array(json.dumps({"format": POLICY_FORMAT, **config.to_dict(), **meta}, sort_keys=True))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -19,7 +19,7 @@ from cbc_sim.errors import ConfigError
 from cbc_sim.params import SimParams
 from cbc_sim.results import results_dir, write_results
 
-from .cloning import SELECTIONS, cloning_samples, load_episodes, selection_graph, train_policy
+from .cloning import SELECTIONS, cloning_samples, fit_selector, load_episodes, selection_graph, train_policy
 from .evaluation import COLLISION_M, DESIRED_M, DIVERGENCE_M, evaluate
 from .policy import PolicyConfig, load_policy
 
@@ -34,7 +34,12 @@ def train_one(data: Path, selection: str, out: Path, gvae: Path | None, config: 
     feats, actions = cloning_samples(ep, graph, config.n_max)
     meta = {"selection": selection, "data": str(data), "gvae": str(gvae) if gvae else None,
             "command": cli_util.command_line("cbc policy")}
-    return train_policy(feats, actions, config, out, meta, progress)
+    extra = None
+    if selection == "gvae":
+        # oracle-mode evaluation selects with this, not with the GVAE run on the clone's own motion
+        selector, figures = fit_selector(ep, graph)
+        extra, meta = selector.arrays(), {**meta, **figures}
+    return train_policy(feats, actions, config, out, meta, progress, extra)
 
 
 def cmd_train(args) -> int:

@@ -84,3 +84,50 @@ def test_hand_made_rules_on_a_robots_own_estimates():
     assert rule_selection(np.zeros((0, 2)), "knn").shape == (0,)
     with pytest.raises(ValueError, match="unknown neighbour rule 'psychic'"):
         rule_selection(rel, "psychic")
+
+
+@pytest.mark.parametrize("rule", ["knn", "range"])
+def test_selector_learns_a_hand_made_rule_from_positions(data, rule):
+    """The oracle-mode selector, fitted to a graph labelling, reproduces it on held-out sims."""
+    from cbc_policy.cloning import fit_selector
+    ep = load_episodes(data)
+    graph = selection_graph(ep, rule)
+    selector, figures = fit_selector(ep, graph)
+    assert figures["selector_val_precision"] > 0.97 and figures["selector_val_recall"] > 0.97
+    # probabilities are 0 on oneself and on absent robots
+    pos = np.array([[[0.0, 0.0], [0.8, 0.0], [5.0, 5.0]]])
+    prob = selector.probability(pos, np.array([[True, True, False]]))
+    assert prob[0, 0, 0] == 0.0 and prob[0, 0, 2] == 0.0 and prob[0, 0, 1] > 0.5
+
+
+def test_selector_refuses_labels_without_both_classes(data):
+    from cbc_policy.selector import fit_pair_selector
+    ep = load_episodes(data)
+    pos = ep.pos[:2].reshape(-1, *ep.pos.shape[2:])
+    mask = np.ones(pos.shape[:2], bool)
+    with pytest.raises(ValueError, match="both edges and non-edges"):
+        fit_pair_selector(pos, mask, np.zeros(pos.shape[:2] + pos.shape[1:2], bool), mask)
+
+
+def test_oracle_gvae_selection_runs_the_policys_selector_not_a_gvae(data, tmp_path):
+    """A policy trained with a selector (as --selection gvae writes it) is evaluated in oracle
+    mode without any GVAE: the selector picks the neighbours from the clone's current positions."""
+    from cbc_policy.cloning import fit_selector
+    from cbc_policy.evaluation import evaluate, online_selection
+    from cbc_sim.params import FOLLOWER
+    from cbc_sim.scenarios import make_swarm
+    ep = load_episodes(data)
+    graph = selection_graph(ep, "truth")
+    selector, figures = fit_selector(ep, graph)
+    feats, actions = cloning_samples(ep, graph, 4)
+    train_policy(feats, actions, PolicyConfig(epochs=2), tmp_path / "p.npz", {"selection": "gvae", **figures},
+                 progress=False, extra_arrays=selector.arrays())
+    policy = load_policy(tmp_path / "p.npz")
+    assert policy.selector is not None and load_policy(tmp_path / "p.npz").meta["selector_val_f1"] > 0.9
+    sim = SimParams()
+    sim.scenario.name = "two_groups"
+    swarm = make_swarm(sim.validate(), 2, np.random.default_rng(0))
+    chosen = online_selection(swarm, "gvae", sim, None, policy.selector)
+    assert np.array_equal(chosen, policy.selector(swarm.pos, swarm.mask) & (swarm.role == FOLLOWER)[:, :, None])
+    m = evaluate(policy, "gvae", sim, episodes=1, duration_s=2.0, seed=0, gvae_ckpt=None)
+    assert np.isfinite(m.ae).all() and np.isfinite(m.amd).all()
