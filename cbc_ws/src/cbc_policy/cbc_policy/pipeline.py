@@ -166,8 +166,10 @@ class Pipeline:
         self.loop_bag = self.out / "bags" / "closed_loop"
         self.sh(["launch", "--robots", 5, "--scenario", "two_groups", "--mode", "cloned", "--lockstep",
                  "--duration", s["closed_loop_s"], "--record", self.loop_bag, "--run-dir", self.out / "launch",
+                 # detections and selections both, so that a missed neighbour can be put on the
+                 # detector or on the attention net
                  "--record-topics", "/swarm/*,/robot_*/odom,/robot_*/cmd_vel,/robot_*/neighbors,/robot_*/selected,"
-                 "/robot_*/node_stats",
+                 "/robot_*/detections,/robot_*/node_stats",
                  "--detector", self.detector_dir / "detector.onnx", "--attention", self.attention_dir / "attention.onnx",
                  "--policy", self.policy_dir / "policy.npz", "--seed", s["seed"] + 3], "closed_loop")
         self.loop = closed_loop_metrics(self.loop_bag)
