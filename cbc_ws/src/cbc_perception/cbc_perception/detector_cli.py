@@ -100,8 +100,8 @@ def train(out: Path, profile: str, scenes: int, epochs: int | None, seed: int, p
     onnx_path = export(out)
     calibration = calibrate(onnx_path, profile, calibration_scenes, CALIBRATION_SEED, progress)
     result = evaluate(onnx_path, profile, eval_scenes, EVAL_SEED, progress)
-    result.update({"calibration": calibration, "train_scenes": scenes, "epochs": config.epochs, "train_seconds": seconds, "profile": profile,
-                   "command": cli_util.command_line("cbc detector")})
+    result.update({"calibration": calibration, "train_scenes": scenes, "epochs": config.epochs,
+                   "train_seconds": seconds, "profile": profile, "command": cli_util.command_line("cbc detector")})
     (out / "eval.json").write_text(json.dumps(result, indent=1))
     return result
 

@@ -5,8 +5,8 @@ with the expert, once with the followers driven by the cloned policy, whose
 neighbours are selected online by the same method it was trained with, on the true
 states (oracle: no perception); for "gvae" that is the policy's selector, fitted to the
 GVAE graph of its training data from the current geometry, as the attention net is from the
-current images (cbc_policy.selector says why not the GVAE itself).  Leaders keep their path and walkers wander
-identically in both runs.  Per episode:
+current images (cbc_policy.selector says why not the GVAE itself).  Leaders keep their
+path and walkers wander identically in both runs.  Per episode:
 
   AE   mean over follower steps of |pi_hat(s) - pi(s)| (L2 norm of the action error,
        [vx, vy, omega] in m/s and rad/s), pi(s) the expert's action in the cloned

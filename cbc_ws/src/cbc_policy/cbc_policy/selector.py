@@ -78,8 +78,13 @@ def fit_pair_selector(pos: np.ndarray, mask: np.ndarray, labels: np.ndarray, row
     feats, valid = pair_features(pos, mask)
     use = valid & rows[:, :, None]
     x, y = feats[use], labels[use].astype(np.float64)
-    if len(y) == 0 or y.min() == y.max():
-        raise ValueError(f"the selector needs both edges and non-edges among {len(y)} pairs")
+    if len(y) == 0:
+        raise ValueError("no pair to fit the selector on: no step has a selecting agent and another one present")
+    if y.min() == y.max():
+        # one class only (a GVAE that turns every edge on, or none): the selector says the same
+        constant = np.zeros(len(FEATURES))
+        constant[0] = 30.0 if y[0] else -30.0
+        return PairSelector(constant, np.zeros(len(FEATURES)), np.ones(len(FEATURES)))
     if len(y) > max_pairs:
         keep = np.random.default_rng(seed).choice(len(y), max_pairs, replace=False)
         x, y = x[keep], y[keep]

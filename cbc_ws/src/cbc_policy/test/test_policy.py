@@ -100,13 +100,20 @@ def test_selector_learns_a_hand_made_rule_from_positions(data, rule):
     assert prob[0, 0, 0] == 0.0 and prob[0, 0, 2] == 0.0 and prob[0, 0, 1] > 0.5
 
 
-def test_selector_refuses_labels_without_both_classes(data):
+def test_selector_with_one_class_of_labels_says_the_same_everywhere(data):
+    """A GVAE that turns every edge on (the ELBO fit on this data) or none gives a constant selector."""
     from cbc_policy.selector import fit_pair_selector
     ep = load_episodes(data)
     pos = ep.pos[:2].reshape(-1, *ep.pos.shape[2:])
     mask = np.ones(pos.shape[:2], bool)
-    with pytest.raises(ValueError, match="both edges and non-edges"):
-        fit_pair_selector(pos, mask, np.zeros(pos.shape[:2] + pos.shape[1:2], bool), mask)
+    n = pos.shape[1]
+    off = np.eye(n, dtype=bool)[None]
+    for value in (True, False):
+        labels = np.full(pos.shape[:2] + (n,), value)
+        chosen = fit_pair_selector(pos, mask, labels, mask)(pos, mask)
+        assert np.array_equal(chosen, np.broadcast_to(~off if value else np.zeros_like(off), chosen.shape))
+    with pytest.raises(ValueError, match="no pair to fit the selector on"):
+        fit_pair_selector(pos, mask, labels, np.zeros_like(mask))
 
 
 def test_oracle_gvae_selection_runs_the_policys_selector_not_a_gvae(data, tmp_path):
@@ -131,3 +138,17 @@ def test_oracle_gvae_selection_runs_the_policys_selector_not_a_gvae(data, tmp_pa
     assert np.array_equal(chosen, policy.selector(swarm.pos, swarm.mask) & (swarm.role == FOLLOWER)[:, :, None])
     m = evaluate(policy, "gvae", sim, episodes=1, duration_s=2.0, seed=0, gvae_ckpt=None)
     assert np.isfinite(m.ae).all() and np.isfinite(m.amd).all()
+
+
+def test_policy_train_with_gvae_selection_writes_its_selector(data, tmp_path):
+    """`cbc policy train --selection gvae` (train_one), with the committed GVAE: the policy file
+    carries the selector and its held-out agreement with the GVAE graph."""
+    from pathlib import Path
+    from cbc_policy.policy_cli import train_one
+    gvae = Path(__file__).resolve().parents[4] / "models" / "gvae_cpu.pt"
+    meta = train_one(data, "gvae", tmp_path / "gvae.npz", gvae, PolicyConfig(epochs=1), progress=False)
+    assert 0.0 <= meta["selector_val_f1"] <= 1.0
+    policy = load_policy(tmp_path / "gvae.npz")
+    assert policy.selector is not None and policy.meta["selection"] == "gvae"
+    truth = train_one(data, "truth", tmp_path / "truth.npz", None, PolicyConfig(epochs=1), progress=False)
+    assert "selector_val_f1" not in truth and load_policy(tmp_path / "truth.npz").selector is None
