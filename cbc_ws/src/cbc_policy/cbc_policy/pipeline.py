@@ -2,7 +2,7 @@
 
 Stages (each prints its progress and time; each can be rerun alone with the command it
 prints, from its inputs; a stage whose inputs are unchanged reuses its cached output):
-  1. expert bag      cbc sim record (two_groups, frames at 5 Hz)
+  1. expert bag      cbc sim record (two_groups, frames at 5 Hz, followers pushed: --push-std)
   2. graph           cbc sim dataset (flocking) + cbc gvae train, then cbc gvae infer on the bag;
                      graph F1 on the dataset's test split beside two baselines
   3. labels          cbc labels (GVAE graph and true graph)
@@ -43,6 +43,10 @@ DEFAULT = {
     "seed": 0, "bag_duration_s": 60.0, "graph_sims": 1000, "gvae_epochs": 24, "detector_scenes": 1000,
     "detector_epochs": 10, "attention_epochs": 15, "policy_sims": 40, "policy_epochs": 60,
     "policy_push_std_mps": 0.3,
+    # the expert bag (GVAE graph, attention labels) with pushed followers too: undisturbed, the
+    # attention net never saw a follower out of place, and in closed loop it dropped a leader
+    # half-hidden behind the other follower (selected in 26% of the frames it was in view)
+    "bag_push_std_mps": 0.3,
     "closed_loop_s": 30.0, "eval_episodes": 5, "eval_duration_s": 30.0, "graph": "gvae",
     "posterior_fit": "exact",
 }
@@ -107,7 +111,7 @@ class Pipeline:
         s = self.s
         self.bag = self.out / "bags" / "expert"
         self.sh(["sim", "record", "--scenario", "two_groups", "--duration", s["bag_duration_s"], "--frame-rate", 5,
-                 "--seed", s["seed"] + 11, "--out", self.bag, "--quiet"], "record")
+                 "--seed", s["seed"] + 11, "--push-std", s["bag_push_std_mps"], "--out", self.bag, "--quiet"], "record")
         return f"-> {self.bag}"
 
     def graph(self):

@@ -66,7 +66,8 @@ def cmd_record(args) -> int:
     params = sim_params(args)
     path = record_expert_bag(Path(args.out), params, duration_s=args.duration, seed=args.seed,
                              profile=args.profile, frame_rate_hz=args.frame_rate, noise_std=args.noise,
-                             randomize=args.randomize, overwrite=args.overwrite, progress=not args.quiet)
+                             randomize=args.randomize, overwrite=args.overwrite, progress=not args.quiet,
+                             push_std_mps=args.push_std, push_time_s=args.push_time)
     print(f"wrote {path}")
     return 0
 
@@ -122,6 +123,10 @@ def build_parser():
     r.add_argument("--profile", default="cpu", help="camera profile: cpu | paper")
     r.add_argument("--noise", type=float, default=0.0, help="pixel noise std, 0-255 units")
     r.add_argument("--randomize", action="store_true", help="randomise colours, textures and lighting")
+    r.add_argument("--push-std", type=float, default=0.0,
+                   help="followers pushed off their commanded motion by this std, m/s (as for cbc sim dataset; "
+                        "attention labels then show them out of place); 0 = off")
+    r.add_argument("--push-time", type=float, default=1.0, help="correlation time of the push, s")
     r.add_argument("--overwrite", action="store_true", help="replace an existing bag")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
 

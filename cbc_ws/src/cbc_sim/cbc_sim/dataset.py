@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError, InputError
-from .params import FOLLOWER, SimParams
+from .params import SimParams
+from .push import FollowerPush, check_push
 from .scenarios import RULE_NAMES, make_swarm
 
 SPLITS = (("train", 0.8), ("val", 0.1), ("test", 0.1))
@@ -59,10 +60,7 @@ class DatasetSpec:
     push_time_s: float = 1.0
 
     def validate(self) -> None:
-        if not (self.push_std_mps >= 0 and np.isfinite(self.push_std_mps)):
-            raise ConfigError("push_std_mps", self.push_std_mps, "a finite value >= 0 m/s")
-        if not (self.push_time_s > 0 and np.isfinite(self.push_time_s)):
-            raise ConfigError("push_time_s", self.push_time_s, "a finite value > 0 s")
+        check_push(self.push_std_mps, self.push_time_s)
         if self.sims < 10:
             raise ConfigError("sims", self.sims, "at least 10 simulations (80/10/10 split)")
         if self.steps < 2:
@@ -83,7 +81,8 @@ def simulate_chunk(params: SimParams, spec: DatasetSpec, chunk: int, n_sims: int
         "action": np.zeros((b, t_total, n, 3), np.float32),
         "adj": np.zeros((b, t_total, n, n), np.uint8),
     }
-    push = FollowerPush(spec, swarm, chunk) if spec.push_std_mps > 0 else None
+    push = (FollowerPush(swarm, spec.push_std_mps, spec.push_time_s, [spec.seed, chunk, 1])
+            if spec.push_std_mps > 0 else None)
     for t in range(t_total):
         for k in range(spec.stride):
             cmd, adj = swarm.expert_command()
@@ -102,23 +101,6 @@ def simulate_chunk(params: SimParams, spec: DatasetSpec, chunk: int, n_sims: int
     out["group"] = swarm.group.copy()
     out["rule"] = swarm.rule.copy()
     return out
-
-
-class FollowerPush:
-    """The followers' velocity disturbance (world frame, Ornstein-Uhlenbeck), from its own
-    random stream so that the rest of the simulation draws what it draws without it."""
-
-    def __init__(self, spec: DatasetSpec, swarm, chunk: int) -> None:
-        self.rng = np.random.default_rng([spec.seed, chunk, 1])
-        self.std, self.tau = spec.push_std_mps, spec.push_time_s
-        self.follower = (swarm.role == FOLLOWER) & swarm.mask
-        self.v = self.rng.normal(0.0, self.std, swarm.pos.shape) * self.follower[..., None]
-
-    def apply(self, swarm, dt_s: float) -> None:
-        swarm.pos += self.v * dt_s
-        a = np.exp(-dt_s / self.tau)
-        self.v = a * self.v + self.std * np.sqrt(1 - a * a) * self.rng.normal(size=self.v.shape)
-        self.v *= self.follower[..., None]
 
 
 def _simulate_chunk_args(args):

@@ -18,7 +18,8 @@ from .sim_world import SimWorld
 
 def record_expert_bag(out: Path, params: SimParams, duration_s: float, seed: int = 0, profile: str = "cpu",
                       frame_rate_hz: float = 5.0, noise_std: float = 0.0, randomize: bool = False,
-                      overwrite: bool = False, progress: bool = True, camera_file: Path | None = None) -> Path:
+                      overwrite: bool = False, progress: bool = True, camera_file: Path | None = None,
+                      push_std_mps: float = 0.0, push_time_s: float = 1.0) -> Path:
     params.validate()
     require_range("--duration", duration_s, 0.0, lo_open=True)
     require_range("--frame-rate", frame_rate_hz, 0.0, 1.0 / params.dt_s)
@@ -26,7 +27,8 @@ def record_expert_bag(out: Path, params: SimParams, duration_s: float, seed: int
     rig = load_rig(camera_file, profile) if frame_every else None
     if out.exists() and not overwrite:
         raise ConfigError("--out", str(out), "a bag path that does not exist yet (or pass --overwrite)")
-    world = SimWorld(params, seed, rig, RenderOptions(randomize=randomize, noise_std=noise_std), frame_every or 1)
+    world = SimWorld(params, seed, rig, RenderOptions(randomize=randomize, noise_std=noise_std), frame_every or 1,
+                     push_std_mps, push_time_s)
     n_steps = int(round(duration_s / params.dt_s))
     from tqdm import tqdm
     with BagWriter(out, overwrite=overwrite) as bag:

@@ -20,6 +20,7 @@ from . import ros_convert as rc
 from .camera import CameraRig
 from .kinematics import clip_command, rotate
 from .params import SimParams
+from .push import FollowerPush, check_push
 from .render import Renderer, RenderOptions
 from .scenarios import make_swarm
 
@@ -44,11 +45,16 @@ class Outputs:
 
 class SimWorld:
     def __init__(self, params: SimParams, seed: int = 0, rig: CameraRig | None = None,
-                 render_options: RenderOptions | None = None, frame_every: int = 1) -> None:
+                 render_options: RenderOptions | None = None, frame_every: int = 1,
+                 push_std_mps: float = 0.0, push_time_s: float = 1.0) -> None:
+        """push_std_mps > 0: the followers are pushed off their commanded motion after every
+        step (cbc_sim.push; positions only, odometry does not see it)."""
         params.validate()
+        check_push(push_std_mps, push_time_s, "--push-std", "--push-time")
         self.params = params
         self.rng = np.random.default_rng(seed)
         self.swarm = make_swarm(params, 1, self.rng)
+        self.push = FollowerPush(self.swarm, push_std_mps, push_time_s, [seed, 0, 1]) if push_std_mps > 0 else None
         self.n_robots = self.swarm.n_agents
         self.step_index = 0
         self.rig = rig
@@ -113,6 +119,8 @@ class SimWorld:
         p = self.params.robot
         self.last_cmd = clip_command(cmd, p.max_speed_mps, p.max_omega_radps)
         self.swarm.step(self.last_cmd[None])
+        if self.push is not None:
+            self.push.apply(self.swarm, self.params.dt_s)
         self.step_index += 1
         # What odometry measures: the motion that happened, heading disturbance included
         # (a gyro sees it), in the body frame at the end of the step.

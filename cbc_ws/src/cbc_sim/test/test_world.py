@@ -117,3 +117,23 @@ def test_odometry_reports_the_rotation_that_happened_heading_disturbance_include
     assert not np.allclose(world.measured_twist[:, 2], world.last_cmd[:, 2])   # the disturbance shows
     speed = np.linalg.norm(world.measured_twist[:, :2], axis=1)
     assert np.allclose(speed, np.linalg.norm(world.swarm.vel[0], axis=1))
+
+
+def test_a_pushed_world_moves_only_its_followers_off_the_expert_path():
+    """SimWorld(push_std_mps=...) (cbc sim record --push-std): the followers leave the
+    unpushed run's path and the leader keeps its own; bad push values are refused."""
+    from cbc_sim.params import FOLLOWER, LEADER
+    from cbc_sim.sim_world import SimWorld
+    params = SimParams()
+    params.scenario.name = "two_groups"
+    plain, pushed = SimWorld(params.validate(), 3, None), SimWorld(params, 3, None, push_std_mps=0.3)
+    for _ in range(60):
+        plain.step()
+        pushed.step()
+    follower = plain.swarm.role[0] == FOLLOWER
+    moved = np.linalg.norm(pushed.swarm.pos[0] - plain.swarm.pos[0], axis=1)
+    assert (moved[follower] > 0.05).all() and np.allclose(moved[plain.swarm.role[0] == LEADER], 0.0)
+    with pytest.raises(ConfigError, match="--push-std"):
+        SimWorld(params, 3, None, push_std_mps=-0.1)
+    with pytest.raises(ConfigError, match="--push-time"):
+        SimWorld(params, 3, None, push_std_mps=0.3, push_time_s=0.0)
