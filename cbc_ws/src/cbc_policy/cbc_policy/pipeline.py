@@ -2,7 +2,7 @@
 
 Stages (each prints its progress and time; each can be rerun alone with the command it
 prints, from its inputs; a stage whose inputs are unchanged reuses its cached output):
-  1. expert bag      cbc sim record (two_groups, frames at 5 Hz, followers pushed: --push-std)
+  1. expert bag      cbc sim record (two_groups, frames at 5 Hz)
   2. graph           cbc sim dataset (flocking) + cbc gvae train, then cbc gvae infer on the bag;
                      graph F1 on the dataset's test split beside two baselines
   3. labels          cbc labels (GVAE graph and true graph)
@@ -43,10 +43,13 @@ DEFAULT = {
     "seed": 0, "bag_duration_s": 60.0, "graph_sims": 1000, "gvae_epochs": 24, "detector_scenes": 1000,
     "detector_epochs": 10, "attention_epochs": 15, "policy_sims": 40, "policy_epochs": 60,
     "policy_push_std_mps": 0.3,
-    # the expert bag (GVAE graph, attention labels) with pushed followers too: undisturbed, the
-    # attention net never saw a follower out of place, and in closed loop it dropped a leader
-    # half-hidden behind the other follower (selected in 26% of the frames it was in view)
-    "bag_push_std_mps": 0.3,
+    # followers of the expert bag (GVAE graph, attention labels) pushed off their motion: off.
+    # Undisturbed, the attention net never sees a follower out of place, and in closed loop it
+    # dropped a leader half-hidden behind the other follower (selected in 26% of the frames it
+    # was in view). A 0.3 m/s push did not fix it reliably: launch seed 3 went 1.11 -> 1.04 m AMD
+    # with one attention training and 1.11 -> 1.28 m with another (the pushed bag's GVAE graph
+    # also holds false edges to the walkers, 46 of 1482 follower edges)
+    "bag_push_std_mps": 0.0,
     "closed_loop_s": 30.0, "eval_episodes": 5, "eval_duration_s": 30.0, "graph": "gvae",
     "posterior_fit": "exact",
 }
