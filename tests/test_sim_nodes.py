@@ -23,7 +23,10 @@ def run_lockstep(ros_processes, tmp_path, name: str) -> dict:
     try:
         sim = ros_processes("cbc_sim", "sim_node", {
             "scenario": "two_groups", "mode": "closed_loop", "lockstep": True, "render": False,
-            "duration_s": 3.0, "startup_wait_s": 3.0, "seed": 5})
+            # the recorder subscribes once it discovers the sim's publisher: on a loaded 2-core
+            # machine that took longer than 3 s (a run missed its first 40 steps)
+            "duration_s": 3.0, "startup_wait_s": 6.0, "seed": 5})
+        rec.wait_for_output("publisher(s) on /swarm/ground_truth", timeout_s=60)
         assert sim.wait(timeout=90) == 0, sim.output()
         assert "lockstep: no cmd_vel" not in sim.output(), sim.output()
     finally:
