@@ -45,10 +45,9 @@ def test_two_nodes_exchange_cbc_message_and_exit_cleanly(ros_processes, tmp_path
     t0 = time.monotonic()
     sim = ros_processes("cbc_sim", "sim_node", {"render": False, "scenario": "two_groups"})
     rec = ros_processes("cbc_sim", "recorder_node", {"out": str(bag), "topics": ["/swarm/ground_truth"]})
-    while "first message on /swarm/ground_truth (cbc_msgs/msg/SwarmState)" not in rec.output():
-        assert time.monotonic() - t0 < 10.0, f"no SwarmState exchanged within 10 s:\n{rec.output()}"
-        assert sim.proc.poll() is None, sim.output()
-        time.sleep(0.1)
+    rec.wait_for_output("first message on /swarm/ground_truth (cbc_msgs/msg/SwarmState)",
+                        timeout_s=10.0 - (time.monotonic() - t0))
+    assert sim.proc.poll() is None, sim.output()
     time.sleep(1.0)           # let it record a few messages before the interrupt
     for proc in (sim, rec):
         proc.interrupt()

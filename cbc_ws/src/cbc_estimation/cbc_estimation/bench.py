@@ -31,8 +31,9 @@ these correlated samples support.
 Process noise: the PLKF runs twice on the same measurements, with the paper's Q and with
 Q tuned for these robots: the paper's (sigma_p^2, sigma_v^2) times one scale, found by
 bisection on the synthetic measurements of other episodes (seeds + 1000) so that the
-average planar NEES (x, y, vx, vy) equals its 4 degrees of freedom.  Planar, because the robots drive on the ground:
-their z and vz are exactly constant, so the vz part of the NEES is near 0 for any Q.
+average planar NEES (x, y, vx, vy) equals its 4 degrees of freedom.  Planar, because the
+robots drive on the ground: their z and vz are exactly constant, so the vz part of the
+NEES is near 0 for any Q.
 
 Goal (issue 6, the paper's figure): mean position error <= 0.078 m, std <= 0.035 m.
 """

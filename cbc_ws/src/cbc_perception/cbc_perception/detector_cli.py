@@ -177,12 +177,12 @@ def calibrate(model_path: Path, profile: str, scenes: int, seed: int, progress: 
                                desc="calibration scenes", disable=not progress, dynamic_ncols=True):
         raw.append(det.detect(pano, calibrated=False))
         truths.append(boxes)
-    knots = fit_width_calibration(*matched_widths(raw, truths))
+    raw_widths = matched_widths(raw, truths)
+    knots = fit_width_calibration(*raw_widths)
     corrected = [(calibrate_box_widths(b, knots), s) for b, s in raw]
     set_metadata(model_path, {"width_calibration": json.dumps(knots)})
     return {"knots": knots, "scenes": scenes, "seed": seed, "look": "nominal (randomize=False)",
-            "before": width_figures(*matched_widths(raw, truths)),
-            "after": width_figures(*matched_widths(corrected, truths))}
+            "before": width_figures(*raw_widths), "after": width_figures(*matched_widths(corrected, truths))}
 
 
 def evaluate(model_path: Path, profile: str, scenes: int, seed: int, progress: bool = True) -> dict:

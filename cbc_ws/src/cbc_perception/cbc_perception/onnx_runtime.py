@@ -14,14 +14,10 @@ def export_onnx(net, input_chw: tuple, path: Path, output_name: str, metadata: d
     """One image in, one tensor out: opset 17, static shape [1, C, H, W], the legacy
     (TorchScript) exporter; metadata (str -> str, e.g. cbc_model, profile, config) is
     stored in the file, where OnnxModel reads it back."""
-    import onnx
     import torch
     torch.onnx.export(net.eval(), torch.zeros(1, *input_chw), str(path), opset_version=17, dynamo=False,
                       input_names=["image"], output_names=[output_name])
-    model = onnx.load(str(path))
-    for key, value in metadata.items():
-        model.metadata_props.append(onnx.StringStringEntryProto(key=key, value=value))
-    onnx.save(model, str(path))
+    set_metadata(path, metadata)
     return path
 
 

@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .selector import PairSelector
-
 from cbc_sim.errors import InputError
+
+from .selector import PairSelector
 
 FEATURES_PER_NEIGHBOR = 4
 ACTION_DIM = 3

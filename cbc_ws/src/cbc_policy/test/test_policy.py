@@ -130,7 +130,7 @@ def test_oracle_gvae_selection_runs_the_policys_selector_not_a_gvae(data, tmp_pa
     train_policy(feats, actions, PolicyConfig(epochs=2), tmp_path / "p.npz", {"selection": "gvae", **figures},
                  progress=False, extra_arrays=selector.arrays())
     policy = load_policy(tmp_path / "p.npz")
-    assert policy.selector is not None and load_policy(tmp_path / "p.npz").meta["selector_val_f1"] > 0.9
+    assert policy.selector is not None and policy.meta["selector_val_f1"] > 0.9
     sim = SimParams()
     sim.scenario.name = "two_groups"
     swarm = make_swarm(sim.validate(), 2, np.random.default_rng(0))
