@@ -9,8 +9,8 @@ recorded once so that every filter runs on the very same measurements:
   detector   the chain's real measurements: the four camera frames rendered as sim_node
              renders them, stitched, the detector ONNX model, boxes turned into bearings
              and field angles as detector_node does.  Every box goes to the tracker (no
-             attention); each is scored against the robot that fills most of it in the
-             renderer's id buffer, and a box on no robot measures no error.
+             attention); each is scored against the robot whose pixels in the renderer's id
+             buffer best match it (box_robot), and a box on no robot measures no error.
 Methods, on the same measurements:
   PLKF                 the tracker of this package (association, births, coasting);
   bearing-only KF      an EKF on azimuth/elevation only (box size unused);
@@ -114,8 +114,8 @@ class DetectorCamera:
     """The chain's own measurements: every robot's four camera frames rendered as the simulator
     node renders them, stitched, run through the detector ONNX model and turned into bearings and
     field angles by the detector node's conversion (cbc_perception.detector.panorama_measurements).
-    Each box is labelled with the robot that covers most of its pixels in the renderer's id
-    buffer (-1: a box on no robot, a false detection), for scoring only."""
+    Each box is labelled with the robot whose pixels in the renderer's id buffer best match it
+    (box_robot; -1: a box on no robot, a false detection), for scoring only."""
 
     def __init__(self, model: Path, seed: int, profile: str = "cpu", noise_std: float = 2.0,
                  threads: int = 2) -> None:
@@ -143,13 +143,23 @@ class DetectorCamera:
 
 
 def box_robot(id_panorama: np.ndarray, box: np.ndarray) -> int:
-    """The robot whose id-buffer pixels fill most of `box` (panorama px), or -1 for none."""
+    """The robot whose visible pixels (id buffer) best match `box` (panorama px), or -1 when
+    the box covers no robot.
+
+    Best match = the highest intersection over union of the box and the robot's pixels, not
+    the most pixels in the box: a far robot peeking out beside a near one gets a small box
+    that may hold as many of the near robot's pixels as of its own (at 3.5-4 m behind a
+    robot 0.7 m away, 18 against 18), and is the far robot's measurement."""
     h, w = id_panorama.shape
     x0, y0 = max(int(np.floor(box[0])), 0), max(int(np.floor(box[1])), 0)
     x1, y1 = min(int(np.ceil(box[2])), w), min(int(np.ceil(box[3])), h)
-    ids = id_panorama[y0:y1, x0:x1].ravel()
-    ids = ids[ids > 0]
-    return int(np.bincount(ids).argmax()) - 1 if ids.size else -1
+    inside = np.bincount(id_panorama[y0:y1, x0:x1].ravel(), minlength=256)[1:]
+    if not inside.any():
+        return -1
+    visible = np.bincount(id_panorama.ravel(), minlength=256)[1:]
+    area = max(x1 - x0, 0) * max(y1 - y0, 0)
+    iou = inside / np.maximum(visible + area - inside, 1)
+    return int(iou.argmax())
 
 
 def record_episode(seed: int, duration_s: float, camera, detection_range_m: float) -> list:
@@ -411,7 +421,7 @@ def run(args) -> int:
     rows, consistency, measured, figures, plotted = [], [], [], {}, {}
     for label, camera in cameras:
         records = {s: record_episode(s, args.duration, camera(s), args.range) for s in seeds}
-        source_filters = list(filters)
+        source_filters, fit = list(filters), None
         if label != "synthetic" and args.tune:
             # R's two noise levels measured on this source's own tuning episodes, Q the paper's
             fit = measurement_figures([record_episode(s, args.duration, camera(s), args.range) for s in tune_seeds])
@@ -422,6 +432,8 @@ def run(args) -> int:
         runs = [(name, key, p, simulate(p, records, args.range, baselines=(key == "plkf")))
                 for name, key, p in source_filters]
         fig = figures if label == "synthetic" else figures.setdefault(label, {})
+        if fit is not None:
+            fig["fitted_r_measurements"] = fit             # the tuning episodes' measurements R was fitted to
         r, c = source_figures(label, runs, fig)
         rows += r
         consistency += c
@@ -446,7 +458,7 @@ def run(args) -> int:
              f"PLKF's noise model; 'detector' = every robot's four cameras rendered as sim_node renders them "
              f"(noise std 2), stitched and run through {args.detector}, boxes turned into bearings and field "
              f"angles as detector_node does (no attention: every detection goes to the tracker), each box scored "
-             f"against the robot that fills most of it (false boxes measure no error); its 'R fitted' filter takes "
+             f"against the robot whose visible pixels best match it (false boxes measure no error); its 'R fitted' filter takes "
              f"sigma_mu^2 and sigma_omega^2 from the detector's errors on the tuning episodes' seeds. "
              f"Goal: mean position error <= {GOAL_MEAN_M} m with std <= {GOAL_STD_M} m, and the average NEES inside "
              f"its 95% band (here over {k} synthetic samples per filter). Paper Q: sigma_p^2 {paper.sigma_p2:g} "

@@ -188,7 +188,10 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     assert det_fig["measurements"]["recall"] > 0.8 and det_fig["measurements"]["n"] > 100
     assert det_fig["plkf_converged"]["n"] > 100 and 0 < det_fig["plkf_converged"]["pos_mean_m"] < 0.5
     fitted = det_fig["plkf_fitted_r"]
-    assert fitted["sigma_mu2"] > P.sigma_mu2 and fitted["sigma_omega2"] > P.sigma_omega2
+    tuning_measured = det_fig["fitted_r_measurements"]
+    assert fitted["sigma_mu2"] == pytest.approx(tuning_measured["bearing_error_rms_rad"] ** 2 / 2)
+    assert fitted["sigma_omega2"] == pytest.approx(tuning_measured["field_angle_error_std_rad"] ** 2)
+    assert fitted["sigma_mu2"] > 10 * P.sigma_mu2          # box centres: far coarser bearings than the paper's R
     text = (out / "bench_plkf.md").read_text()
     assert "PLKF consistency (NEES)" in text and "| detector | PLKF (paper Q) | converged |" in text
     assert (out / "position_error.png").exists()
@@ -212,6 +215,11 @@ def test_box_robot_is_the_robot_filling_the_box():
     assert box_robot(ids, np.array([9.5, 4.0, 20.5, 16.0])) == 2
     assert box_robot(ids, np.array([30.0, 0.0, 39.0, 19.0])) == -1          # a box on no robot
     assert box_robot(ids, np.array([-5.0, -5.0, 12.0, 8.0])) == 2           # clipped to the image
+    # a far robot peeking out beside a near one: as many of each in its box, but the box is its own
+    ids = np.zeros((20, 60), np.uint8)
+    ids[2:18, 10:40] = 3                                  # robot 2, near: 30 x 16 px
+    ids[8:12, 40:44] = 5                                  # robot 4, far, mostly hidden behind it
+    assert box_robot(ids, np.array([36.0, 8.0, 44.0, 12.0])) == 4
 
 
 def test_track_clustered_interval_widens_with_correlated_samples():

@@ -14,7 +14,8 @@ size and offset at the centre cell.  Loss: CenterNet's focal loss on the heatmap
 L1 on size and offset at the centres.
 Decoding (numpy, outside the graph): 3x3 local maxima of the heatmap above a score
 threshold, top-K.  Boxes are in panorama pixels.  Before measuring, the copies of a robot
-that the panorama's wrap margin shows twice are reduced to one (drop_wrap_duplicates).
+that the panorama's wrap margin shows twice are reduced to one (drop_wrap_duplicates), and
+narrow boxes on a piece of a robot are dropped (drop_fragments).
 From a box to the PLKF's measurement: the unit bearing is the panorama direction of
 the box centre (cbc_sim.camera.Panorama.bearing) and the field angle the horizontal
 angle the box spans (width x 2 pi / width_core), i.e. the angle the robot's diameter
@@ -184,10 +185,52 @@ def drop_wrap_duplicates(boxes: np.ndarray, scores: np.ndarray, panorama,
     return boxes[keep], scores[keep]
 
 
-def panorama_measurements(boxes: np.ndarray, scores: np.ndarray, panorama):
+FRAGMENT_ASPECT = 0.5      # width / height under which a box beside another box (or cut by the edge) is a piece
+FRAGMENT_TOUCH_PX = 2.0    # how close (px) a piece lies to the box of the rest of its robot
+
+
+def drop_fragments(boxes: np.ndarray, scores: np.ndarray, panorama, max_aspect: float = FRAGMENT_ASPECT,
+                   touch_px: float = FRAGMENT_TOUCH_PX) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes on a piece of a robot, dropped: (boxes [K, 4], scores [K]) in panorama px.
+
+    A robot's box is about as wide as it is tall (the simulator's robots: width / height
+    0.85-1.2 for 91% of the boxes).  The detector also puts weak boxes (score 0.3-0.65) on
+    1-4 px wide slivers at the side of a robot, or where the panorama's edge cuts it; the
+    field angle of such a sliver puts the robot 5-20 m away, and those few boxes made most
+    of the detector PLKF's error (cbc bench plkf: 2% of the samples over 0.3 m, 68% of the
+    summed error).  A box narrower than `max_aspect` times its height is dropped when it
+    lies within `touch_px` of a wider box it overlaps vertically by half its height (wrap
+    copies included), or touches the panorama's left or right edge.  A narrow box alone (a
+    far robot, 2-4 px wide beyond 3.5 m) is kept: its bearing is still a measurement.
+    `max_aspect` 0 keeps every box.
+    """
+    boxes = np.asarray(boxes, float).reshape(-1, 4)
+    scores = np.asarray(scores, float).reshape(-1)
+    width, height = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
+    narrow = width < max_aspect * height
+    if not narrow.any():
+        return boxes, scores
+    shifts = (0.0, panorama.width_core_px, -panorama.width_core_px) if panorama.wrap_px else (0.0,)
+    keep = np.ones(len(boxes), bool)
+    for b in np.nonzero(narrow)[0]:
+        if boxes[b, 0] <= touch_px or boxes[b, 2] >= panorama.width_px - touch_px:
+            keep[b] = False
+            continue
+        for a in np.nonzero(~narrow)[0]:
+            overlap_y = min(boxes[a, 3], boxes[b, 3]) - max(boxes[a, 1], boxes[b, 1])
+            gap_x = min(max(boxes[a, 0] + s - boxes[b, 2], boxes[b, 0] - boxes[a, 2] - s) for s in shifts)
+            if gap_x <= touch_px and overlap_y >= 0.5 * height[b]:
+                keep[b] = False
+                break
+    return boxes[keep], scores[keep]
+
+
+def panorama_measurements(boxes: np.ndarray, scores: np.ndarray, panorama, fragment_aspect: float = FRAGMENT_ASPECT):
     """Detector boxes of one panorama (px) -> (boxes, scores, unit bearings [K, 3], field
-    angles [K] rad), one per robot view: what detector_node publishes and the PLKF takes."""
+    angles [K] rad), one per robot view (wrap copies and pieces of robots dropped): what
+    detector_node publishes and the PLKF takes."""
     boxes, scores = drop_wrap_duplicates(boxes, scores, panorama)
+    boxes, scores = drop_fragments(boxes, scores, panorama, fragment_aspect)
     bearings, angles = box_measurements(boxes, panorama)
     return boxes, scores, bearings, angles
 

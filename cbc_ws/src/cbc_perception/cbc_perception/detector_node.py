@@ -19,7 +19,7 @@ from cbc_sim.errors import ConfigError, InputError
 from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
 from cbc_sim.ros_convert import detection_array_msg, image_array, stamp_to_ns
 
-from .detector import panorama_measurements
+from .detector import FRAGMENT_ASPECT, panorama_measurements
 from .detector_cli import OnnxDetector
 
 
@@ -31,6 +31,9 @@ class DetectorNode(Node):
         camera_file = declare(self, "camera_file", "", "camera YAML; empty = cbc_sim's config/cameras.yaml")
         profile = declare(self, "camera_profile", "cpu", "profile of the camera YAML (cpu | paper)")
         score = declare(self, "score_threshold", -1.0, "minimum detection score; < 0 = the model's own", -1.0, 1.0)
+        self.fragment_aspect = declare(self, "fragment_aspect", FRAGMENT_ASPECT,
+                                       "width / height under which a box beside another one (or cut by the panorama "
+                                       "edge) is a piece of a robot and dropped; 0 keeps every box", 0.0, 10.0)
         if not model:
             raise ConfigError("model", model, "a detector.onnx; make one with `cbc detector train --out DIR`")
         self.detector = OnnxDetector(model, threads)
@@ -51,7 +54,8 @@ class DetectorNode(Node):
                 self.get_logger().warning(f"panorama: dropped a frame: {exc.problem}")
             return
         with Timed(self.stats):
-            boxes, scores, bearings, angles = panorama_measurements(*self.detector.detect(img), self.panorama)
+            boxes, scores, bearings, angles = panorama_measurements(*self.detector.detect(img), self.panorama,
+                                                                      self.fragment_aspect)
             out = detection_array_msg(stamp_to_ns(msg.header.stamp), msg.header.frame_id, boxes, scores, bearings,
                                       angles, None, img.shape[:2])
             self.pub.publish(out)

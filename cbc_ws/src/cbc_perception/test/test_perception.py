@@ -143,6 +143,32 @@ def test_wrap_duplicates_keep_the_wider_copy_and_leave_overlapping_robots_alone(
     assert drop_wrap_duplicates(np.zeros((0, 4)), np.zeros(0), pano)[0].shape == (0, 4)
 
 
+def test_fragments_beside_a_robot_or_on_the_edge_are_dropped_and_a_lone_far_robot_is_kept():
+    """Slivers the detector puts beside a robot or where the panorama edge cuts one would put
+    that robot 5-20 m away; a small box on its own (a far robot) is a real measurement."""
+    from cbc_perception.detector import drop_fragments, panorama_measurements
+    from cbc_sim.camera import Panorama
+    pano = Panorama(width_core_px=512, height_px=96, wrap_px=16)
+    robot = [305.0, 41.0, 339.0, 77.0]                   # a near robot, 34 x 36 px
+    beside = [340.5, 47.0, 342.5, 57.0]                  # a 2 px sliver 1.5 px right of it
+    inside = [306.0, 45.0, 308.0, 60.0]                  # a sliver inside its box
+    at_edge = [-0.5, 45.0, 0.5, 60.0]                    # cut by the left edge of the panorama
+    wrapped = [520.0, 45.0, 527.5, 53.0]                 # a robot in the right wrap columns ...
+    across_seam = [16.5, 46.0, 18.0, 52.0]               # ... and a sliver beside its copy at 8-15.5 px
+    far = [100.0, 48.0, 102.5, 54.0]                     # a lone robot 4 m away: 2.5 x 6 px
+    above = [341.0, 10.0, 343.0, 20.0]                   # narrow, near the robot's box, but not beside it
+    boxes = np.array([robot, beside, inside, at_edge, far, above])
+    kept, scores = drop_fragments(boxes, np.arange(6.0), pano)
+    assert kept.tolist() == [robot, far, above] and scores.tolist() == [0.0, 4.0, 5.0]
+    seam, _ = drop_fragments(np.array([wrapped, across_seam]), np.ones(2), pano)
+    assert seam.tolist() == [wrapped]
+    assert len(drop_fragments(boxes, np.arange(6.0), pano, max_aspect=0.0)[0]) == 6
+    assert drop_fragments(np.zeros((0, 4)), np.zeros(0), pano)[0].shape == (0, 4)
+    # the detector node's conversion drops them too, and gives one measurement per box kept
+    kept, _, bearings, angles = panorama_measurements(boxes, np.ones(6), pano)
+    assert len(kept) == len(bearings) == len(angles) == 3
+
+
 def test_width_calibration_undoes_a_width_dependent_bias():
     from cbc_perception.detector import calibrate_box_widths, calibrated_widths, fit_width_calibration
     rng = np.random.default_rng(0)
