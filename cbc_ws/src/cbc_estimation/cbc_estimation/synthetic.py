@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from cbc_sim.camera import subtended_angle_rad
+
 from .plkf import PLKFParams
 
 
 def true_field_angle(p_body: np.ndarray, diameter_m: float) -> np.ndarray:
-    horizontal = np.linalg.norm(np.asarray(p_body)[..., :2], axis=-1)
-    return 2.0 * np.arcsin(np.clip(0.5 * diameter_m / np.maximum(horizontal, 1e-9), 0.0, 1.0))
+    """Field angle (rad) of a neighbour at body-frame position p_body (its horizontal distance)."""
+    return subtended_angle_rad(np.linalg.norm(np.asarray(p_body)[..., :2], axis=-1), diameter_m)
 
 
 def noisy_detection(p_body: np.ndarray, params: PLKFParams, rng: np.random.Generator) -> tuple[np.ndarray, float]:

@@ -23,9 +23,13 @@ subtends on the cylinder.
 Width calibration: a detector's size head can be biased where its training looks differ
 from the ones it runs on (the demo's small detector, 1000 scenes x 5 epochs, drew robots
 0.6-1 m away 17-23% too wide on the simulator's nominal look, so the PLKF put them 15%
-too close and the cloned swarm kept 20% too far apart).  `fit_width_calibration` fits
-the median true/predicted width ratio per predicted-width bin on held-out scenes of the
-deployment look; `calibrate_box_widths` applies it (centre kept) before any measurement.
+too close and the cloned swarm kept 20% too far apart), and its labels, pixel extents of
+the rasterised silhouette, are themselves 0.6-0.9 px wider than the robot (8 mrad of
+field angle, 8% of range at 2.5-3 m).  `fit_width_calibration` fits the median
+physical/predicted width ratio per predicted-width bin on held-out scenes of the
+deployment look (physical: the width the robot's diameter subtends, for boxes of whole
+robots; scenes.whole_robot_widths_px); `calibrate_box_widths` applies it (centre kept)
+before any measurement.
 """
 
 from __future__ import annotations
@@ -245,18 +249,23 @@ def box_measurements(boxes: np.ndarray, panorama, scale_x: float = 1.0, scale_y:
     return bearings, panorama.angle_of_width((boxes[:, 2] - boxes[:, 0]) * scale_x)
 
 
-def matched_widths(predictions: list, truths: list, iou_threshold: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+def matched_widths(predictions: list, truths: list, iou_threshold: float = 0.5,
+                   truth_widths: list | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(predicted widths [M], true widths [M]) px of every predicted box whose best-IoU true box
-    overlaps it by at least `iou_threshold`: predictions [(boxes, scores)], truths [boxes]."""
+    overlaps it by at least `iou_threshold`: predictions [(boxes, scores)], truths [boxes].
+    The true width is the true box's, or its entry of `truth_widths` [widths per scene] when
+    given (NaN entries: left out)."""
     pred_w, true_w = [], []
-    for (boxes, _), gt in zip(predictions, truths):
+    for k, ((boxes, _), gt) in enumerate(zip(predictions, truths)):
         if not len(boxes) or not len(gt):
             continue
         iou = box_iou(boxes, gt)
         best = iou.argmax(1)
         hit = iou[np.arange(len(boxes)), best] >= iou_threshold
+        widths = gt[:, 2] - gt[:, 0] if truth_widths is None else np.asarray(truth_widths[k], float)
+        hit &= np.isfinite(widths[best])
         pred_w.append(boxes[hit, 2] - boxes[hit, 0])
-        true_w.append(gt[best[hit], 2] - gt[best[hit], 0])
+        true_w.append(widths[best[hit]])
     cat = lambda xs: np.concatenate(xs) if xs else np.zeros(0)
     return cat(pred_w), cat(true_w)
 

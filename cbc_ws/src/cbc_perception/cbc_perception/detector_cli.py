@@ -172,26 +172,31 @@ def calibrate(model_path: Path, profile: str, scenes: int, seed: int, progress: 
     from .onnx_runtime import set_metadata
     det = OnnxDetector(model_path, threads=os.cpu_count() or 1)
     rig = load_rig(None, profile)
-    raw, truths = [], []
-    for pano, boxes, _ in tqdm(random_scenes(rig, scenes, seed, randomize=False), total=scenes,
-                               desc="calibration scenes", disable=not progress, dynamic_ncols=True):
+    raw, truths, physical = [], [], []
+    for pano, boxes, whole_px in tqdm(random_scenes(rig, scenes, seed, randomize=False), total=scenes,
+                                      desc="calibration scenes", disable=not progress, dynamic_ncols=True):
         raw.append(det.detect(pano, calibrated=False))
         truths.append(boxes)
-    raw_widths = matched_widths(raw, truths)
+        physical.append(whole_px)
+    raw_widths = matched_widths(raw, truths, truth_widths=physical)
     knots = fit_width_calibration(*raw_widths)
     corrected = [(calibrate_box_widths(b, knots), s) for b, s in raw]
     set_metadata(model_path, {"width_calibration": json.dumps(knots)})
     return {"knots": knots, "scenes": scenes, "seed": seed, "look": "nominal (randomize=False)",
-            "before": width_figures(*raw_widths), "after": width_figures(*matched_widths(corrected, truths))}
+            "target": "physical width of whole robots (scenes.whole_robot_widths_px)",
+            "before": width_figures(*raw_widths),
+            "after": width_figures(*matched_widths(corrected, truths, truth_widths=physical))}
 
 
 def evaluate(model_path: Path, profile: str, scenes: int, seed: int, progress: bool = True) -> dict:
+    """mAP@0.5 and width figures against the scenes' label boxes, of the raw boxes: the width
+    calibration targets the robots' physical widths (for the PLKF), not the labels' pixel extents."""
     det = OnnxDetector(model_path, threads=os.cpu_count() or 1)
     rig = load_rig(None, profile)
     preds, truths = [], []
     for pano, boxes, _ in random_scenes(rig, scenes, seed):
         det.config.score_threshold, keep = 0.05, det.config.score_threshold
-        b, s = det.detect(pano)
+        b, s = det.detect(pano, calibrated=False)
         det.config.score_threshold = keep
         preds.append((b, s))
         truths.append(boxes)
@@ -207,7 +212,7 @@ def cmd_train(args) -> int:
     c = r["calibration"]
     print(f"detector -> {args.out}: mAP@0.5 {r['map50']:.3f} on {r['eval_scenes']} held-out scenes "
           f"({r['train_seconds']:.0f} s training); width calibration on {c['scenes']} nominal-look scenes: "
-          f"predicted/true width median {c['before']['width_ratio_median']:.3f} -> {c['after']['width_ratio_median']:.3f}")
+          f"predicted/physical width median {c['before']['width_ratio_median']:.3f} -> {c['after']['width_ratio_median']:.3f}")
     return 0
 
 
@@ -221,7 +226,7 @@ def cmd_calibrate(args) -> int:
     r = calibrate(Path(args.model), args.profile, args.scenes, args.seed, not args.quiet)
     b, a = r["before"], r["after"]
     print(f"width calibration -> {args.model}: {len(r['knots'])} knots from {a['matched_boxes']} boxes; "
-          f"predicted/true width median {b['width_ratio_median']:.3f} -> {a['width_ratio_median']:.3f}, "
+          f"predicted/physical width median {b['width_ratio_median']:.3f} -> {a['width_ratio_median']:.3f}, "
           f"|error| median {b['width_error_abs_median']:.3f} -> {a['width_error_abs_median']:.3f}")
     return 0
 

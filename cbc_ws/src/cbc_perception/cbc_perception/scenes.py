@@ -5,6 +5,12 @@ observer's four camera frames with domain randomisation (colours, textures, ligh
 noise, blur), stitched into the panorama, and the true box of every visible robot
 from the stitched id buffer (one box per connected visible part, so a robot cut by
 the seam or shown twice in the wrap columns gets a box for each visible copy).
+
+Beside each box, the width in panorama pixels that the robot's diameter subtends
+(cbc_sim.camera.subtended_angle_rad) when the box shows the whole robot, NaN when another
+robot hides part of it or the panorama edge cuts it.  A box is the pixel extent of the
+rasterised silhouette, on average 0.6-0.9 px wider than that (a robot alone at 0.5-3 m,
+nominal look); the PLKF needs the physical width, so the width calibration fits to it.
 """
 
 from __future__ import annotations
@@ -12,7 +18,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from cbc_sim.camera import CameraRig
+from cbc_sim.camera import CameraRig, subtended_angle_rad
+from cbc_sim.kinematics import rotate
 from cbc_sim.params import SimParams
 from cbc_sim.render import Renderer, RenderOptions
 from cbc_sim.scenarios import make_swarm
@@ -41,8 +48,25 @@ CLOSE_SCENE_FRACTION = 0.3
 CLOSE_RANGE_M = (0.32, 0.7)     # centre distance; 0.3 m is contact
 
 
+def whole_robot_widths_px(panorama, boxes: np.ndarray, owners: np.ndarray, rel_xy: np.ndarray,
+                          diameter_m: float) -> np.ndarray:
+    """Width [K] (px) that each box's robot subtends, NaN where the box cannot show all of it.
+
+    rel_xy [M, 2]: every other robot's position relative to the observer (m), owners index
+    it.  A robot is partly hidden when a nearer one's angular extent overlaps its own."""
+    dist = np.linalg.norm(rel_xy, axis=1)
+    half = 0.5 * subtended_angle_rad(dist, diameter_m)
+    az = np.arctan2(rel_xy[:, 1], rel_xy[:, 0])
+    gap = np.abs(np.angle(np.exp(1j * (az[:, None] - az[None, :]))))          # [M, M] rad
+    hidden = ((gap < half[:, None] + half[None, :]) & (dist[None, :] < dist[:, None])).any(1)
+    widths = subtended_angle_rad(dist[owners], diameter_m) / panorama.rad_per_px
+    cut = (boxes[:, 0] <= 0) | (boxes[:, 2] >= panorama.width_px)
+    return np.where(hidden[owners] | cut, np.nan, widths)
+
+
 def random_scenes(rig: CameraRig, n: int, seed: int, randomize: bool = True):
-    """Yield (panorama uint8 [H, W, 3], boxes [K, 4], owners [K]) for n scenes."""
+    """Yield (panorama uint8 [H, W, 3], boxes [K, 4], whole-robot widths [K] px or NaN) for n
+    scenes (the widths: see whole_robot_widths_px)."""
     rng = np.random.default_rng(seed)
     stitcher = Stitcher(rig)
     renderer = Renderer(rig, SimParams().robot, seed,
@@ -72,4 +96,7 @@ def random_scenes(rig: CameraRig, n: int, seed: int, randomize: bool = True):
         frames, ids, _ = renderer.render(swarm.pos[0, i], float(swarm.yaw[0, i]), swarm.pos[0, others], others)
         pano, _ = stitcher.stitch(list(frames))
         boxes, owners = boxes_from_ids(stitcher.stitch_ids(ids))
-        yield pano, boxes, owners
+        rel_xy = rotate(swarm.pos[0, others] - swarm.pos[0, i], -float(swarm.yaw[0, i]))
+        # owners are robot indices; rel_xy follows `others`, which is sorted
+        yield pano, boxes, whole_robot_widths_px(rig.panorama, boxes, np.searchsorted(others, owners), rel_xy,
+                                                 renderer.robot.diameter_m)

@@ -199,9 +199,10 @@ def test_a_detector_applies_the_width_calibration_stored_in_its_file(tmp_path):
     renderer = Renderer(rig, RobotParams(), 0, RenderOptions(randomize=False, noise_std=0.0))
     frames, _, _ = renderer.render(np.zeros(2), 0.0, np.array([[0.9, 0.3]]), np.array([1]))
     pano, _ = Stitcher(rig).stitch(list(frames))
+    set_metadata(model, {"width_calibration": "[]"})
     before = OnnxDetector(model)
     raw, _ = before.detect(pano)
-    assert before.width_calibration == [] and len(raw) == 1      # the committed model carries none
+    assert before.width_calibration == [] and len(raw) == 1
     set_metadata(model, {"width_calibration": json.dumps([[10.0, 0.5]])})
     after = OnnxDetector(model)
     assert after.model.meta["cbc_model"] == "detector"            # the other metadata is kept
@@ -215,6 +216,25 @@ def test_a_detector_applies_the_width_calibration_stored_in_its_file(tmp_path):
     assert bad.read_text() == "nothing"
 
 
+def test_whole_robot_widths_are_the_subtended_width_and_nan_where_a_box_cannot_show_it():
+    from cbc_perception.scenes import boxes_from_ids, whole_robot_widths_px
+    from cbc_sim.camera import subtended_angle_rad
+    rig = load_rig(None, "cpu")
+    pano, robot = rig.panorama, RobotParams()
+    rel_xy = np.array([[1.2, 0.0], [2.5, 0.05], [0.0, 2.0]])        # robot 1 hides behind robot 0
+    boxes = np.array([[250.0, 40, 282, 70], [262.0, 45, 270, 55], [120.0, 44, 134, 58], [0.0, 44, 5, 58]])
+    widths = whole_robot_widths_px(pano, boxes, np.array([0, 1, 2, 2]), rel_xy, robot.diameter_m)
+    assert widths[0] == pytest.approx(subtended_angle_rad(1.2, robot.diameter_m) / pano.rad_per_px)
+    assert np.isnan(widths[1]) and np.isfinite(widths[2]) and np.isnan(widths[3])   # hidden; whole; cut by the edge
+    # a rendered robot alone: its pixel-extent label box is the robot's width to within the
+    # rasterisation's pixel (0.6-0.9 px wider on average)
+    images, ids, _ = Renderer(rig, robot, 0, RenderOptions(randomize=False, noise_std=0.0)).render(
+        np.zeros(2), 0.0, np.array([[0.3, 1.4]]))
+    box, owner = boxes_from_ids(Stitcher(rig).stitch_ids(ids))
+    whole = whole_robot_widths_px(pano, box, owner, np.array([[0.3, 1.4]]), robot.diameter_m)
+    assert -0.5 < (box[0, 2] - box[0, 0]) - whole[0] < 1.5
+
+
 def test_cbc_detector_calibrate_stores_knots_in_the_model(tmp_path, capsys):
     import json
     import shutil
@@ -224,8 +244,9 @@ def test_cbc_detector_calibrate_stores_knots_in_the_model(tmp_path, capsys):
     assert detector_cli.main(["calibrate", "--model", str(model), "--scenes", "30", "--quiet"]) == 0
     assert "width calibration ->" in capsys.readouterr().out
     knots = OnnxDetector(model).width_calibration
-    # the committed detector's widths are nearly right already: every knot within 15% of 1
-    assert len(knots) >= 2 and all(0.85 < r < 1.15 for _, r in knots)
+    # fitted to the robots' physical widths, which the pixel-extent labels the detector learned
+    # overstate by under a pixel: every knot a little under 1, most at the narrow end
+    assert len(knots) >= 2 and all(0.8 < r < 1.05 for _, r in knots) and knots[0][1] < knots[-1][1]
     assert detector_cli.main(["calibrate", "--model", str(tmp_path / "none.onnx"), "--scenes", "3", "--quiet"]) == 2
     assert "none.onnx" in capsys.readouterr().err
 

@@ -124,6 +124,13 @@ class Panorama:
         return np.asarray(width_px, float) * self.rad_per_px
 
 
+def subtended_angle_rad(distance_m: np.ndarray, diameter_m: float) -> np.ndarray:
+    """Horizontal angle (rad) a vertical cylinder of `diameter_m` subtends at horizontal
+    `distance_m` from the viewer: 2 asin((l / 2) / d), pi when the viewer is inside it."""
+    d = np.maximum(np.asarray(distance_m, float), 1e-9)
+    return 2.0 * np.arcsin(np.clip(0.5 * diameter_m / d, 0.0, 1.0))
+
+
 @dataclass
 class CameraRig:
     cameras: list
