@@ -6,7 +6,8 @@ recipe: the same commands on tiny inputs with the quality they gave when the man
 written.  `cbc models check` reruns every tiny recipe and fails when a command no longer
 runs, makes a model of another shape, or lands outside the recorded quality band
 (tests/test_default_models.py).  `cbc models manifest` rewrites the manifest from the run
-folders under results/ (it needs those inputs; a fresh clone only checks).
+folders under results/ (it needs those inputs; a fresh clone only checks); `cbc models
+manifest NAME ...` rewrites only those models' entries.
 
 Commands are strings with `{tmp}` standing for a scratch folder; they are run through the
 `cbc` dispatcher from the repository root.
@@ -26,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from cbc_sim import cli_util
-from cbc_sim.errors import InputError
+from cbc_sim.errors import ConfigError, InputError
 
 from .pipeline import REPO
 
@@ -79,7 +80,8 @@ class Recipe:
 RECIPES = [
     Recipe(
         model="detector_cpu.onnx",
-        commands=["cbc detector train --out results/models/detector_cpu_v4 --scenes 4000 --epochs 15"],
+        commands=["cbc detector train --out results/models/detector_cpu_v4 --scenes 4000 --epochs 15",
+                  "cbc detector calibrate --model results/models/detector_cpu_v4/detector.onnx"],
         artifact="results/models/detector_cpu_v4/detector.onnx", seed=0, inputs=[],
         quality=Metric("json", "results/models/detector_cpu_v4/eval.json", "map50", True, 0.0),
         tiny_commands=["cbc detector train --out {tmp}/detector --scenes 400 --epochs 4 --eval-scenes 40 --seed 0 --quiet"],
@@ -88,7 +90,9 @@ RECIPES = [
         note="scenes are rendered from the seed (no input files), 30% of them with a robot 0.32-0.7 m away; "
              "mAP@0.5 on 300 held-out scenes, seed 999 (0.929 on 1000 others, seed 2999: "
              "`cbc detector eval --scenes 1000 --seed 2999`); output stride 2; its 2255 s of training "
-             "shared the 2 cores with other jobs (the previous model, 3000 scenes x 12 epochs: 0.920 and 0.918)"),
+             "shared the 2 cores with other jobs (the previous model, 3000 scenes x 12 epochs: 0.920 and 0.918); "
+             "mAP on the raw boxes; the width calibration (to the robots' physical widths) was added later, "
+             "on 2026-12-14, by the second command alone"),
     Recipe(
         model="attention_cpu.onnx",
         commands=["cbc sim record --scenario two_groups --duration 90 --frame-rate 5 --seed 11 "
@@ -196,29 +200,42 @@ def run_tiny(recipe: Recipe, tmp: Path) -> tuple[float, dict, float]:
     return value, model_signature(Path(recipe.tiny_artifact.format(tmp=tmp))), time.monotonic() - t0
 
 
-def write_manifest(out: Path = MANIFEST) -> dict:
-    models = {}
-    for r in RECIPES:
-        artifact, model = REPO / r.artifact, REPO / "models" / r.model
-        missing = [p for p in [artifact, *(REPO / i for i in r.inputs)] if not p.exists()]
-        if missing:
-            raise InputError(missing[0], None, f"missing: an input of {r.model}; run its commands first: {r.commands}")
-        if sha256(artifact) != sha256(model):
-            raise InputError(model, None, f"differs from {r.artifact}; copy the artifact to models/ first")
-        with tempfile.TemporaryDirectory(prefix=f"cbc_tiny_{Path(r.model).stem}_") as tmp:
-            value, signature, secs = run_tiny(r, Path(tmp))
-        if signature != model_signature(model):
-            raise RuntimeError(f"the tiny recipe of {r.model} makes a model of another shape: {signature}")
-        models[r.model] = {
-            "sha256": sha256(model), "bytes": model.stat().st_size, "commands": r.commands, "seed": r.seed,
-            "inputs": {i: sha256(REPO / i) for i in r.inputs}, "reconstructed_commands": r.reconstructed,
-            "quality": {r.quality.key: r.quality.read(Path("."))}, "note": r.note,
-            "tiny": {"commands": r.tiny_commands, "metric": r.tiny_metric.key, "value": value,
-                     "tolerance": r.tiny_metric.allowed(value), "seconds": round(secs, 1)}}
-        print(f"{r.model}: {r.quality.key} {models[r.model]['quality'][r.quality.key]:.4f}; tiny "
-              f"{r.tiny_metric.key} {value:.4f} in {secs:.0f} s", flush=True)
+def manifest_entry(r: Recipe) -> dict:
+    """The manifest entry of one recipe, from its run folder (its tiny recipe rerun)."""
+    artifact, model = REPO / r.artifact, REPO / "models" / r.model
+    missing = [p for p in [artifact, *(REPO / i for i in r.inputs)] if not p.exists()]
+    if missing:
+        raise InputError(missing[0], None, f"missing: an input of {r.model}; run its commands first: {r.commands}")
+    if sha256(artifact) != sha256(model):
+        raise InputError(model, None, f"differs from {r.artifact}; copy the artifact to models/ first")
+    with tempfile.TemporaryDirectory(prefix=f"cbc_tiny_{Path(r.model).stem}_") as tmp:
+        value, signature, secs = run_tiny(r, Path(tmp))
+    if signature != model_signature(model):
+        raise RuntimeError(f"the tiny recipe of {r.model} makes a model of another shape: {signature}")
+    entry = {
+        "sha256": sha256(model), "bytes": model.stat().st_size, "commands": r.commands, "seed": r.seed,
+        "inputs": {i: sha256(REPO / i) for i in r.inputs}, "reconstructed_commands": r.reconstructed,
+        "quality": {r.quality.key: r.quality.read(Path("."))}, "note": r.note,
+        "tiny": {"commands": r.tiny_commands, "metric": r.tiny_metric.key, "value": value,
+                 "tolerance": r.tiny_metric.allowed(value), "seconds": round(secs, 1)}}
+    print(f"{r.model}: {r.quality.key} {entry['quality'][r.quality.key]:.4f}; tiny "
+          f"{r.tiny_metric.key} {value:.4f} in {secs:.0f} s", flush=True)
+    return entry
+
+
+def write_manifest(out: Path = MANIFEST, only: list[str] | None = None) -> dict:
+    """Rewrite the manifest from the run folders; with `only`, just those models' entries (the
+    others are kept from the current manifest, so their run folders are not needed)."""
+    names = [r.model for r in RECIPES]
+    unknown = [n for n in only or [] if n not in names]
+    if unknown:
+        raise ConfigError("models", unknown[0], f"one of {', '.join(names)}")
+    kept = load_manifest(out)["models"] if only else {}
+    models = {r.model: manifest_entry(r) if not only or r.model in only else kept[r.model] for r in RECIPES}
     from cbc_sim.results import machine_info
     doc = {"format": "cbc-model-manifest", "version": 1, "machine": machine_info(), "models": models}
+    if only:
+        doc["machine"]["updated_models"] = list(only)
     tmp_out = out.with_suffix(".json.partial")
     tmp_out.write_text(json.dumps(doc, indent=1) + "\n")
     tmp_out.replace(out)
@@ -254,7 +271,7 @@ def check_model(name: str, manifest: dict, tmp: Path) -> dict:
 
 
 def cmd_manifest(args) -> int:
-    write_manifest()
+    write_manifest(only=args.models or None)
     print(f"wrote {MANIFEST}")
     return 0
 
@@ -274,7 +291,8 @@ def cmd_check(args) -> int:
 def main(argv=None) -> int:
     p = cli_util.parser("cbc models", __doc__)
     sub = cli_util.subparsers(p)
-    cli_util.add_command(sub, "manifest", cmd_manifest, "rewrite models/MANIFEST.json from the run folders")
+    m = cli_util.add_command(sub, "manifest", cmd_manifest, "rewrite models/MANIFEST.json from the run folders")
+    m.add_argument("models", nargs="*", help="only these models' entries (default: all)")
     c = cli_util.add_command(sub, "check", cmd_check, "rerun every tiny recipe against the manifest")
     c.add_argument("models", nargs="*", help="model files to check (default: all)")
     return cli_util.run(p, argv)
