@@ -53,3 +53,13 @@ def test_a_manifest_of_another_format_is_refused(tmp_path):
         dm.load_manifest(bad)
     with pytest.raises(InputError, match="missing: the model manifest"):
         dm.load_manifest(tmp_path / "none.json")
+
+
+def test_manifest_for_an_unknown_model_is_refused_before_anything_is_written(tmp_path):
+    from cbc_sim.errors import ConfigError
+    out = tmp_path / "MANIFEST.json"
+    shutil.copy(dm.MANIFEST, out)
+    before = out.read_text()
+    with pytest.raises(ConfigError, match="models.*detector_cpu.onnx"):
+        dm.write_manifest(out, only=["nope.onnx"])
+    assert out.read_text() == before
