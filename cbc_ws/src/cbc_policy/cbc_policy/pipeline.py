@@ -55,6 +55,14 @@ DEFAULT = {
 }
 
 
+# Every stage on the smallest inputs it takes (about 3 minutes here): for the test of the demo
+# itself and for trying a change end to end; its figures mean nothing.
+TINY = dict(DEFAULT, bag_duration_s=12.0, graph_sims=200, gvae_epochs=6, detector_scenes=60, detector_epochs=1,
+            attention_epochs=1, policy_sims=10, policy_epochs=2, closed_loop_s=4.0, eval_episodes=1,
+            eval_duration_s=4.0)
+BUDGETS = {"default": DEFAULT, "tiny": TINY}
+
+
 def digest(*parts) -> str:
     h = hashlib.sha256()
     for p in parts:
@@ -165,7 +173,7 @@ class Pipeline:
         self.policy_dir = self.cached("policy", pkey, make_policy)
         det = json.loads((self.detector_dir / "eval.json").read_text())
         width = det["calibration"]
-        return (f"(detector mAP@0.5 {det['map50']:.3f}; box width / true, nominal look: "
+        return (f"(detector mAP@0.5 {det['map50']:.3f}; box width / physical width, nominal look: "
                 f"{width['before']['width_ratio_median']:.3f} -> {width['after']['width_ratio_median']:.3f} calibrated)")
 
     def closed_loop(self):
@@ -335,7 +343,7 @@ def write_report(p: Pipeline) -> None:
 
 
 def run(args) -> int:
-    settings = dict(DEFAULT, seed=args.seed, graph=args.graph, posterior_fit=args.posterior_fit)
+    settings = dict(BUDGETS[args.budget], seed=args.seed, graph=args.graph, posterior_fit=args.posterior_fit)
     base = Path(args.results) if args.results else REPO / "results"
     out = base / f"demo_{time.strftime('%Y%m%d_%H%M%S')}"
     k = 0
@@ -366,6 +374,9 @@ def main(argv=None) -> int:
     p.set_defaults(func=run)
     p.add_argument("--seed", type=int, default=0, help="seed of every stage")
     p.add_argument("--results", default=None, help="results root (default ./results)")
+    p.add_argument("--budget", default="default", choices=sorted(BUDGETS),
+                   help="default: the embedded default (under 20 minutes); tiny: every stage on the smallest "
+                        "inputs it takes (about 3 minutes, figures meaningless), to check the pipeline runs")
     p.add_argument("--graph", default="gvae", choices=["gvae", "truth"],
                    help="interaction graph the attention labels and the policy imitate: the GVAE's (CBC) or, "
                         "for comparison, the simulator's true graph")
