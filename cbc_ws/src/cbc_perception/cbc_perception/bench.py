@@ -192,7 +192,8 @@ def training_budget(model: Path) -> str:
         entry = json.loads(manifest.read_text())["models"].get(model.name)
         if entry:
             quality = ", ".join(f"{k} {v:.4g}" for k, v in entry.get("quality", {}).items())
-            return f"`{entry['commands'][-1]}`" + (f", {quality}" if quality else "")
+            made_by = "; ".join(f"`{c}`" for c in entry["commands"])       # e.g. train, then calibrate
+            return made_by + (f", {quality}" if quality else "")
     return ""
 
 
