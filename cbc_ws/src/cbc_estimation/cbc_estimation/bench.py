@@ -10,7 +10,7 @@ recorded once so that every filter runs on the very same measurements:
              renders them, stitched, the detector ONNX model, boxes turned into bearings
              and field angles as detector_node does.  Every box goes to the tracker (no
              attention); each is scored against the robot whose pixels in the renderer's id
-             buffer best match it (box_robot), and a box on no robot measures no error.
+             buffer best match it (box_robots), and a box on no robot measures no error.
 Methods, on the same measurements:
   PLKF                 the tracker of this package (association, births, coasting);
   bearing-only KF      an EKF on azimuth/elevation only (box size unused);
@@ -115,7 +115,7 @@ class DetectorCamera:
     node renders them, stitched, run through the detector ONNX model and turned into bearings and
     field angles by the detector node's conversion (cbc_perception.detector.panorama_measurements).
     Each box is labelled with the robot whose pixels in the renderer's id buffer best match it
-    (box_robot; -1: a box on no robot, a false detection), for scoring only."""
+    (box_robots; -1: a box on no robot, a false detection), for scoring only."""
 
     def __init__(self, model: Path, seed: int, profile: str = "cpu", noise_std: float = 2.0,
                  threads: int = 2) -> None:
@@ -137,29 +137,29 @@ class DetectorCamera:
             pano, _ = self.stitcher.stitch(list(frames[i]))
             ids = self.stitcher.stitch_ids(id_frames[i])
             boxes, _, bearings, angles = self.panorama_measurements(*self.detector.detect(pano), self.rig.panorama)
-            dets = [(g, float(th), box_robot(ids, b)) for g, th, b in zip(bearings, angles, boxes)]
+            dets = [(g, float(th), j) for g, th, j in zip(bearings, angles, box_robots(ids, boxes))]
             out.append(Observation(dets, np.nonzero(visible[i])[0]))
         return out
 
 
-def box_robot(id_panorama: np.ndarray, box: np.ndarray) -> int:
-    """The robot whose visible pixels (id buffer) best match `box` (panorama px), or -1 when
-    the box covers no robot.
+def box_robots(id_panorama: np.ndarray, boxes: np.ndarray) -> list[int]:
+    """For each box (panorama px), the robot whose visible pixels (id buffer) best match it, or
+    -1 when the box covers no robot.
 
     Best match = the highest intersection over union of the box and the robot's pixels, not
     the most pixels in the box: a far robot peeking out beside a near one gets a small box
     that may hold as many of the near robot's pixels as of its own (at 3.5-4 m behind a
     robot 0.7 m away, 18 against 18), and is the far robot's measurement."""
     h, w = id_panorama.shape
-    x0, y0 = max(int(np.floor(box[0])), 0), max(int(np.floor(box[1])), 0)
-    x1, y1 = min(int(np.ceil(box[2])), w), min(int(np.ceil(box[3])), h)
-    inside = np.bincount(id_panorama[y0:y1, x0:x1].ravel(), minlength=256)[1:]
-    if not inside.any():
-        return -1
-    visible = np.bincount(id_panorama.ravel(), minlength=256)[1:]
-    area = max(x1 - x0, 0) * max(y1 - y0, 0)
-    iou = inside / np.maximum(visible + area - inside, 1)
-    return int(iou.argmax())
+    visible = np.bincount(id_panorama.ravel(), minlength=256)[1:]       # once per panorama
+    out = []
+    for box in np.asarray(boxes, float).reshape(-1, 4):
+        x0, y0 = max(int(np.floor(box[0])), 0), max(int(np.floor(box[1])), 0)
+        x1, y1 = min(int(np.ceil(box[2])), w), min(int(np.ceil(box[3])), h)
+        inside = np.bincount(id_panorama[y0:y1, x0:x1].ravel(), minlength=256)[1:]
+        area = max(x1 - x0, 0) * max(y1 - y0, 0)
+        out.append(int((inside / np.maximum(visible + area - inside, 1)).argmax()) if inside.any() else -1)
+    return out
 
 
 def record_episode(seed: int, duration_s: float, camera, detection_range_m: float) -> list:

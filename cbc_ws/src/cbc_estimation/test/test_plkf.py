@@ -207,19 +207,21 @@ def test_bench_refuses_a_missing_detector_model(tmp_path, capsys):
     assert not (tmp_path / "res").exists()                # refused before any work
 
 
-def test_box_robot_is_the_robot_filling_the_box():
-    from cbc_estimation.bench import box_robot
+def test_box_robots_are_the_robots_filling_the_boxes():
+    from cbc_estimation.bench import box_robots
     ids = np.zeros((20, 40), np.uint8)
     ids[5:15, 10:20] = 3                                  # robot 2 (ids are index + 1)
     ids[5:15, 18:22] = 5                                  # robot 4 in front of its edge
-    assert box_robot(ids, np.array([9.5, 4.0, 20.5, 16.0])) == 2
-    assert box_robot(ids, np.array([30.0, 0.0, 39.0, 19.0])) == -1          # a box on no robot
-    assert box_robot(ids, np.array([-5.0, -5.0, 12.0, 8.0])) == 2           # clipped to the image
+    boxes = np.array([[9.5, 4.0, 20.5, 16.0],
+                      [30.0, 0.0, 39.0, 19.0],            # a box on no robot
+                      [-5.0, -5.0, 12.0, 8.0]])           # clipped to the image
+    assert box_robots(ids, boxes) == [2, -1, 2]
     # a far robot peeking out beside a near one: as many of each in its box, but the box is its own
     ids = np.zeros((20, 60), np.uint8)
     ids[2:18, 10:40] = 3                                  # robot 2, near: 30 x 16 px
     ids[8:12, 40:44] = 5                                  # robot 4, far, mostly hidden behind it
-    assert box_robot(ids, np.array([36.0, 8.0, 44.0, 12.0])) == 4
+    assert box_robots(ids, np.array([[36.0, 8.0, 44.0, 12.0]])) == [4]
+    assert box_robots(ids, np.zeros((0, 4))) == []
 
 
 def test_track_clustered_interval_widens_with_correlated_samples():

@@ -159,6 +159,12 @@ def decode(raw: np.ndarray, score_threshold: float, max_detections: int, stride:
     return out
 
 
+def x_overlap_px(a: np.ndarray, b: np.ndarray, shifts: tuple) -> float:
+    """Largest horizontal overlap (px; negative: the gap between them) of boxes a and b [4]
+    when b is shifted by each of `shifts` px (the panorama's core width: its wrap copies)."""
+    return max(min(a[2], b[2] + s) - max(a[0], b[0] + s) for s in shifts)
+
+
 def drop_wrap_duplicates(boxes: np.ndarray, scores: np.ndarray, panorama,
                          min_overlap: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """One box per robot view: (boxes [K, 4], scores [K]) in panorama px, wrap copies dropped.
@@ -181,11 +187,10 @@ def drop_wrap_duplicates(boxes: np.ndarray, scores: np.ndarray, panorama,
         if not keep[a]:
             continue
         for b in order[rank + 1:]:
-            for shift in (panorama.width_core_px, -panorama.width_core_px):
-                ix = min(boxes[a, 2], boxes[b, 2] + shift) - max(boxes[a, 0], boxes[b, 0] + shift)
-                iy = min(boxes[a, 3], boxes[b, 3]) - max(boxes[a, 1], boxes[b, 1])
-                if ix > 0 and iy > 0 and ix * iy >= min_overlap * width[b] * height[b]:
-                    keep[b] = False
+            ix = x_overlap_px(boxes[a], boxes[b], (panorama.width_core_px, -panorama.width_core_px))
+            iy = min(boxes[a, 3], boxes[b, 3]) - max(boxes[a, 1], boxes[b, 1])
+            if ix > 0 and iy > 0 and ix * iy >= min_overlap * width[b] * height[b]:
+                keep[b] = False
     return boxes[keep], scores[keep]
 
 
@@ -222,8 +227,7 @@ def drop_fragments(boxes: np.ndarray, scores: np.ndarray, panorama, max_aspect: 
             continue
         for a in np.nonzero(~narrow)[0]:
             overlap_y = min(boxes[a, 3], boxes[b, 3]) - max(boxes[a, 1], boxes[b, 1])
-            gap_x = min(max(boxes[a, 0] + s - boxes[b, 2], boxes[b, 0] - boxes[a, 2] - s) for s in shifts)
-            if gap_x <= touch_px and overlap_y >= 0.5 * height[b]:
+            if x_overlap_px(boxes[a], boxes[b], shifts) >= -touch_px and overlap_y >= 0.5 * height[b]:
                 keep[b] = False
                 break
     return boxes[keep], scores[keep]

@@ -55,7 +55,7 @@ DEFAULT = {
 }
 
 
-# Every stage on the smallest inputs it takes (about 3 minutes here): for the test of the demo
+# Every stage on the smallest inputs it takes (about 2 minutes here): for the test of the demo
 # itself and for trying a change end to end; its figures mean nothing.
 TINY = dict(DEFAULT, bag_duration_s=12.0, graph_sims=200, gvae_epochs=6, detector_scenes=60, detector_epochs=1,
             attention_epochs=1, policy_sims=10, policy_epochs=2, closed_loop_s=4.0, eval_episodes=1,
@@ -376,7 +376,7 @@ def main(argv=None) -> int:
     p.add_argument("--results", default=None, help="results root (default ./results)")
     p.add_argument("--budget", default="default", choices=sorted(BUDGETS),
                    help="default: the embedded default (under 20 minutes); tiny: every stage on the smallest "
-                        "inputs it takes (about 3 minutes, figures meaningless), to check the pipeline runs")
+                        "inputs it takes (about 2 minutes, figures meaningless), to check the pipeline runs")
     p.add_argument("--graph", default="gvae", choices=["gvae", "truth"],
                    help="interaction graph the attention labels and the policy imitate: the GVAE's (CBC) or, "
                         "for comparison, the simulator's true graph")
