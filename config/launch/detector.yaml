@@ -1,8 +1,9 @@
 # detector_node.  fragment_aspect: a box narrower than this times its height, beside another
 # box or cut by the panorama edge, is a piece of a robot and dropped before measuring (its
-# field angle would put the robot 5-20 m away; cbc_perception.detector.drop_fragments).
+# field angle would put the robot 5-20 m away, and a robot peeking out behind a nearer one at
+# least 20% too far; cbc_perception.detector.drop_fragments).
 /**:
   ros__parameters:
     threads: 1
     score_threshold: -1.0
-    fragment_aspect: 0.5
+    fragment_aspect: 0.7

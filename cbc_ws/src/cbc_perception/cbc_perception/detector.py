@@ -13,9 +13,9 @@ Labels: a Gaussian at each box centre on the output grid (sigma from the box siz
 size and offset at the centre cell.  Loss: CenterNet's focal loss on the heatmap,
 L1 on size and offset at the centres.
 Decoding (numpy, outside the graph): 3x3 local maxima of the heatmap above a score
-threshold, top-K.  Boxes are in panorama pixels.  Before measuring, the copies of a robot
-that the panorama's wrap margin shows twice are reduced to one (drop_wrap_duplicates), and
-narrow boxes on a piece of a robot are dropped (drop_fragments).
+threshold, top-K.  Boxes are in panorama pixels.  Before measuring, a robot's second boxes
+(the copy the panorama's wrap margin shows, a second peak inside its box) are dropped
+(drop_duplicate_boxes), and so are narrow boxes on a piece of a robot (drop_fragments).
 From a box to the PLKF's measurement: the unit bearing is the panorama direction of
 the box centre (cbc_sim.camera.Panorama.bearing) and the field angle the horizontal
 angle the box spans (width x 2 pi / width_core), i.e. the angle the robot's diameter
@@ -165,21 +165,31 @@ def x_overlap_px(a: np.ndarray, b: np.ndarray, shifts: tuple) -> float:
     return max(min(a[2], b[2] + s) - max(a[0], b[0] + s) for s in shifts)
 
 
-def drop_wrap_duplicates(boxes: np.ndarray, scores: np.ndarray, panorama,
+def drop_duplicate_boxes(boxes: np.ndarray, scores: np.ndarray, panorama,
                          min_overlap: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
-    """One box per robot view: (boxes [K, 4], scores [K]) in panorama px, wrap copies dropped.
+    """One box per robot view: (boxes [K, 4], scores [K]) in panorama px, second boxes of a
+    robot dropped.
 
-    The panorama repeats `wrap_px` columns at each end so that a robot on the seam is seen
-    whole at least once; it is then seen twice, and one copy is often cut by the image
-    edge.  A cut box is narrow, so its field angle puts the robot far away: on the
-    simulator 10% of the robots seen within 3 m had such a second box (cbc bench plkf).
-    Of two boxes that overlap once one is shifted by the core width (the narrower box at
-    least `min_overlap` inside the wider), the wider is kept, then the higher-scored.
+    Two ways one robot gets two boxes:
+    - wrap copies: the panorama repeats `wrap_px` columns at each end so that a robot on the
+      seam is seen whole at least once; it is then seen twice, and one copy is often cut by
+      the image edge (on the simulator 10% of the robots seen within 3 m had such a second
+      box, cbc bench plkf);
+    - double peaks: decoding takes every local maximum of the heatmap (no NMS), and now and
+      then a robot has a second, narrower box inside its own (7 of 22136 boxes in 2 x 20 s
+      of cbc bench plkf's episodes, reading the robot 4-45% too far; the two at 0.9 m put
+      the PLKF 0.67 m off).
+    A narrow box measures a robot too far away.  Of two boxes where the narrower lies at
+    least `min_overlap` (of its area) inside the wider, as they are or once shifted by the
+    core width, the wider is kept, then the higher-scored.  A second robot's box cannot lie
+    inside a first one's: on flat ground the farther robot's image is no taller than the
+    nearer's, and the nearer one hides it wherever they overlap.
     """
     boxes = np.asarray(boxes, float).reshape(-1, 4)
     scores = np.asarray(scores, float).reshape(-1)
-    if len(boxes) < 2 or panorama.wrap_px == 0:
+    if len(boxes) < 2:
         return boxes, scores
+    shifts = (0.0, panorama.width_core_px, -panorama.width_core_px) if panorama.wrap_px else (0.0,)
     width, height = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
     order = np.lexsort((-scores, -width))                  # widest first, then best score
     keep = np.ones(len(boxes), bool)
@@ -187,14 +197,14 @@ def drop_wrap_duplicates(boxes: np.ndarray, scores: np.ndarray, panorama,
         if not keep[a]:
             continue
         for b in order[rank + 1:]:
-            ix = x_overlap_px(boxes[a], boxes[b], (panorama.width_core_px, -panorama.width_core_px))
+            ix = x_overlap_px(boxes[a], boxes[b], shifts)
             iy = min(boxes[a, 3], boxes[b, 3]) - max(boxes[a, 1], boxes[b, 1])
             if ix > 0 and iy > 0 and ix * iy >= min_overlap * width[b] * height[b]:
                 keep[b] = False
     return boxes[keep], scores[keep]
 
 
-FRAGMENT_ASPECT = 0.5      # width / height under which a box beside another box (or cut by the edge) is a piece
+FRAGMENT_ASPECT = 0.7      # width / height under which a box beside another box (or cut by the edge) is a piece
 FRAGMENT_TOUCH_PX = 2.0    # how close (px) a piece lies to the box of the rest of its robot
 
 
@@ -211,7 +221,13 @@ def drop_fragments(boxes: np.ndarray, scores: np.ndarray, panorama, max_aspect: 
     lies within `touch_px` of a wider box it overlaps vertically by half its height (wrap
     copies included), or touches the panorama's left or right edge.  A narrow box alone (a
     far robot, 2-4 px wide beyond 3.5 m) is kept: its bearing is still a measurement.
-    `max_aspect` 0 keeps every box.
+    `max_aspect` 0 keeps every box.  Why 0.7 (it was 0.5): in 2 x 20 s of cbc bench plkf's
+    episodes, 270 boxes under 0.7 of their height lay beside a wider box, 125 of them at
+    0.5-0.6; all but one were robots beyond 3 m peeking out behind a nearer robot (a whole
+    robot's box is 0.85-1.2 as wide as it is tall, so a box under 0.7 shows at most 82% of
+    its width and reads it at least 20% too far), and the one within 3 m (2.4 x 4.6 px on
+    the edge of a robot 0.84 m away) put the PLKF 8.7 m off, 86% of the episodes' summed
+    squared error.
     """
     boxes = np.asarray(boxes, float).reshape(-1, 4)
     scores = np.asarray(scores, float).reshape(-1)
@@ -237,7 +253,7 @@ def panorama_measurements(boxes: np.ndarray, scores: np.ndarray, panorama, fragm
     """Detector boxes of one panorama (px) -> (boxes, scores, unit bearings [K, 3], field
     angles [K] rad), one per robot view (wrap copies and pieces of robots dropped): what
     detector_node publishes and the PLKF takes."""
-    boxes, scores = drop_wrap_duplicates(boxes, scores, panorama)
+    boxes, scores = drop_duplicate_boxes(boxes, scores, panorama)
     boxes, scores = drop_fragments(boxes, scores, panorama, fragment_aspect)
     bearings, angles = box_measurements(boxes, panorama)
     return boxes, scores, bearings, angles

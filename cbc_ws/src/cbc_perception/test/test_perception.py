@@ -128,19 +128,25 @@ def test_a_robot_on_the_panorama_seam_is_measured_once(azimuth_rad):
     assert 0.7 * expected_angle < angles[0] < 1.4 * expected_angle
 
 
-def test_wrap_duplicates_keep_the_wider_copy_and_leave_overlapping_robots_alone():
-    from cbc_perception.detector import drop_wrap_duplicates
+def test_duplicate_boxes_keep_the_wider_copy_and_leave_neighbouring_robots_alone():
+    from cbc_perception.detector import drop_duplicate_boxes
     from cbc_sim.camera import Panorama
     pano = Panorama(width_core_px=512, height_px=96, wrap_px=16)
     cut = [540.0, 40.0, 544.0, 60.0]                      # a robot cut by the right edge ...
     whole = [20.0, 40.0, 40.0, 60.0]                      # ... seen whole at the left end
-    other = [30.0, 38.0, 52.0, 62.0]                      # a second robot overlapping it in the same view
-    boxes, scores = drop_wrap_duplicates(np.array([cut, whole, other]), np.array([0.9, 0.8, 0.7]), pano)
+    other = [38.0, 38.0, 60.0, 62.0]                      # a nearer robot, hiding the edge of the first
+    boxes, scores = drop_duplicate_boxes(np.array([cut, whole, other]), np.array([0.9, 0.8, 0.7]), pano)
     assert boxes.tolist() == [whole, other] and scores.tolist() == [0.8, 0.7]
-    # no wrap margin: nothing is a copy
+    # a second heatmap peak on one robot: a narrower box mostly inside its box (measured on the
+    # committed detector: [376.1, 42.3, 391.9, 71.2] inside [378.0, 42.6, 406.0, 71.1])
+    robot, second = [378.0, 42.6, 406.0, 71.1], [376.1, 42.3, 391.9, 71.2]
+    boxes, scores = drop_duplicate_boxes(np.array([second, robot]), np.array([0.9, 0.5]), pano)
+    assert boxes.tolist() == [robot] and scores.tolist() == [0.5]
+    # no wrap margin: the copies at the two ends are two robots
     flat = Panorama(width_core_px=512, height_px=96, wrap_px=0)
-    assert len(drop_wrap_duplicates(np.array([cut, whole]), np.array([0.9, 0.8]), flat)[0]) == 2
-    assert drop_wrap_duplicates(np.zeros((0, 4)), np.zeros(0), pano)[0].shape == (0, 4)
+    assert len(drop_duplicate_boxes(np.array([cut, whole]), np.array([0.9, 0.8]), flat)[0]) == 2
+    assert len(drop_duplicate_boxes(np.array([second, robot]), np.array([0.9, 0.5]), flat)[0]) == 1
+    assert drop_duplicate_boxes(np.zeros((0, 4)), np.zeros(0), pano)[0].shape == (0, 4)
 
 
 def test_fragments_beside_a_robot_or_on_the_edge_are_dropped_and_a_lone_far_robot_is_kept():
@@ -162,6 +168,9 @@ def test_fragments_beside_a_robot_or_on_the_edge_are_dropped_and_a_lone_far_robo
     assert kept.tolist() == [robot, far, above] and scores.tolist() == [0.0, 4.0, 5.0]
     seam, _ = drop_fragments(np.array([wrapped, across_seam]), np.ones(2), pano)
     assert seam.tolist() == [wrapped]
+    # measured on the committed detector: 2.4 x 4.6 px (aspect 0.52) touching a robot's box
+    near, peeking = [9.5, 42.2, 38.5, 72.4], [38.6, 47.2, 41.0, 51.8]
+    assert drop_fragments(np.array([near, peeking]), np.ones(2), pano)[0].tolist() == [near]
     assert len(drop_fragments(boxes, np.arange(6.0), pano, max_aspect=0.0)[0]) == 6
     assert drop_fragments(np.zeros((0, 4)), np.zeros(0), pano)[0].shape == (0, 4)
     # the detector node's conversion drops them too, and gives one measurement per box kept
