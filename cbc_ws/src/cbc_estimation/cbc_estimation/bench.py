@@ -26,7 +26,12 @@ the 95% two-sided chi-square band of its average (a band that treats the samples
 independent; they are correlated in time, so it is narrower than it should be), and with
 a 95% interval of that average that treats each track as one cluster of correlated
 samples (cluster-robust standard error): "dof in track CI" is the consistency test that
-these correlated samples support.
+these correlated samples support.  A third test is the textbook one (Bar-Shalom): the first
+episode is measured again `--mc-runs` times with independent synthetic noise, and at every
+(observer, neighbour, step) the NEES averaged over the runs is compared with the band of
+chi^2(m dof) / m; a consistent filter has about 95% of these cells in band.  It needs no
+independence between the steps of a track, and it tells a filter whose covariance is right
+on average from one that is right at every step.
 
 Process noise: the PLKF runs twice on the same measurements, with the paper's Q and with
 Q tuned for these robots: the paper's (sigma_p^2, sigma_v^2) times one scale, found by
@@ -49,7 +54,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from cbc_sim import cli_util
-from cbc_sim.errors import InputError
+from cbc_sim.errors import ConfigError, InputError, require_range
 from cbc_sim.graphs import vision_graph
 from cbc_sim.kinematics import rotate
 from cbc_sim.params import SimParams
@@ -215,6 +220,7 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
                 out["plkf_vel"].append(np.linalg.norm(err[3:5]))
                 out["plkf_conv"].append(t - track.born_s >= CONVERGE_S)
                 out["plkf_track"].append((episode, i, track.track_id))
+                out["plkf_cell"].append((i, labels[track.detection_index], round(t / dt)))
                 P = track.filter.covariance
                 out["plkf_nees"].append(float(err @ np.linalg.solve(P, err)))
                 out["plkf_nees_pos"].append(float(err[:3] @ np.linalg.solve(P[:3, :3], err[:3])))
@@ -289,6 +295,56 @@ def measurement_figures(records: list) -> dict:
             "bearing_error_rms_rad": float(np.sqrt(np.mean(be ** 2))) if be.size else float("nan"),
             "field_angle_error_mean_rad": float(ae.mean()) if ae.size else float("nan"),
             "field_angle_error_std_rad": float(ae.std()) if ae.size else float("nan"), "n": int(be.size)}
+
+
+def noise_runs(steps: list, params: PLKFParams, runs: int, seed: int) -> list:
+    """`runs` copies of a recorded episode, each measured anew by the synthetic camera with its
+    own noise: the same truth and the same visibility, independent measurement noise."""
+    camera, n = SyntheticCamera(params), len(steps[0].pos)
+    copies = []
+    for r in range(runs):
+        rng = np.random.default_rng([seed, r])
+        copy = []
+        for step in steps:
+            visible = np.zeros((n, n), bool)
+            for i, obs in enumerate(step.observations):
+                visible[i, obs.visible] = True
+            copy.append(replace(step, observations=camera.observe(step.pos, step.yaw, step.vel, visible, rng)))
+        copies.append(copy)
+    return copies
+
+
+def monte_carlo_nees(params: PLKFParams, copies: list, range_m: float, min_share: float = 0.9) -> dict:
+    """The textbook NEES test (Bar-Shalom, Li, Kirubarajan, Estimation with Applications to
+    Tracking and Navigation, 5.4.2): at each (observer, neighbour, step) the NEES averaged over
+    m independent Monte Carlo runs (`copies`: the same episode, independent noise) is
+    chi^2(m n) / m for a consistent filter, so about 95% of the cells fall in its two-sided
+    95% band.  Cells seen in fewer than `min_share` of the runs are left out.  Unlike the
+    band of one long average, this needs no independence between the steps of a track."""
+    cells = defaultdict(lambda: defaultdict(list))
+    for run, steps in enumerate(copies):
+        merged = run_filters(steps, params, range_m, baselines=False, episode=run)
+        for key, dof in (("plkf_nees_planar", 4), ("plkf_nees_pos", 3)):
+            for cell, value in zip(merged["plkf_cell"], merged[key]):
+                cells[key][cell].append(value)
+    out = {}
+    for key, dof in (("plkf_nees_planar", 4), ("plkf_nees_pos", 3)):
+        averages, low, high = [], 0, 0
+        for values in cells[key].values():
+            m = len(values)
+            if m < min_share * len(copies):
+                continue
+            a = float(np.mean(values))
+            averages.append(a)
+            low += a < chi2.ppf(0.025, dof * m) / m
+            high += a > chi2.ppf(0.975, dof * m) / m
+        k = max(len(averages), 1)
+        m = len(copies)
+        out[key] = {"dof": dof, "runs": m, "cells": len(averages), "average": float(np.mean(averages)) if averages
+                    else float("nan"), "share_in_band": 1 - (low + high) / k, "share_below": low / k,
+                    "share_above": high / k, "band_low": float(chi2.ppf(0.025, dof * m) / m),
+                    "band_high": float(chi2.ppf(0.975, dof * m) / m)}
+    return out
 
 
 def stats(values, mask=None) -> tuple[float, float, int]:
@@ -399,6 +455,9 @@ def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[l
 
 
 def run(args) -> int:
+    require_range("--mc-runs", args.mc_runs, 0)
+    if args.mc_runs == 1:
+        raise ConfigError("--mc-runs", 1, "0 (off) or at least 2 runs to average over")
     paper = PLKFParams(sigma_p2=args.sigma_p2, sigma_v2=args.sigma_v2).validate()
     cameras = [("synthetic", lambda seed: SyntheticCamera(paper))]
     if args.detector != "none":
@@ -418,7 +477,7 @@ def run(args) -> int:
         scale, tried = tune_q_scale(paper, tune_records, args.range)
         tuned = scaled_q(paper, scale)
         filters.append((f"PLKF (tuned Q, x{scale:.3g})", "plkf_tuned", tuned))
-    rows, consistency, measured, figures, plotted = [], [], [], {}, {}
+    rows, consistency, measured, figures, plotted, monte_carlo = [], [], [], {}, {}, []
     for label, camera in cameras:
         records = {s: record_episode(s, args.duration, camera(s), args.range) for s in seeds}
         source_filters, fit = list(filters), None
@@ -437,6 +496,14 @@ def run(args) -> int:
         r, c = source_figures(label, runs, fig)
         rows += r
         consistency += c
+        if label == "synthetic" and args.mc_runs:
+            copies = noise_runs(records[seeds[0]], paper, args.mc_runs, args.seed)
+            for name, key, p in filters:
+                mc = fig[key]["monte_carlo_nees"] = monte_carlo_nees(p, copies, args.range)
+                for part, label_part in (("plkf_nees_pos", "position (3-D)"), ("plkf_nees_planar", "planar (x, y, vx, vy)")):
+                    f = mc[part]
+                    monte_carlo.append([name, label_part, f["dof"], f["runs"], f["cells"], f["average"], f["band_low"],
+                                        f["band_high"], f["share_in_band"], f["share_below"], f["share_above"]])
         m = fig["measurements"] = measurement_figures(list(records.values()))
         measured.append([label, m["boxes"], m["false_box_share"], m["recall"],
                          1e3 * m["bearing_error_rms_rad"] / np.sqrt(2), 1e3 * m["field_angle_error_mean_rad"],
@@ -470,11 +537,21 @@ def run(args) -> int:
     notes += (f" The PLKF's R assumes a bearing error of {1e3 * np.sqrt(paper.sigma_mu2):.3g} mrad per axis and a "
               f"field-angle error of {1e3 * np.sqrt(paper.sigma_omega2):.3g} mrad (the paper's sigma_mu^2, "
               f"sigma_omega^2); the measurements table gives what each source really has.")
+    if monte_carlo:
+        notes += (f" Monte Carlo NEES: episode {seeds[0]} measured {args.mc_runs} times with independent synthetic "
+                  f"noise (the same truth and visibility); per (observer, neighbour, step) the NEES averaged over the "
+                  f"runs, against the 95% band of chi^2(m dof) / m: a consistent filter has about 95% of these cells "
+                  f"in band (cells seen in fewer than 90% of the runs left out).")
+    tables = [("Errors within 3 m", ["measurements", "method", "samples"] + ERROR_COLUMNS, rows),
+              ("PLKF consistency (NEES)", ["measurements", "filter", "part", "average", "average (converged)",
+                                           "median", "95% band low", "95% band high", "dof", "average in band",
+                                           "track CI low", "track CI high", "dof in track CI"], consistency)]
+    if monte_carlo:
+        tables.append(("PLKF consistency, Monte Carlo over noise (synthetic; Bar-Shalom's test)",
+                       ["filter", "part", "dof", "runs", "cells", "average", "95% band low", "95% band high",
+                        "share of cells in band", "below", "above"], monte_carlo))
     write_results("bench_plkf", "cbc bench plkf: neighbour estimation from synthetic and detector measurements",
-                  [("Errors within 3 m", ["measurements", "method", "samples"] + ERROR_COLUMNS, rows),
-                   ("PLKF consistency (NEES)", ["measurements", "filter", "part", "average", "average (converged)",
-                                                "median", "95% band low", "95% band high", "dof", "average in band",
-                                                "track CI low", "track CI high", "dof in track CI"], consistency),
+                  tables + [
                    ("Measurements of the neighbours within 3 m", ["measurements", "boxes", "false-box share",
                                                                    "recall of visible", "bearing error per axis (mrad)",
                                                                    "field-angle bias (mrad)",
@@ -518,6 +595,8 @@ def main(argv=None) -> int:
     p.add_argument("--no-tune", dest="tune", action="store_false",
                    help="skip the run with Q tuned for a planar NEES of 4 (the paper's Q only)")
     p.add_argument("--tune-episodes", type=int, default=2, help="episodes (other seeds) the Q scale is tuned on")
+    p.add_argument("--mc-runs", dest="mc_runs", type=int, default=20,
+                   help="Monte Carlo NEES test: runs of independent synthetic noise over the first episode (0 = off)")
     p.add_argument("--detector", default="models/detector_cpu.onnx",
                    help="detector ONNX model for the detector-measurement rows (default: the committed cpu model, "
                         "relative to the repository root); none = synthetic measurements only")

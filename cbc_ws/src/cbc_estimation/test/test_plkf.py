@@ -192,9 +192,32 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     assert fitted["sigma_mu2"] == pytest.approx(tuning_measured["bearing_error_rms_rad"] ** 2 / 2)
     assert fitted["sigma_omega2"] == pytest.approx(tuning_measured["field_angle_error_std_rad"] ** 2)
     assert fitted["sigma_mu2"] > 10 * P.sigma_mu2          # box centres: far coarser bearings than the paper's R
+    mc = figures["plkf_tuned"]["monte_carlo_nees"]["plkf_nees_planar"]
+    assert mc["runs"] == 20 and mc["cells"] > 0 and mc["band_low"] < 4 < mc["band_high"]
+    assert mc["share_in_band"] + mc["share_below"] + mc["share_above"] == pytest.approx(1.0)
     text = (out / "bench_plkf.md").read_text()
     assert "PLKF consistency (NEES)" in text and "| detector | PLKF (paper Q) | converged |" in text
+    assert "Monte Carlo over noise" in text
     assert (out / "position_error.png").exists()
+
+
+def test_monte_carlo_nees_finds_a_filter_too_cautious_about_its_measurements():
+    """Bar-Shalom's test over noise runs of one episode: with R as the noise really is, the
+    position NEES averaged over the runs lies in its band in most cells; with R four times
+    too large, it lies below it in most."""
+    from dataclasses import replace
+
+    from cbc_estimation import bench
+    steps = bench.record_episode(0, 4.0, bench.SyntheticCamera(P), 3.0)
+    copies = bench.noise_runs(steps, P, 20, seed=0)
+    assert len(copies) == 20 and copies[0][0].observations[0].detections[0][0].tolist() != \
+        copies[1][0].observations[0].detections[0][0].tolist()      # independent noise ...
+    assert [s.pos.tolist() for s in copies[0]] == [s.pos.tolist() for s in steps]   # ... on the same truth
+    right = bench.monte_carlo_nees(P, copies, 3.0)["plkf_nees_pos"]
+    cautious = bench.monte_carlo_nees(replace(P, sigma_mu2=4 * P.sigma_mu2, sigma_omega2=4 * P.sigma_omega2),
+                                      copies, 3.0)["plkf_nees_pos"]
+    assert right["cells"] > 100 and right["share_in_band"] > 0.8
+    assert cautious["share_below"] > 0.5 and cautious["average"] < right["average"]
 
 
 def test_bench_refuses_a_missing_detector_model(tmp_path, capsys):
