@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from .plkf import PLKFParams, check_measurement, yaw_rotation
+from .plkf import PLKFParams, check_measurement, predict_relative_state
 
 
 def _angles(p: np.ndarray) -> np.ndarray:
@@ -53,19 +53,10 @@ class BearingOnlyKF:
     def velocity(self) -> np.ndarray:
         return self.ekf.x[3:, 0].copy()
 
-    def predict(self, dt_s: float, yaw_change_rad: float = 0.0, own_velocity_change=None) -> None:
-        p = self.params
-        if own_velocity_change is not None:
-            self.ekf.x[3:, 0] -= np.asarray(own_velocity_change, float)
-        F = np.eye(6)
-        F[:3, 3:] = dt_s * np.eye(3)
-        self.ekf.F = F
-        self.ekf.Q = np.diag([p.sigma_p2] * 3 + [p.sigma_v2] * 3) * dt_s
-        self.ekf.predict()
-        if yaw_change_rad:
-            T = np.kron(np.eye(2), yaw_rotation(-yaw_change_rad))
-            self.ekf.x = T @ self.ekf.x
-            self.ekf.P = T @ self.ekf.P @ T.T
+    def predict(self, dt_s: float, yaw_change_rad: float = 0.0, own_velocity_before: np.ndarray | None = None,
+                own_velocity: np.ndarray | None = None) -> None:
+        """As PLKF.predict: the same transition and ego-motion."""
+        predict_relative_state(self.ekf, dt_s, self.params, yaw_change_rad, own_velocity_before, own_velocity)
 
     def update(self, bearing: np.ndarray) -> None:
         g = check_measurement(bearing, 1.0)

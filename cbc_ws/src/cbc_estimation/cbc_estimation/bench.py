@@ -94,6 +94,7 @@ class Step:
     vel: np.ndarray             # [N, 2] world
     yaw_rate: np.ndarray        # [N] rad/s
     odom_cmd: np.ndarray        # [N, 2] body-frame velocity command of the last step (odometry)
+    odom_cmd_before: np.ndarray  # [N, 2] the command of the step before it
     observations: list          # [N] Observation
 
 
@@ -175,18 +176,18 @@ def record_episode(seed: int, duration_s: float, camera, detection_range_m: floa
     sim.validate()
     rng = np.random.default_rng(seed)
     swarm = make_swarm(sim, 1, rng)
-    cmd = np.zeros((swarm.n_agents, 3))
+    cmd = cmd_before = np.zeros((swarm.n_agents, 3))
     steps = []
     for k in range(int(duration_s / sim.dt_s)):
         pos, yaw, vel = swarm.pos[0].copy(), swarm.yaw[0].copy(), swarm.vel[0].copy()
         # odometry measures the rotation that happened (heading disturbance included)
         yaw_rate = np.zeros(len(pos)) if swarm.yaw_rate is None else swarm.yaw_rate[0].copy()
         visible = vision_graph(swarm.pos, swarm.mask, detection_range_m, sim.robot.diameter_m)[0]
-        steps.append(Step(k * sim.dt_s, pos, yaw, vel, yaw_rate, cmd[:, :2].copy(),
+        steps.append(Step(k * sim.dt_s, pos, yaw, vel, yaw_rate, cmd[:, :2].copy(), cmd_before[:, :2].copy(),
                           camera.observe(pos, yaw, vel, visible, rng)))
         cmd_all, _ = swarm.expert_command()
         swarm.step(cmd_all)
-        cmd = cmd_all[0]
+        cmd_before, cmd = cmd, cmd_all[0]
     return steps
 
 
@@ -243,7 +244,7 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
                 p_true, v_true = truths[j]
                 if j in bo:
                     f, born = bo[j]
-                    f.predict(dt, dyaw)
+                    f.predict(dt, dyaw, np.r_[step.odom_cmd_before[i], 0.0], np.r_[step.odom_cmd[i], 0.0])
                     f.update(g)
                 else:
                     bo[j] = (BearingOnlyKF(g, params), t)

@@ -25,8 +25,9 @@ Measurement a detection gives the unit bearing g and the field angle theta (rad)
 Initial state p = z, v = 0, P = blockdiag(R(z), sigma_v0^2 I): the velocity is unknown
             up to the robots' speeds.
 Ego-motion  the observer's own motion from odometry is taken out between frames:
-            positions and velocities are rotated by the observer's yaw change and the
-            change of its own velocity is subtracted from the relative velocity.
+            positions and velocities are rotated by the observer's yaw change, the
+            change of its own velocity is subtracted from the relative velocity, and its
+            own velocity is kept from turning with the frame (predict_relative_state).
 Defaults are the paper's: sigma_p^2 = 0.05, sigma_v^2 = 0.1, sigma_mu^2 = 1e-6,
 sigma_omega^2 = 1e-4.
 """
@@ -115,6 +116,38 @@ def yaw_rotation(angle_rad: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def predict_relative_state(kf, dt_s: float, params: PLKFParams, yaw_change_rad: float = 0.0,
+                           own_velocity_before: np.ndarray | None = None,
+                           own_velocity: np.ndarray | None = None) -> None:
+    """Propagate the relative state [p, v] of a filterpy filter `kf` (x [6, 1], P) by dt_s
+    seconds of constant velocity, with the observer's own motion taken out.
+
+    The observer drives at own_velocity u (m/s, its body frame; None: standing) over the
+    interval, after u_before until then (None: the same), and turns by yaw_change_rad.  With
+    v = R(-psi) v_j - u the relative velocity in the body frame, the interval moves p by
+    dt (v + u_before - u) and ends with v' = R(-dpsi) (v + u_before) - u in the new body
+    frame: the neighbour's own velocity turns with the frame, the observer's does not (a
+    neighbour standing still stays at v = -u while the observer drives a circle).
+    """
+    if dt_s < 0:
+        raise MeasurementError(f"negative time step {dt_s} s")
+    u = np.zeros(3) if own_velocity is None else np.asarray(own_velocity, float)
+    u_before = u if own_velocity_before is None else np.asarray(own_velocity_before, float)
+    kf.x[3:, 0] += u_before - u
+    F = np.eye(6)
+    F[:3, 3:] = dt_s * np.eye(3)
+    kf.F = F
+    kf.Q = np.diag([params.sigma_p2] * 3 + [params.sigma_v2] * 3) * dt_s
+    kf.predict()
+    if yaw_change_rad:
+        # New body frame = old frame rotated by the yaw change: coordinates rotate back.
+        rotation = yaw_rotation(-yaw_change_rad)
+        T = np.kron(np.eye(2), rotation)
+        kf.x = T @ kf.x
+        kf.P = T @ kf.P @ T.T
+        kf.x[3:, 0] += rotation @ u - u
+
+
 class PLKF:
     """One neighbour's filter (filterpy KalmanFilter underneath)."""
 
@@ -142,23 +175,11 @@ class PLKF:
     def covariance(self) -> np.ndarray:
         return self.kf.P.copy()
 
-    def predict(self, dt_s: float, yaw_change_rad: float = 0.0, own_velocity_change: np.ndarray | None = None) -> None:
-        """Propagate dt_s seconds, then take out the observer's rotation and acceleration."""
-        if dt_s < 0:
-            raise MeasurementError(f"negative time step {dt_s} s")
-        p = self.params
-        if own_velocity_change is not None:
-            # The observer's new velocity holds over this interval: relative velocity changes by it.
-            self.kf.x[3:, 0] -= np.asarray(own_velocity_change, float)
-        F = np.eye(6)
-        F[:3, 3:] = dt_s * np.eye(3)
-        Q = np.diag([p.sigma_p2] * 3 + [p.sigma_v2] * 3) * dt_s
-        self.kf.predict(F=F, Q=Q)
-        if yaw_change_rad:
-            # New body frame = old frame rotated by the yaw change: coordinates rotate back.
-            T = np.kron(np.eye(2), yaw_rotation(-yaw_change_rad))
-            self.kf.x = T @ self.kf.x
-            self.kf.P = T @ self.kf.P @ T.T
+    def predict(self, dt_s: float, yaw_change_rad: float = 0.0, own_velocity_before: np.ndarray | None = None,
+                own_velocity: np.ndarray | None = None) -> None:
+        """Propagate dt_s seconds while the observer turns by yaw_change_rad and drives at
+        own_velocity (m/s, body frame; it drove at own_velocity_before until this interval)."""
+        predict_relative_state(self.kf, dt_s, self.params, yaw_change_rad, own_velocity_before, own_velocity)
 
     def measurement_model(self, bearing: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
         """(z, R) of a detection, R at the current estimate's horizontal distance."""

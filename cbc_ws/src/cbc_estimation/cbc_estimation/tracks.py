@@ -118,9 +118,8 @@ class Tracker:
         self.tracks = [tr for tr in self.tracks if t_s - tr.last_update_s <= self.timeout_s]
         dt = 0.0 if self.last_t is None else t_s - self.last_t
         if self.last_t is not None and dt > 0:
-            dv = None if self._last_own_velocity is None else self._own_velocity - self._last_own_velocity
             for tr in self.tracks:
-                tr.filter.predict(dt, self._own_omega * dt, dv)
+                tr.filter.predict(dt, self._own_omega * dt, self._last_own_velocity, self._own_velocity)
         self._last_own_velocity = self._own_velocity.copy()
         self.last_t = t_s
         matches, unmatched = self._associate([d for _, d in good])

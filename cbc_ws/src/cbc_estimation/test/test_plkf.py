@@ -109,6 +109,32 @@ def test_observer_rotation_is_taken_out():
     assert np.mean(errors[100:]) < 0.04
 
 
+def test_observer_driving_a_circle_keeps_a_standing_neighbour_standing():
+    # The observer drives forward at 0.2 m/s while turning at 0.5 rad/s; the neighbour stands
+    # still, so its velocity relative to the observer is -u in the body frame at every step,
+    # also while the track coasts: the observer's own velocity must not turn with its frame.
+    rng = np.random.default_rng(4)
+    speed, omega = 0.2, 0.5
+    world = np.array([1.0, 0.5])
+    tr = Tracker(P, timeout_s=2.0)
+    observer, yaw = np.zeros(2), 0.0
+    vel_errors, coast_errors = [], []
+    for k in range(90):
+        c, s = np.cos(-yaw), np.sin(-yaw)
+        d = world - observer
+        p = np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], -0.075])
+        tr.set_odometry(np.array([speed, 0.0]), omega)
+        tr.step(k * DT, [det(p, rng)] if k < 60 else [])        # the last second coasts
+        f = tr.tracks[0].filter
+        (vel_errors if k < 60 else coast_errors).append(np.linalg.norm(f.velocity[:2] - [-speed, 0.0]))
+        observer = observer + DT * speed * np.array([np.cos(yaw), np.sin(yaw)])
+        yaw += omega * DT
+    assert len(tr.tracks) == 1
+    # measured: 0.028, 0.009 and 0.024 (with the velocity turning with the frame: 0.061, 0.16, 0.12)
+    assert np.mean(vel_errors[30:]) < 0.045 and max(coast_errors) < 0.03
+    assert np.linalg.norm(tr.tracks[0].filter.position - p) < 0.06
+
+
 def test_crossing_neighbours_keep_their_ids():
     rng = np.random.default_rng(3)
     tr = Tracker(P)
