@@ -206,10 +206,12 @@ def drop_duplicate_boxes(boxes: np.ndarray, scores: np.ndarray, panorama,
 
 FRAGMENT_ASPECT = 0.7      # width / height under which a box beside another box (or cut by the edge) is a piece
 FRAGMENT_TOUCH_PX = 2.0    # how close (px) a piece lies to the box of the rest of its robot
+FRAGMENT_TALL_PX = 12.0    # a narrow box this tall (px: a robot within about 1.7 m) is a piece wherever it lies
 
 
 def drop_fragments(boxes: np.ndarray, scores: np.ndarray, panorama, max_aspect: float = FRAGMENT_ASPECT,
-                   touch_px: float = FRAGMENT_TOUCH_PX) -> tuple[np.ndarray, np.ndarray]:
+                   touch_px: float = FRAGMENT_TOUCH_PX,
+                   tall_px: float = FRAGMENT_TALL_PX) -> tuple[np.ndarray, np.ndarray]:
     """Boxes on a piece of a robot, dropped: (boxes [K, 4], scores [K]) in panorama px.
 
     A robot's box is about as wide as it is tall (the simulator's robots: width / height
@@ -219,8 +221,14 @@ def drop_fragments(boxes: np.ndarray, scores: np.ndarray, panorama, max_aspect: 
     of the detector PLKF's error (cbc bench plkf: 2% of the samples over 0.3 m, 68% of the
     summed error).  A box narrower than `max_aspect` times its height is dropped when it
     lies within `touch_px` of a wider box it overlaps vertically by half its height (wrap
-    copies included), or touches the panorama's left or right edge.  A narrow box alone (a
-    far robot, 2-4 px wide beyond 3.5 m) is kept: its bearing is still a measurement.
+    copies included), touches the panorama's left or right edge, or is at least `tall_px`
+    tall.  A short narrow box alone (a far robot, 2-4 px wide beyond 3.5 m, where a pixel of
+    rasterisation moves the aspect by 15-30%) is kept: its bearing is still a measurement.
+    A tall one is not a whole robot: of 37885 boxes at least 12 px tall in 4 x 40 s of cbc
+    bench plkf's episodes, the 0.1st percentile of width / height was 0.86 and the 6 under
+    0.7 were robots within 1.2 m peeking 2-4 px wide out behind a nearer one, 2.1-2.3 px
+    from its box (outside the touch distance), reading them 32-90% too narrow; one put the
+    PLKF 10.7 m off, 50% of those episodes' summed squared error.
     `max_aspect` 0 keeps every box.  Why 0.7 (it was 0.5): in 2 x 20 s of cbc bench plkf's
     episodes, 270 boxes under 0.7 of their height lay beside a wider box, 125 of them at
     0.5-0.6; all but one were robots beyond 3 m peeking out behind a nearer robot (a whole
@@ -238,7 +246,7 @@ def drop_fragments(boxes: np.ndarray, scores: np.ndarray, panorama, max_aspect: 
     shifts = (0.0, panorama.width_core_px, -panorama.width_core_px) if panorama.wrap_px else (0.0,)
     keep = np.ones(len(boxes), bool)
     for b in np.nonzero(narrow)[0]:
-        if boxes[b, 0] <= touch_px or boxes[b, 2] >= panorama.width_px - touch_px:
+        if height[b] >= tall_px or boxes[b, 0] <= touch_px or boxes[b, 2] >= panorama.width_px - touch_px:
             keep[b] = False
             continue
         for a in np.nonzero(~narrow)[0]:

@@ -171,6 +171,13 @@ def test_fragments_beside_a_robot_or_on_the_edge_are_dropped_and_a_lone_far_robo
     # measured on the committed detector: 2.4 x 4.6 px (aspect 0.52) touching a robot's box
     near, peeking = [9.5, 42.2, 38.5, 72.4], [38.6, 47.2, 41.0, 51.8]
     assert drop_fragments(np.array([near, peeking]), np.ones(2), pano)[0].tolist() == [near]
+    # measured: a robot 1.1 m away peeking 2.1 px wide out behind a nearer one, 2.1 px from its box;
+    # 17 px tall, so not a far robot, whose box that narrow would be a few pixels tall
+    behind = [64.9, 46.0, 67.0, 63.2]
+    nearer = [69.1, 38.5, 110.9, 85.8]
+    assert drop_fragments(np.array([nearer, behind]), np.ones(2), pano)[0].tolist() == [nearer]
+    assert drop_fragments(np.array([behind]), np.ones(1), pano)[0].tolist() == []
+    assert drop_fragments(np.array([behind]), np.ones(1), pano, tall_px=20.0)[0].tolist() == [behind]
     assert len(drop_fragments(boxes, np.arange(6.0), pano, max_aspect=0.0)[0]) == 6
     assert drop_fragments(np.zeros((0, 4)), np.zeros(0), pano)[0].shape == (0, 4)
     # the detector node's conversion drops them too, and gives one measurement per box kept
