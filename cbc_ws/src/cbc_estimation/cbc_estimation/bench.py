@@ -94,7 +94,6 @@ class Step:
     vel: np.ndarray             # [N, 2] world
     yaw_rate: np.ndarray        # [N] rad/s
     odom_cmd: np.ndarray        # [N, 2] body-frame velocity command of the last step (odometry)
-    odom_cmd_before: np.ndarray  # [N, 2] the command of the step before it
     observations: list          # [N] Observation
 
 
@@ -176,18 +175,18 @@ def record_episode(seed: int, duration_s: float, camera, detection_range_m: floa
     sim.validate()
     rng = np.random.default_rng(seed)
     swarm = make_swarm(sim, 1, rng)
-    cmd = cmd_before = np.zeros((swarm.n_agents, 3))
+    cmd = np.zeros((swarm.n_agents, 3))
     steps = []
     for k in range(int(duration_s / sim.dt_s)):
         pos, yaw, vel = swarm.pos[0].copy(), swarm.yaw[0].copy(), swarm.vel[0].copy()
         # odometry measures the rotation that happened (heading disturbance included)
         yaw_rate = np.zeros(len(pos)) if swarm.yaw_rate is None else swarm.yaw_rate[0].copy()
         visible = vision_graph(swarm.pos, swarm.mask, detection_range_m, sim.robot.diameter_m)[0]
-        steps.append(Step(k * sim.dt_s, pos, yaw, vel, yaw_rate, cmd[:, :2].copy(), cmd_before[:, :2].copy(),
+        steps.append(Step(k * sim.dt_s, pos, yaw, vel, yaw_rate, cmd[:, :2].copy(),
                           camera.observe(pos, yaw, vel, visible, rng)))
         cmd_all, _ = swarm.expert_command()
         swarm.step(cmd_all)
-        cmd_before, cmd = cmd, cmd_all[0]
+        cmd = cmd_all[0]
     return steps
 
 
@@ -201,6 +200,7 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
     bearing_only = [dict() for _ in range(n)]          # source -> (filter, born_s)
     raw_prev = [dict() for _ in range(n)]              # source -> z
     out = defaultdict(list)
+    odom_before = np.zeros_like(steps[0].odom_cmd)      # the command before the first step: none
     for step in steps:
         t, pos, yaw, vel = step.t_s, step.pos, step.yaw, step.vel
         for i in range(n):
@@ -244,7 +244,7 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
                 p_true, v_true = truths[j]
                 if j in bo:
                     f, born = bo[j]
-                    f.predict(dt, dyaw, np.r_[step.odom_cmd_before[i], 0.0], np.r_[step.odom_cmd[i], 0.0])
+                    f.predict(dt, dyaw, np.r_[odom_before[i], 0.0], np.r_[step.odom_cmd[i], 0.0])
                     f.update(g)
                 else:
                     bo[j] = (BearingOnlyKF(g, params), t)
@@ -262,6 +262,7 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
                     z_prev = yaw_rotation(-dyaw) @ rp[j]
                     out["raw_vel"].append(np.linalg.norm(((z - z_prev) / dt - v_true)[:2]))
             raw_prev[i] = new
+        odom_before = step.odom_cmd
     out["rejections"] = [sum(tr.rejections.total for tr in trackers)]
     out["tracks_started"] = [sum(tr.next_id for tr in trackers)]
     return out
@@ -302,16 +303,15 @@ def noise_runs(steps: list, params: PLKFParams, runs: int, seed: int) -> list:
     """`runs` copies of a recorded episode, each measured anew by the synthetic camera with its
     own noise: the same truth and the same visibility, independent measurement noise."""
     camera, n = SyntheticCamera(params), len(steps[0].pos)
+    visible = np.zeros((len(steps), n, n), bool)
+    for k, step in enumerate(steps):
+        for i, obs in enumerate(step.observations):
+            visible[k, i, obs.visible] = True
     copies = []
     for r in range(runs):
         rng = np.random.default_rng([seed, r])
-        copy = []
-        for step in steps:
-            visible = np.zeros((n, n), bool)
-            for i, obs in enumerate(step.observations):
-                visible[i, obs.visible] = True
-            copy.append(replace(step, observations=camera.observe(step.pos, step.yaw, step.vel, visible, rng)))
-        copies.append(copy)
+        copies.append([replace(step, observations=camera.observe(step.pos, step.yaw, step.vel, visible[k], rng))
+                       for k, step in enumerate(steps)])
     return copies
 
 
@@ -322,29 +322,34 @@ def monte_carlo_nees(params: PLKFParams, copies: list, range_m: float, min_share
     chi^2(m n) / m for a consistent filter, so about 95% of the cells fall in its two-sided
     95% band.  Cells seen in fewer than `min_share` of the runs are left out.  Unlike the
     band of one long average, this needs no independence between the steps of a track."""
+    parts = [part for part in NEES_PARTS if part[0] in MONTE_CARLO_PARTS]
     cells = defaultdict(lambda: defaultdict(list))
     for run, steps in enumerate(copies):
         merged = run_filters(steps, params, range_m, baselines=False, episode=run)
-        for key, dof in (("plkf_nees_planar", 4), ("plkf_nees_pos", 3)):
+        for key, _, _ in parts:
             for cell, value in zip(merged["plkf_cell"], merged[key]):
                 cells[key][cell].append(value)
+    m_all = len(copies)
     out = {}
-    for key, dof in (("plkf_nees_planar", 4), ("plkf_nees_pos", 3)):
+    for key, dof, label in parts:
+        band = {}                          # runs seen -> (low, high) of chi^2(runs dof) / runs
         averages, low, high = [], 0, 0
         for values in cells[key].values():
             m = len(values)
-            if m < min_share * len(copies):
+            if m < min_share * m_all:
                 continue
+            if m not in band:
+                band[m] = (chi2.ppf(0.025, dof * m) / m, chi2.ppf(0.975, dof * m) / m)
             a = float(np.mean(values))
             averages.append(a)
-            low += a < chi2.ppf(0.025, dof * m) / m
-            high += a > chi2.ppf(0.975, dof * m) / m
+            low += a < band[m][0]
+            high += a > band[m][1]
         k = max(len(averages), 1)
-        m = len(copies)
-        out[key] = {"dof": dof, "runs": m, "cells": len(averages), "average": float(np.mean(averages)) if averages
-                    else float("nan"), "share_in_band": 1 - (low + high) / k, "share_below": low / k,
-                    "share_above": high / k, "band_low": float(chi2.ppf(0.025, dof * m) / m),
-                    "band_high": float(chi2.ppf(0.975, dof * m) / m)}
+        out[key] = {"part": label, "dof": dof, "runs": m_all, "cells": len(averages),
+                    "average": float(np.mean(averages)) if averages else float("nan"),
+                    "share_in_band": 1 - (low + high) / k, "share_below": low / k, "share_above": high / k,
+                    "band_low": float(chi2.ppf(0.025, dof * m_all) / m_all),
+                    "band_high": float(chi2.ppf(0.975, dof * m_all) / m_all)}
     return out
 
 
@@ -420,12 +425,17 @@ def clustered_mean_ci(values: np.ndarray, clusters: list, z: float = 1.96) -> tu
     return float(values.mean() - z * se), float(values.mean() + z * se)
 
 
+# (key in run_filters' output, degrees of freedom, label) of each NEES part
+NEES_PARTS = (("plkf_nees", 6, "state (6-D)"), ("plkf_nees_pos", 3, "position (3-D)"),
+              ("plkf_nees_vel", 3, "velocity (3-D)"), ("plkf_nees_planar", 4, "planar (x, y, vx, vy)"))
+MONTE_CARLO_PARTS = ("plkf_nees_pos", "plkf_nees_planar")
+
+
 def consistency_rows(name: str, merged: dict) -> list:
     conv = np.asarray(merged["plkf_conv"], bool)
     tracks = merged["plkf_track"]
     rows = []
-    for key, dof, label in (("plkf_nees", 6, "state (6-D)"), ("plkf_nees_pos", 3, "position (3-D)"),
-                            ("plkf_nees_vel", 3, "velocity (3-D)"), ("plkf_nees_planar", 4, "planar (x, y, vx, vy)")):
+    for key, dof, label in NEES_PARTS:
         values = np.asarray(merged[key])
         k = len(values)
         lo, hi = float(chi2.ppf(0.025, dof * k) / k), float(chi2.ppf(0.975, dof * k) / k)
@@ -501,9 +511,8 @@ def run(args) -> int:
             copies = noise_runs(records[seeds[0]], paper, args.mc_runs, args.seed)
             for name, key, p in filters:
                 mc = fig[key]["monte_carlo_nees"] = monte_carlo_nees(p, copies, args.range)
-                for part, label_part in (("plkf_nees_pos", "position (3-D)"), ("plkf_nees_planar", "planar (x, y, vx, vy)")):
-                    f = mc[part]
-                    monte_carlo.append([name, label_part, f["dof"], f["runs"], f["cells"], f["average"], f["band_low"],
+                for f in mc.values():
+                    monte_carlo.append([name, f["part"], f["dof"], f["runs"], f["cells"], f["average"], f["band_low"],
                                         f["band_high"], f["share_in_band"], f["share_below"], f["share_above"]])
         m = fig["measurements"] = measurement_figures(list(records.values()))
         measured.append([label, m["boxes"], m["false_box_share"], m["recall"],

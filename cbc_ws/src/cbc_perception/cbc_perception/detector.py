@@ -159,6 +159,12 @@ def decode(raw: np.ndarray, score_threshold: float, max_detections: int, stride:
     return out
 
 
+def wrap_shifts(panorama) -> tuple:
+    """Horizontal shifts (px) under which two boxes of one panorama can show the same view:
+    none, and the core width both ways when the panorama has wrap columns."""
+    return (0.0, panorama.width_core_px, -panorama.width_core_px) if panorama.wrap_px else (0.0,)
+
+
 def x_overlap_px(a: np.ndarray, b: np.ndarray, shifts: tuple) -> float:
     """Largest horizontal overlap (px; negative: the gap between them) of boxes a and b [4]
     when b is shifted by each of `shifts` px (the panorama's core width: its wrap copies)."""
@@ -189,7 +195,7 @@ def drop_duplicate_boxes(boxes: np.ndarray, scores: np.ndarray, panorama,
     scores = np.asarray(scores, float).reshape(-1)
     if len(boxes) < 2:
         return boxes, scores
-    shifts = (0.0, panorama.width_core_px, -panorama.width_core_px) if panorama.wrap_px else (0.0,)
+    shifts = wrap_shifts(panorama)
     width, height = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
     order = np.lexsort((-scores, -width))                  # widest first, then best score
     keep = np.ones(len(boxes), bool)
@@ -243,7 +249,7 @@ def drop_fragments(boxes: np.ndarray, scores: np.ndarray, panorama, max_aspect: 
     narrow = width < max_aspect * height
     if not narrow.any():
         return boxes, scores
-    shifts = (0.0, panorama.width_core_px, -panorama.width_core_px) if panorama.wrap_px else (0.0,)
+    shifts = wrap_shifts(panorama)
     keep = np.ones(len(boxes), bool)
     for b in np.nonzero(narrow)[0]:
         if height[b] >= tall_px or boxes[b, 0] <= touch_px or boxes[b, 2] >= panorama.width_px - touch_px:
