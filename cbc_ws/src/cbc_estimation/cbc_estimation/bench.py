@@ -26,19 +26,21 @@ the 95% two-sided chi-square band of its average (a band that treats the samples
 independent; they are correlated in time, so it is narrower than it should be), and with
 a 95% interval of that average that treats each track as one cluster of correlated
 samples (cluster-robust standard error): "dof in track CI" is the consistency test that
-these correlated samples support.  A third test is the textbook one (Bar-Shalom): the first
-episode is measured again `--mc-runs` times with independent synthetic noise, and at every
-(observer, neighbour, step) the NEES averaged over the runs is compared with the band of
-chi^2(m dof) / m; a consistent filter has about 95% of these cells in band.  It needs no
-independence between the steps of a track, and it tells a filter whose covariance is right
-on average from one that is right at every step.
+these correlated samples support.  A third test is the textbook one (Bar-Shalom): `--mc-runs`
+independent synthetic episodes (each its own start, walker turns and noise; the robots keep
+their roles), and at every (observer, neighbour, step) the NEES averaged over the runs is
+compared with the band of chi^2(m dof) / m; a consistent filter has about 95% of these cells
+in band.  It needs no independence between the steps of a track, and it tells a filter whose
+covariance is right on average from one that is right at every step; it is broken down by
+pairs (group I's flocking robots, group II's random walkers), whose motions differ.
 
-Process noise: the PLKF runs twice on the same measurements, with the paper's Q and with
+Process noise: the PLKF runs three times on the same measurements: with the paper's Q, with
 Q tuned for these robots: the paper's (sigma_p^2, sigma_v^2) times one scale, found by
 bisection on the synthetic measurements of other episodes (seeds + 1000) so that the
-average planar NEES (x, y, vx, vy) equals its 4 degrees of freedom.  Planar, because the
+average planar NEES (x, y, vx, vy) equals its 4 degrees of freedom (planar, because the
 robots drive on the ground: their z and vz are exactly constant, so the vz part of the
-NEES is near 0 for any Q.
+NEES is near 0 for any Q), and as an IMM of several Q (cbc_estimation.imm, `--no-imm` to
+skip it), the paper's R.
 
 Goal (issue 6, the paper's figure): mean position error <= 0.078 m, std <= 0.035 m.
 """
@@ -64,9 +66,11 @@ from cbc_sim.scenarios import make_swarm
 from .bearing_only import BearingOnlyKF
 from .plkf import PLKFParams, pseudo_measurement, yaw_rotation
 from .synthetic import noisy_detection, true_field_angle
+from .imm import IMMParams
 from .tracks import Detection, Tracker
 
 GOAL_MEAN_M, GOAL_STD_M = 0.078, 0.035
+MONTE_CARLO_SEED_OFFSET = 2000      # the Monte Carlo runs' seeds: --seed + 2000, + 2001, ...
 CONVERGE_S = 1.0
 CENTER_DZ_M = SimParams().robot.height_m / 2 - 0.2     # robot centre relative to the camera height
 
@@ -95,6 +99,7 @@ class Step:
     yaw_rate: np.ndarray        # [N] rad/s
     odom_cmd: np.ndarray        # [N, 2] body-frame velocity command of the last step (odometry)
     observations: list          # [N] Observation
+    group: np.ndarray           # [N] the episode's groups: 1 = group I (flocking), 2 = group II (walkers)
 
 
 class SyntheticCamera:
@@ -183,20 +188,28 @@ def record_episode(seed: int, duration_s: float, camera, detection_range_m: floa
         yaw_rate = np.zeros(len(pos)) if swarm.yaw_rate is None else swarm.yaw_rate[0].copy()
         visible = vision_graph(swarm.pos, swarm.mask, detection_range_m, sim.robot.diameter_m)[0]
         steps.append(Step(k * sim.dt_s, pos, yaw, vel, yaw_rate, cmd[:, :2].copy(),
-                          camera.observe(pos, yaw, vel, visible, rng)))
+                          camera.observe(pos, yaw, vel, visible, rng), swarm.group[0]))
         cmd_all, _ = swarm.expert_command()
         swarm.step(cmd_all)
         cmd = cmd_all[0]
     return steps
 
 
+def pair_group(group: np.ndarray, i: int, j: int) -> str:
+    """Which pairs (observer i, neighbour j) of two_groups a figure is about."""
+    if group[i] == group[j]:
+        return "group I" if group[i] == 1 else "group II"
+    return "across groups"
+
+
 def run_filters(steps: list, params: PLKFParams, detection_range_m: float, baselines: bool = True,
-                episode: int = 0) -> dict:
+                episode: int = 0, imm: IMMParams | None = None) -> dict:
     """Every filter over one recorded episode; errors against the truth of the robot each
-    detection comes from, for neighbours within the detection range."""
+    detection comes from, for neighbours within the detection range.  imm: the tracker's
+    IMM modes (None: one PLKF per track)."""
     n = len(steps[0].pos)
     dt = steps[1].t_s - steps[0].t_s if len(steps) > 1 else SimParams().dt_s
-    trackers = [Tracker(params, timeout_s=1.0) for _ in range(n)]
+    trackers = [Tracker(params, timeout_s=1.0, imm=imm) for _ in range(n)]
     bearing_only = [dict() for _ in range(n)]          # source -> (filter, born_s)
     raw_prev = [dict() for _ in range(n)]              # source -> z
     out = defaultdict(list)
@@ -222,6 +235,7 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
                 out["plkf_conv"].append(t - track.born_s >= CONVERGE_S)
                 out["plkf_track"].append((episode, i, track.track_id))
                 out["plkf_cell"].append((i, labels[track.detection_index], round(t / dt)))
+                out["plkf_pairs"].append(pair_group(step.group, i, labels[track.detection_index]))
                 P = track.filter.covariance
                 out["plkf_nees"].append(float(err @ np.linalg.solve(P, err)))
                 out["plkf_nees_pos"].append(float(err[:3] @ np.linalg.solve(P[:3, :3], err[:3])))
@@ -299,57 +313,62 @@ def measurement_figures(records: list) -> dict:
             "field_angle_error_std_rad": float(ae.std()) if ae.size else float("nan"), "n": int(be.size)}
 
 
-def noise_runs(steps: list, params: PLKFParams, runs: int, seed: int) -> list:
-    """`runs` copies of a recorded episode, each measured anew by the synthetic camera with its
-    own noise: the same truth and the same visibility, independent measurement noise."""
-    camera, n = SyntheticCamera(params), len(steps[0].pos)
-    visible = np.zeros((len(steps), n, n), bool)
-    for k, step in enumerate(steps):
-        for i, obs in enumerate(step.observations):
-            visible[k, i, obs.visible] = True
-    copies = []
-    for r in range(runs):
-        rng = np.random.default_rng([seed, r])
-        copies.append([replace(step, observations=camera.observe(step.pos, step.yaw, step.vel, visible[k], rng))
-                       for k, step in enumerate(steps)])
-    return copies
+def monte_carlo_episodes(seed: int, runs: int, duration_s: float, params: PLKFParams, range_m: float) -> list:
+    """`runs` independent episodes (seeds seed, seed + 1, ...) measured by the synthetic camera:
+    each run its own truth (start, walkers' turns) and its own measurement noise, as
+    Bar-Shalom's Monte Carlo runs draw both the process and the measurement noise anew."""
+    return [record_episode(seed + r, duration_s, SyntheticCamera(params), range_m) for r in range(runs)]
 
 
-def monte_carlo_nees(params: PLKFParams, copies: list, range_m: float, min_share: float = 0.9) -> dict:
+def monte_carlo_nees(params: PLKFParams, runs: list, range_m: float, min_share: float = 0.9,
+                     imm: IMMParams | None = None) -> dict:
     """The textbook NEES test (Bar-Shalom, Li, Kirubarajan, Estimation with Applications to
     Tracking and Navigation, 5.4.2): at each (observer, neighbour, step) the NEES averaged over
-    m independent Monte Carlo runs (`copies`: the same episode, independent noise) is
-    chi^2(m n) / m for a consistent filter, so about 95% of the cells fall in its two-sided
-    95% band.  Cells seen in fewer than `min_share` of the runs are left out.  Unlike the
-    band of one long average, this needs no independence between the steps of a track."""
+    m independent Monte Carlo runs (`runs`: episodes of independent truth and noise, the
+    robots in the same roles) is chi^2(m n) / m for a consistent filter, so about 95% of the
+    cells fall in its two-sided 95% band.  Cells seen in fewer than `min_share` of the runs
+    are left out.  Unlike the band of one long average, this needs no independence between
+    the steps of a track.  The truth must be drawn anew in every run: with one truth
+    measured many times, the part of the error that comes from the neighbour's own motion
+    (which the filter's Q accounts for) is the same in every run and does not average out,
+    so a consistent filter fails the test wherever Q matters.  Returns {part key: {pairs:
+    figures}}, pairs "all" and each pair_group."""
     parts = [part for part in NEES_PARTS if part[0] in MONTE_CARLO_PARTS]
     cells = defaultdict(lambda: defaultdict(list))
-    for run, steps in enumerate(copies):
-        merged = run_filters(steps, params, range_m, baselines=False, episode=run)
+    pairs_of = {}
+    for run, steps in enumerate(runs):
+        merged = run_filters(steps, params, range_m, baselines=False, episode=run, imm=imm)
+        for cell, pairs in zip(merged["plkf_cell"], merged["plkf_pairs"]):
+            pairs_of[cell] = pairs                  # the robots' roles are the same in every run
         for key, _, _ in parts:
             for cell, value in zip(merged["plkf_cell"], merged[key]):
                 cells[key][cell].append(value)
-    m_all = len(copies)
+    m_all = len(runs)
     out = {}
     for key, dof, label in parts:
         band = {}                          # runs seen -> (low, high) of chi^2(runs dof) / runs
-        averages, low, high = [], 0, 0
-        for values in cells[key].values():
+        verdicts = defaultdict(list)       # pairs -> (average, -1 below / 0 in / 1 above) per cell
+        for cell, values in cells[key].items():
             m = len(values)
             if m < min_share * m_all:
                 continue
             if m not in band:
                 band[m] = (chi2.ppf(0.025, dof * m) / m, chi2.ppf(0.975, dof * m) / m)
             a = float(np.mean(values))
-            averages.append(a)
-            low += a < band[m][0]
-            high += a > band[m][1]
-        k = max(len(averages), 1)
-        out[key] = {"part": label, "dof": dof, "runs": m_all, "cells": len(averages),
-                    "average": float(np.mean(averages)) if averages else float("nan"),
-                    "share_in_band": 1 - (low + high) / k, "share_below": low / k, "share_above": high / k,
-                    "band_low": float(chi2.ppf(0.025, dof * m_all) / m_all),
-                    "band_high": float(chi2.ppf(0.975, dof * m_all) / m_all)}
+            verdict = -1 if a < band[m][0] else 1 if a > band[m][1] else 0
+            for pairs in ("all", pairs_of[cell]):
+                verdicts[pairs].append((a, verdict))
+        out[key] = {}
+        for pairs in ["all"] + sorted(p for p in verdicts if p != "all"):
+            v = np.asarray(verdicts[pairs], float).reshape(-1, 2)
+            k = max(len(v), 1)
+            out[key][pairs] = {
+                "part": label, "pairs": pairs, "dof": dof, "runs": m_all, "cells": len(v),
+                "average": float(v[:, 0].mean()) if len(v) else float("nan"),
+                "share_in_band": float(np.sum(v[:, 1] == 0) / k), "share_below": float(np.sum(v[:, 1] < 0) / k),
+                "share_above": float(np.sum(v[:, 1] > 0) / k),
+                "band_low": float(chi2.ppf(0.025, dof * m_all) / m_all),
+                "band_high": float(chi2.ppf(0.975, dof * m_all) / m_all)}
     return out
 
 
@@ -360,11 +379,12 @@ def stats(values, mask=None) -> tuple[float, float, int]:
     return (float(a.mean()), float(a.std()), int(a.size)) if a.size else (float("nan"), float("nan"), 0)
 
 
-def simulate(params: PLKFParams, records: dict, range_m: float, baselines: bool = True) -> dict:
+def simulate(params: PLKFParams, records: dict, range_m: float, baselines: bool = True,
+             imm: IMMParams | None = None) -> dict:
     """Every filter over recorded episodes {seed: steps}, the figures pooled."""
     merged = defaultdict(list)
     for seed, steps in records.items():
-        for key, val in run_filters(steps, params, range_m, baselines, seed).items():
+        for key, val in run_filters(steps, params, range_m, baselines, seed, imm).items():
             merged[key] += val
     return merged
 
@@ -449,7 +469,7 @@ def consistency_rows(name: str, merged: dict) -> list:
 def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[list, list]:
     """Error and NEES rows of one measurement source; its figures go into `figures`."""
     rows, consistency = [], []
-    for name, key, p, merged in merged_by_filter:
+    for name, key, p, imm, merged in merged_by_filter:
         rows += [[label] + r for r in error_rows(name, "plkf", merged, figures, key)]
         parts = consistency_rows(name, merged)
         consistency += [[label] + r for r in parts]
@@ -458,8 +478,10 @@ def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[l
                         "nees": {row[1]: dict(zip(["average", "average_converged", "median", "band_low", "band_high",
                                                    "dof", "in_band", "track_ci_low", "track_ci_high",
                                                    "dof_in_track_ci"], row[2:])) for row in parts},
-                        "tracks_started": sum(merged["tracks_started"]), "rejections": sum(merged["rejections"])}
-    merged = merged_by_filter[0][3]
+                        "tracks_started": sum(merged["tracks_started"]), "rejections": sum(merged["rejections"]),
+                        "imm": None if imm is None else {"switch_rate_hz": imm.switch_rate_hz,
+                                                         "modes": [vars(m) for m in imm.modes]}}
+    merged = merged_by_filter[0][4]
     rows += [[label] + r for r in error_rows("bearing-only KF", "bo", merged, figures, "bo")]
     rows += [[label] + r for r in error_rows("raw triangulation", "raw", merged, figures, "raw", converged=False)]
     return rows, consistency
@@ -479,7 +501,8 @@ def run(args) -> int:
         cameras.append(("detector", lambda seed: DetectorCamera(model, seed)))
     t0 = time.monotonic()
     seeds = [args.seed + e for e in range(args.episodes)]
-    filters = [("PLKF (paper Q)", "plkf", paper)]
+    filters = [("PLKF (paper Q)", "plkf", paper, None)]
+    imm = IMMParams() if args.imm else None
     tuned = None
     if args.tune:
         # tuned on synthetic detections of other episodes: the filter's own noise model
@@ -487,7 +510,9 @@ def run(args) -> int:
         tune_records = {s: record_episode(s, args.duration, SyntheticCamera(paper), args.range) for s in tune_seeds}
         scale, tried = tune_q_scale(paper, tune_records, args.range)
         tuned = scaled_q(paper, scale)
-        filters.append((f"PLKF (tuned Q, x{scale:.3g})", "plkf_tuned", tuned))
+        filters.append((f"PLKF (tuned Q, x{scale:.3g})", "plkf_tuned", tuned, None))
+    if imm is not None:
+        filters.append((f"PLKF-IMM ({len(imm.modes)} modes)", "plkf_imm", paper, imm))
     rows, consistency, measured, figures, plotted, monte_carlo = [], [], [], {}, {}, []
     for label, camera in cameras:
         records = {s: record_episode(s, args.duration, camera(s), args.range) for s in seeds}
@@ -498,9 +523,9 @@ def run(args) -> int:
             fitted = replace(paper, sigma_mu2=fit["bearing_error_rms_rad"] ** 2 / 2,
                              sigma_omega2=fit["field_angle_error_std_rad"] ** 2).validate()
             source_filters.append((f"PLKF (paper Q, R fitted: sigma_mu^2 {fitted.sigma_mu2:.3g}, sigma_omega^2 "
-                                   f"{fitted.sigma_omega2:.3g})", "plkf_fitted_r", fitted))
-        runs = [(name, key, p, simulate(p, records, args.range, baselines=(key == "plkf")))
-                for name, key, p in source_filters]
+                                   f"{fitted.sigma_omega2:.3g})", "plkf_fitted_r", fitted, None))
+        runs = [(name, key, p, mm, simulate(p, records, args.range, baselines=(key == "plkf"), imm=mm))
+                for name, key, p, mm in source_filters]
         fig = figures if label == "synthetic" else figures.setdefault(label, {})
         if fit is not None:
             fig["fitted_r_measurements"] = fit             # the tuning episodes' measurements R was fitted to
@@ -508,17 +533,20 @@ def run(args) -> int:
         rows += r
         consistency += c
         if label == "synthetic" and args.mc_runs:
-            copies = noise_runs(records[seeds[0]], paper, args.mc_runs, args.seed)
-            for name, key, p in filters:
-                mc = fig[key]["monte_carlo_nees"] = monte_carlo_nees(p, copies, args.range)
-                for f in mc.values():
-                    monte_carlo.append([name, f["part"], f["dof"], f["runs"], f["cells"], f["average"], f["band_low"],
-                                        f["band_high"], f["share_in_band"], f["share_below"], f["share_above"]])
+            mc_runs = monte_carlo_episodes(args.seed + MONTE_CARLO_SEED_OFFSET, args.mc_runs, args.duration, paper,
+                                           args.range)
+            for name, key, p, mm in filters:
+                mc = fig[key]["monte_carlo_nees"] = monte_carlo_nees(p, mc_runs, args.range, imm=mm)
+                for by_pairs in mc.values():
+                    for f in by_pairs.values():
+                        monte_carlo.append([name, f["part"], f["pairs"], f["dof"], f["runs"], f["cells"], f["average"],
+                                            f["band_low"], f["band_high"], f["share_in_band"], f["share_below"],
+                                            f["share_above"]])
         m = fig["measurements"] = measurement_figures(list(records.values()))
         measured.append([label, m["boxes"], m["false_box_share"], m["recall"],
                          1e3 * m["bearing_error_rms_rad"] / np.sqrt(2), 1e3 * m["field_angle_error_mean_rad"],
                          1e3 * m["field_angle_error_std_rad"], m["n"]])
-        plotted[label] = runs[0][3]
+        plotted[label] = runs[0][4]
     seconds = time.monotonic() - t0
     figures.update({"episodes": args.episodes, "duration_s": args.duration, "seconds": seconds,
                     "detector_model": None if args.detector == "none" else str(args.detector),
@@ -547,18 +575,25 @@ def run(args) -> int:
     notes += (f" The PLKF's R assumes a bearing error of {1e3 * np.sqrt(paper.sigma_mu2):.3g} mrad per axis and a "
               f"field-angle error of {1e3 * np.sqrt(paper.sigma_omega2):.3g} mrad (the paper's sigma_mu^2, "
               f"sigma_omega^2); the measurements table gives what each source really has.")
+    if imm is not None:
+        notes += (f" PLKF-IMM: the paper's R, one PLKF per motion mode (sigma_p^2, sigma_v^2: "
+                  + ", ".join(f"{m.name} {m.sigma_p2:g}, {m.sigma_v2:g}" for m in imm.modes)
+                  + f"), modes left at {imm.switch_rate_hz:g}/s (cbc_estimation.imm).")
     if monte_carlo:
-        notes += (f" Monte Carlo NEES: episode {seeds[0]} measured {args.mc_runs} times with independent synthetic "
-                  f"noise (the same truth and visibility); per (observer, neighbour, step) the NEES averaged over the "
-                  f"runs, against the 95% band of chi^2(m dof) / m: a consistent filter has about 95% of these cells "
-                  f"in band (cells seen in fewer than 90% of the runs left out).")
+        first = args.seed + MONTE_CARLO_SEED_OFFSET
+        notes += (f" Monte Carlo NEES: {args.mc_runs} independent synthetic episodes (seeds {first}.."
+                  f"{first + args.mc_runs - 1}: each its own truth and noise, the robots in the same roles); per "
+                  f"(observer, neighbour, step) the NEES averaged over the runs, against the 95% band of "
+                  f"chi^2(m dof) / m: a consistent filter has about 95% of these cells in band (cells seen in fewer "
+                  f"than 90% of the runs left out); by pairs: both robots in group I (flocking), both in group II "
+                  f"(random walkers), or one of each.")
     tables = [("Errors within 3 m", ["measurements", "method", "samples"] + ERROR_COLUMNS, rows),
               ("PLKF consistency (NEES)", ["measurements", "filter", "part", "average", "average (converged)",
                                            "median", "95% band low", "95% band high", "dof", "average in band",
                                            "track CI low", "track CI high", "dof in track CI"], consistency)]
     if monte_carlo:
-        tables.append(("PLKF consistency, Monte Carlo over noise (synthetic; Bar-Shalom's test)",
-                       ["filter", "part", "dof", "runs", "cells", "average", "95% band low", "95% band high",
+        tables.append(("PLKF consistency, Monte Carlo over independent episodes (synthetic; Bar-Shalom's test)",
+                       ["filter", "part", "pairs", "dof", "runs", "cells", "average", "95% band low", "95% band high",
                         "share of cells in band", "below", "above"], monte_carlo))
     write_results("bench_plkf", "cbc bench plkf: neighbour estimation from synthetic and detector measurements",
                   tables + [
@@ -606,7 +641,9 @@ def main(argv=None) -> int:
                    help="skip the run with Q tuned for a planar NEES of 4 (the paper's Q only)")
     p.add_argument("--tune-episodes", type=int, default=2, help="episodes (other seeds) the Q scale is tuned on")
     p.add_argument("--mc-runs", dest="mc_runs", type=int, default=20,
-                   help="Monte Carlo NEES test: runs of independent synthetic noise over the first episode (0 = off)")
+                   help="Monte Carlo NEES test: independent synthetic episodes (seeds from --seed + 2000; 0 = off)")
+    p.add_argument("--no-imm", dest="imm", action="store_false",
+                   help="skip the PLKF-IMM rows (cbc_estimation.imm, its default modes)")
     p.add_argument("--detector", default="models/detector_cpu.onnx",
                    help="detector ONNX model for the detector-measurement rows (default: the committed cpu model, "
                         "relative to the repository root); none = synthetic measurements only")

@@ -111,6 +111,21 @@ def measurement_covariance(range_m: float, bearing: np.ndarray, p: PLKFParams) -
     return (rho / level) ** 2 * p.sigma_mu2 * np.eye(3) + drho_dtheta ** 2 * p.sigma_omega2 * (u @ u.T)
 
 
+def measurement_model(position: np.ndarray, bearing: np.ndarray, theta: float,
+                      params: PLKFParams) -> tuple[np.ndarray, np.ndarray]:
+    """(z, R) of a detection for a filter whose position estimate is `position` (m): R is
+    taken at the estimate's horizontal distance, not the frame's own."""
+    g = check_measurement(bearing, theta)
+    return pseudo_measurement(g, theta, params.diameter_m), \
+        measurement_covariance(np.linalg.norm(np.asarray(position)[:2]), g, params)
+
+
+def innovation(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(y, S): innovation and its covariance of a pseudo-measurement z (H = [I 0]) for the
+    state x [6] with covariance P."""
+    return z - x[:3], P[:3, :3] + R
+
+
 def yaw_rotation(angle_rad: float) -> np.ndarray:
     c, s = np.cos(angle_rad), np.sin(angle_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -183,14 +198,11 @@ class PLKF:
 
     def measurement_model(self, bearing: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
         """(z, R) of a detection, R at the current estimate's horizontal distance."""
-        g = check_measurement(bearing, theta)
-        return pseudo_measurement(g, theta, self.params.diameter_m), \
-            measurement_covariance(np.linalg.norm(self.position[:2]), g, self.params)
+        return measurement_model(self.position, bearing, theta, self.params)
 
     def innovation(self, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(y, S): innovation and its covariance for a pseudo-measurement."""
-        H = self.kf.H
-        return z - (H @ self.kf.x)[:, 0], H @ self.kf.P @ H.T + R
+        return innovation(self.kf.x[:, 0], self.kf.P, z, R)
 
     def update(self, bearing: np.ndarray, theta: float) -> None:
         z, R = self.measurement_model(bearing, theta)

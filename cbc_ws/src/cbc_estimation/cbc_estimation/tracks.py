@@ -1,4 +1,4 @@
-"""Track management: one PLKF per tracked neighbour.
+"""Track management: one PLKF per tracked neighbour (or one IMM of PLKFs, cbc_estimation.imm).
 
 Per frame of selected detections (stamp t):
   1. every detection is checked (plkf.check_measurement); bad ones are
@@ -35,6 +35,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
+from .imm import IMMPLKF, IMMParams
 from .plkf import PLKF, MeasurementError, PLKFParams, check_measurement
 
 DEFAULT_GATE_PROBABILITY = 0.9999
@@ -50,7 +51,7 @@ class Detection:
 @dataclass
 class Track:
     track_id: int
-    filter: PLKF
+    filter: PLKF | IMMPLKF
     last_update_s: float
     attention: float
     hits: int = 1
@@ -72,8 +73,10 @@ class Rejections:
 class Tracker:
     def __init__(self, params: PLKFParams | None = None, timeout_s: float = 1.0,
                  gate_probability: float = DEFAULT_GATE_PROBABILITY,
-                 merge_distance_m: float | None = None) -> None:
+                 merge_distance_m: float | None = None, imm: IMMParams | None = None) -> None:
+        """imm: None for one PLKF per track (the paper's filter), else an IMM of its motion modes."""
         self.params = (params or PLKFParams()).validate()
+        self.imm = None if imm is None else imm.validate()
         self.timeout_s = timeout_s
         # None: one neighbour diameter; 0 disables merging.
         self.merge_distance_m = self.params.diameter_m if merge_distance_m is None else merge_distance_m
@@ -131,11 +134,16 @@ class Tracker:
             tr.last_update_s, tr.attention, tr.hits, tr.detection_index = t_s, d.attention, tr.hits + 1, index
         for di in unmatched:
             index, d = good[di]
-            self.tracks.append(Track(self.next_id, PLKF(d.bearing, d.field_angle_rad, self.params), t_s, d.attention,
-                                     born_s=t_s, detection_index=index))
+            self.tracks.append(Track(self.next_id, self._new_filter(d), t_s, d.attention, born_s=t_s,
+                                     detection_index=index))
             self.next_id += 1
         self._merge_duplicates()
         return self.tracks
+
+    def _new_filter(self, d: Detection) -> PLKF | IMMPLKF:
+        if self.imm is None:
+            return PLKF(d.bearing, d.field_angle_rad, self.params)
+        return IMMPLKF(d.bearing, d.field_angle_rad, self.params, self.imm)
 
     def _merge_duplicates(self) -> None:
         """Step 7 of the module docstring: one track per robot."""

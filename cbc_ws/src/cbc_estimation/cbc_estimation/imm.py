@@ -1,0 +1,148 @@
+"""Interacting multiple model (IMM) PLKF: one neighbour, several motion modes.
+
+Why: one process noise Q cannot fit every neighbour.  In the `two_groups` world the
+robots of group I flock at nearly constant velocity (their velocity changes by about
+1e-5 m^2/s^3 as a noise density), the walkers of group II turn at random (about 5e-3
+m^2/s^3 per axis) and turn back home in a single step at the edge of their area (a
+0.1-0.2 m/s jump).  A Q tuned so that the NEES averages its degrees of freedom over all
+of them is far too cautious for the first and overconfident for the second
+(`cbc bench plkf`, Monte Carlo table by pair group).  The IMM runs one PLKF per mode,
+the modes differing only in Q, and weighs them by how well each predicts the
+measurements (Blom and Bar-Shalom 1988; Bar-Shalom, Li, Kirubarajan 11.6.6).
+
+Per frame:
+  1. mixing: each mode starts from the mixture of all modes' estimates, weighted by the
+     probability that the neighbour was in that mode given that it is now in this one;
+  2. each mode's PLKF predicts with its own Q, the observer's own motion taken out as in
+     plkf.predict_relative_state;
+  3. each mode updates with the same pseudo-measurement (R at the combined estimate's
+     range, as the single PLKF does); the modes' innovation likelihoods N(y; 0, S)
+     reweigh the mode probabilities;
+  4. the output (position, velocity, covariance) is the moment-matched mixture.
+Switching is a continuous-time Markov chain: a mode is left at `switch_rate_hz`, for any
+other mode with equal probability, so the transition matrix follows dt from the stamps.
+The default modes take their Q from the simulator's measured dynamics above; the jump
+mode's 0.3 m^2/s^3 is a velocity std of 0.1 m/s over one 30 Hz frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.special import logsumexp
+
+from cbc_sim.errors import ConfigError, require_range
+
+from .plkf import PLKF, PLKFParams, innovation, measurement_model
+
+
+@dataclass(frozen=True)
+class MotionMode:
+    name: str
+    sigma_p2: float          # position process noise density, m^2/s
+    sigma_v2: float          # velocity process noise density, m^2/s^3
+
+
+DEFAULT_MODES = (MotionMode("steady", 1e-6, 1e-5), MotionMode("wander", 1e-5, 5e-3), MotionMode("jump", 1e-4, 0.3))
+
+
+@dataclass(frozen=True)
+class IMMParams:
+    modes: tuple = DEFAULT_MODES
+    switch_rate_hz: float = 0.5      # rate of leaving a mode, 1/s
+
+    def validate(self) -> "IMMParams":
+        if len(self.modes) < 2:
+            raise ConfigError("imm.modes", len(self.modes), "at least 2 motion modes (one is the plain PLKF)")
+        for k, mode in enumerate(self.modes):
+            require_range(f"imm.modes[{k}].sigma_p2", mode.sigma_p2, 0.0, lo_open=True)
+            require_range(f"imm.modes[{k}].sigma_v2", mode.sigma_v2, 0.0, lo_open=True)
+        require_range("imm.switch_rate_hz", self.switch_rate_hz, 0.0, lo_open=True)
+        return self
+
+    @classmethod
+    def from_lists(cls, sigma_p2: list, sigma_v2: list, switch_rate_hz: float) -> "IMMParams":
+        """Modes from parallel lists of noise densities (the node's array parameters)."""
+        if len(sigma_p2) != len(sigma_v2):
+            raise ConfigError("imm_sigma_p2", list(sigma_p2),
+                              f"as many values as imm_sigma_v2 ({len(sigma_v2)}): one pair per motion mode")
+        modes = tuple(MotionMode(f"mode_{k}", float(p), float(v)) for k, (p, v) in enumerate(zip(sigma_p2, sigma_v2)))
+        return cls(modes, float(switch_rate_hz)).validate()
+
+
+def transition_matrix(n_modes: int, switch_rate_hz: float, dt_s: float) -> np.ndarray:
+    """M[i, j] = P(mode j at t + dt | mode i at t) for a chain that leaves each mode at
+    switch_rate_hz, for the others with equal probability."""
+    leave = 1.0 - np.exp(-switch_rate_hz * dt_s)
+    off = np.full((n_modes, n_modes), leave / (n_modes - 1))
+    np.fill_diagonal(off, 1.0 - leave)
+    return off
+
+
+class IMMPLKF:
+    """One neighbour's IMM filter; the same interface as plkf.PLKF."""
+
+    def __init__(self, bearing: np.ndarray, theta: float, params: PLKFParams, imm: IMMParams) -> None:
+        self.params, self.imm = params, imm
+        self.modes = [PLKF(bearing, theta, replace(params, sigma_p2=m.sigma_p2, sigma_v2=m.sigma_v2))
+                      for m in imm.modes]
+        self.mode_probability = np.full(len(self.modes), 1.0 / len(self.modes))
+        self._combine()
+
+    def _combine(self) -> None:
+        xs = np.stack([m.kf.x[:, 0] for m in self.modes])
+        self.x = self.mode_probability @ xs
+        d = xs - self.x
+        Ps = np.stack([m.kf.P for m in self.modes])
+        self.P = np.einsum("k,kij->ij", self.mode_probability, Ps + d[:, :, None] * d[:, None, :])
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.x[:3].copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.x[3:].copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self.P.copy()
+
+    def predict(self, dt_s: float, yaw_change_rad: float = 0.0, own_velocity_before: np.ndarray | None = None,
+                own_velocity: np.ndarray | None = None) -> None:
+        """Steps 1 and 2 of the module docstring; arguments as PLKF.predict."""
+        M = transition_matrix(len(self.modes), self.imm.switch_rate_hz, dt_s)
+        predicted = self.mode_probability @ M                         # P(mode j at t + dt)
+        mixing = self.mode_probability[:, None] * M / predicted[None, :]   # [i, j] = P(i before | j now)
+        xs = np.stack([m.kf.x[:, 0] for m in self.modes])
+        Ps = np.stack([m.kf.P for m in self.modes])
+        for j, mode in enumerate(self.modes):
+            x0 = mixing[:, j] @ xs
+            d = xs - x0
+            mode.kf.x = x0.reshape(6, 1)
+            mode.kf.P = np.einsum("k,kij->ij", mixing[:, j], Ps + d[:, :, None] * d[:, None, :])
+            mode.predict(dt_s, yaw_change_rad, own_velocity_before, own_velocity)
+        self.mode_probability = predicted
+        self._combine()
+
+    def measurement_model(self, bearing: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
+        """(z, R) of a detection, R at the combined estimate's horizontal distance."""
+        return measurement_model(self.x, bearing, theta, self.params)
+
+    def innovation(self, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(y, S) of the combined estimate (for the tracker's gate)."""
+        return innovation(self.x, self.P, z, R)
+
+    def update(self, bearing: np.ndarray, theta: float) -> None:
+        """Step 3 of the module docstring."""
+        z, R = self.measurement_model(bearing, theta)
+        log_likelihood = np.empty(len(self.modes))
+        for k, mode in enumerate(self.modes):
+            y, S = innovation(mode.kf.x[:, 0], mode.kf.P, z, R)
+            _, logdet = np.linalg.slogdet(S)
+            log_likelihood[k] = -0.5 * (y @ np.linalg.solve(S, y) + logdet + 3 * np.log(2 * np.pi))
+            mode.kf.update(z.reshape(3, 1), R=R)
+        log_posterior = np.log(np.maximum(self.mode_probability, 1e-300)) + log_likelihood
+        self.mode_probability = np.exp(log_posterior - logsumexp(log_posterior))
+        self._combine()
