@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from cbc_estimation.plkf import PLKFParams
 from cbc_estimation.synthetic import noisy_detection
@@ -41,15 +42,17 @@ def write_detection_bag(path, seconds=4.0, bad_every=25):
                                               np.ones(len(others)), bearings, thetas, np.ones(len(others))))
             c, _ = swarm.expert_command()
             swarm.step(c)
-            cmd = c[0, OBSERVER]
+            # odometry as sim_node publishes it: the commanded velocity, the yaw rate measured (disturbance included)
+            cmd = np.r_[c[0, OBSERVER, :2], swarm.yaw_rate[0, OBSERVER]]
     return truth
 
 
-def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path):
+@pytest.mark.parametrize("motion_model", ["plkf", "imm"])
+def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path, motion_model):
     truth = write_detection_bag(tmp_path / "detections")
     out = tmp_path / "neighbors"
     rec = ros_processes("cbc_sim", "recorder_node", {"out": str(out), "topics": [f"/robot_{OBSERVER}/neighbors"]})
-    est = ros_processes("cbc_estimation", "estimator_node", {"use_sim_time": True},
+    est = ros_processes("cbc_estimation", "estimator_node", {"use_sim_time": True, "motion_model": motion_model},
                         ros_args=["-r", f"__ns:=/robot_{OBSERVER}"])
     player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "detections"), "startup_wait_s": 3.0,
                                                 "wait_for_subscribers": True, "rate": 0.5})
@@ -74,3 +77,13 @@ def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path):
     assert errors and np.median(errors) < 0.08
     ids = {n.track_id for m in msgs[-30:] for n in m.neighbors}
     assert len(ids) <= 4        # stable ids: the observer sees at most 4 robots
+
+
+def test_estimator_node_refuses_bad_motion_parameters(ros_processes):
+    bad_model = ros_processes("cbc_estimation", "estimator_node", {"motion_model": "kalman"})
+    assert bad_model.wait(timeout=30) == 2
+    assert "motion_model" in bad_model.output() and "plkf | imm" in bad_model.output()
+    uneven = ros_processes("cbc_estimation", "estimator_node", {"motion_model": "imm", "imm_sigma_p2": [1e-6],
+                                                               "imm_sigma_v2": [1e-5, 5e-3]})
+    assert uneven.wait(timeout=30) == 2
+    assert "imm_sigma_p2" in uneven.output() and "one pair per motion mode" in uneven.output()

@@ -8,6 +8,8 @@ detection frame, stamped with the frame's stamp, with the tracks that have at le
 Bad measurements (see cbc_estimation.plkf.check_measurement: NaN/inf, theta outside
 (0, pi), a zero or near-vertical bearing) and frames older than the previous one are
 rejected, counted and logged at most once a second; no filter state is touched by them.
+`motion_model:=imm` tracks each neighbour with an IMM of PLKFs (cbc_estimation.imm) instead
+of the paper's single PLKF.
 
     ros2 run cbc_estimation estimator_node --ros-args -r __ns:=/robot_1 -p use_sim_time:=true
 """
@@ -21,10 +23,15 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
+from cbc_sim.errors import ConfigError
 from cbc_sim.ros_convert import stamp_to_ns
 
+from .imm import DEFAULT_MODES, IMMParams
 from .plkf import PLKFParams
 from .tracks import DEFAULT_GATE_PROBABILITY, Detection, Tracker
+
+
+MOTION_MODELS = ("plkf", "imm")
 
 
 class EstimatorNode(Node):
@@ -46,7 +53,18 @@ class EstimatorNode(Node):
         merge = declare(self, "merge_distance_m", params.diameter_m, "tracks closer than this follow one "
                         "robot and are merged, m (default: diameter_m; 0 = never)", 0.0, 5.0)
         self.frame_id = declare(self, "frame_id", "", "frame of the output; empty = the detections' frame")
-        self.tracker = Tracker(params, timeout_s=timeout, gate_probability=gate, merge_distance_m=merge)
+        model = declare(self, "motion_model", "plkf", "plkf: one PLKF per track with sigma_p2, sigma_v2 (the "
+                        "paper's); imm: an IMM of PLKFs, one per (imm_sigma_p2, imm_sigma_v2) motion mode")
+        imm_p2 = declare(self, "imm_sigma_p2", [m.sigma_p2 for m in DEFAULT_MODES],
+                         "imm: position process noise density of each motion mode, m^2/s")
+        imm_v2 = declare(self, "imm_sigma_v2", [m.sigma_v2 for m in DEFAULT_MODES],
+                         "imm: velocity process noise density of each motion mode, m^2/s^3")
+        imm_rate = declare(self, "imm_switch_rate_hz", IMMParams().switch_rate_hz,
+                           "imm: rate at which a neighbour leaves its motion mode, 1/s", 0.0)
+        if model not in MOTION_MODELS:
+            raise ConfigError("motion_model", model, " | ".join(MOTION_MODELS))
+        imm = IMMParams.from_lists(imm_p2, imm_v2, imm_rate) if model == "imm" else None
+        self.tracker = Tracker(params, timeout_s=timeout, gate_probability=gate, merge_distance_m=merge, imm=imm)
         self.pub = self.create_publisher(NeighborArray, "neighbors", QoSProfile(depth=10))
         self.create_subscription(DetectionArray, "selected", self.on_detections, QoSProfile(depth=10))
         self.create_subscription(Odometry, "odom", self.on_odom, QoSProfile(depth=10))

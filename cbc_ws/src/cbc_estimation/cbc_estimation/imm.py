@@ -23,6 +23,12 @@ Switching is a continuous-time Markov chain: a mode is left at `switch_rate_hz`,
 other mode with equal probability, so the transition matrix follows dt from the stamps.
 The default modes take their Q from the simulator's measured dynamics above; the jump
 mode's 0.3 m^2/s^3 is a velocity std of 0.1 m/s over one 30 Hz frame.
+
+Caveat: every mode's position noise is small, so the IMM relies on the odometry's yaw rate
+being the one measured.  Fed the commanded yaw rate of a robot whose heading is disturbed
+(0.3 rad/sqrt(s), unmeasured: 0.055 rad per frame), it lost its tracks 110 times in 120
+frames of one robot's view; the paper's PLKF, whose sigma_p^2 = 0.05 m^2/s absorbs such
+turns, started 2 tracks.  sim_node's odometry carries the measured yaw rate.
 """
 
 from __future__ import annotations

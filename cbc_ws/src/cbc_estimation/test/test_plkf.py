@@ -218,32 +218,140 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     assert fitted["sigma_mu2"] == pytest.approx(tuning_measured["bearing_error_rms_rad"] ** 2 / 2)
     assert fitted["sigma_omega2"] == pytest.approx(tuning_measured["field_angle_error_std_rad"] ** 2)
     assert fitted["sigma_mu2"] > 10 * P.sigma_mu2          # box centres: far coarser bearings than the paper's R
-    mc = figures["plkf_tuned"]["monte_carlo_nees"]["plkf_nees_planar"]
-    assert mc["runs"] == 20 and mc["cells"] > 0 and mc["band_low"] < 4 < mc["band_high"]
-    assert mc["share_in_band"] + mc["share_below"] + mc["share_above"] == pytest.approx(1.0)
+    for key in ("plkf_tuned", "plkf_imm"):
+        mc = figures[key]["monte_carlo_nees"]["plkf_nees_planar"]["all"]
+        assert mc["runs"] == 20 and mc["cells"] > 0 and mc["band_low"] < 4 < mc["band_high"]
+        assert mc["share_in_band"] + mc["share_below"] + mc["share_above"] == pytest.approx(1.0)
+    assert figures["plkf_imm"]["imm"]["modes"][0]["name"] == "steady"
+    assert 0 < figures["detector"]["plkf_imm_all"]["pos_mean_m"] < 0.5
     text = (out / "bench_plkf.md").read_text()
     assert "PLKF consistency (NEES)" in text and "| detector | PLKF (paper Q) | converged |" in text
-    assert "Monte Carlo over noise" in text
+    assert "Monte Carlo over independent episodes" in text and "| PLKF-IMM (3 modes) | planar" in text
     assert (out / "position_error.png").exists()
 
 
 def test_monte_carlo_nees_finds_a_filter_too_cautious_about_its_measurements():
-    """Bar-Shalom's test over noise runs of one episode: with R as the noise really is, the
+    """Bar-Shalom's test over independent episodes: with R as the noise really is, the
     position NEES averaged over the runs lies in its band in most cells; with R four times
     too large, it lies below it in most."""
     from dataclasses import replace
 
     from cbc_estimation import bench
-    steps = bench.record_episode(0, 4.0, bench.SyntheticCamera(P), 3.0)
-    copies = bench.noise_runs(steps, P, 20, seed=0)
-    assert len(copies) == 20 and copies[0][0].observations[0].detections[0][0].tolist() != \
-        copies[1][0].observations[0].detections[0][0].tolist()      # independent noise ...
-    assert [s.pos.tolist() for s in copies[0]] == [s.pos.tolist() for s in steps]   # ... on the same truth
-    right = bench.monte_carlo_nees(P, copies, 3.0)["plkf_nees_pos"]
+    runs = bench.monte_carlo_episodes(0, 20, 4.0, P, 3.0)
+    assert len(runs) == 20 and runs[0][0].pos.tolist() != runs[1][0].pos.tolist()     # independent truths
+    assert [s.group.tolist() for s in (runs[0][0], runs[1][0])] == [[1, 1, 1, 2, 2]] * 2  # the same roles
+    right = bench.monte_carlo_nees(P, runs, 3.0)["plkf_nees_pos"]
     cautious = bench.monte_carlo_nees(replace(P, sigma_mu2=4 * P.sigma_mu2, sigma_omega2=4 * P.sigma_omega2),
-                                      copies, 3.0)["plkf_nees_pos"]
-    assert right["cells"] > 100 and right["share_in_band"] > 0.8
-    assert cautious["share_below"] > 0.5 and cautious["average"] < right["average"]
+                                      runs, 3.0)["plkf_nees_pos"]
+    assert right["all"]["cells"] > 100 and right["all"]["share_in_band"] > 0.8
+    assert right["all"]["cells"] == right["group I"]["cells"] + right["group II"]["cells"]
+    assert cautious["all"]["share_below"] > 0.5 and cautious["all"]["average"] < right["all"]["average"]
+
+
+def test_monte_carlo_runs_must_draw_the_truth_anew():
+    """Why monte_carlo_nees wants independent episodes: a PLKF on a neighbour whose motion is
+    exactly its own model (white-noise velocity of the filter's Q) is consistent, and passes
+    the per-step test when every run draws its own motion; with one motion measured again in
+    every run, the velocity error that motion causes is the same in every run, and the test
+    fails it."""
+    from scipy.stats import chi2
+    params = PLKFParams(sigma_p2=1e-6, sigma_v2=2e-3)
+    runs, steps = 30, 90
+    rng = np.random.default_rng(5)
+
+    def motion(rng):
+        x, path = np.array([1.5, 0.3, -0.075, 0.0, 0.0, 0.0]), []
+        for _ in range(steps):
+            path.append(x.copy())
+            x[:3] += DT * x[3:]
+            x[3:5] += rng.normal(0.0, np.sqrt(params.sigma_v2 * DT), 2)
+            x[:2] += rng.normal(0.0, np.sqrt(params.sigma_p2 * DT), 2)
+        return path
+
+    def planar_nees(path, rng):
+        f, out = None, []
+        for x in path:
+            g, th = noisy_detection(x[:3], params, rng)
+            if f is None:
+                f = PLKF(g, th, params)
+            else:
+                f.predict(DT)
+                f.update(g, th)
+            e = np.r_[f.position - x[:3], f.velocity - x[3:]][[0, 1, 3, 4]]
+            out.append(e @ np.linalg.solve(f.covariance[np.ix_([0, 1, 3, 4], [0, 1, 3, 4])], e))
+        return np.asarray(out[30:])           # past the first second
+
+    lo, hi = chi2.ppf(0.025, 4 * runs) / runs, chi2.ppf(0.975, 4 * runs) / runs
+    one_truth = motion(rng)
+    anew = np.mean([planar_nees(motion(rng), rng) for _ in range(runs)], axis=0)
+    again = np.mean([planar_nees(one_truth, rng) for _ in range(runs)], axis=0)
+    assert np.mean((anew >= lo) & (anew <= hi)) > 0.85
+    assert np.mean((again >= lo) & (again <= hi)) < 0.6           # measured: 0.95 and 0.35
+
+
+def test_imm_of_identical_modes_is_the_plkf():
+    from cbc_estimation.imm import IMMPLKF, IMMParams, MotionMode
+    same = IMMParams((MotionMode("a", P.sigma_p2, P.sigma_v2), MotionMode("b", P.sigma_p2, P.sigma_v2)))
+    rng = np.random.default_rng(6)
+    g, th = noisy_detection(np.array([1.5, 0.3, -0.075]), P, rng)
+    single, imm = PLKF(g, th, P), IMMPLKF(g, th, P, same)
+    for k in range(60):
+        for f in (single, imm):
+            f.predict(DT, 0.01, np.array([0.1, 0.0, 0.0]), np.array([0.12, 0.02, 0.0]))
+        g, th = noisy_detection(np.array([1.5 - 0.01 * k, 0.3, -0.075]), P, rng)
+        single.update(g, th)
+        imm.update(g, th)
+    np.testing.assert_allclose(imm.position, single.position, atol=1e-12)
+    np.testing.assert_allclose(imm.covariance, single.covariance, atol=1e-12)
+    np.testing.assert_allclose(imm.mode_probability, [0.5, 0.5])
+
+
+def test_imm_turns_to_its_manoeuvre_modes_when_a_neighbour_jumps():
+    """A neighbour standing still for 3 s, then walking off at 0.15 m/s: the IMM believes
+    the steady mode before, its other modes after, and has the new velocity sooner than a
+    PLKF with the steady mode's Q alone."""
+    from dataclasses import replace
+
+    from cbc_estimation.imm import DEFAULT_MODES, IMMParams
+    rng = np.random.default_rng(7)
+    imm_tracker = Tracker(P, imm=IMMParams())
+    steady = DEFAULT_MODES[0]
+    steady_tracker = Tracker(replace(P, sigma_p2=steady.sigma_p2, sigma_v2=steady.sigma_v2))
+    p, v_after = np.array([1.5, 0.4, -0.075]), np.array([0.0, 0.15, 0.0])
+    imm_err, steady_err = [], []
+    for k in range(150):
+        if k == 90:
+            steady_before = imm_tracker.tracks[0].filter.mode_probability[0]
+        if k >= 90:
+            p = p + DT * v_after
+        d = det(p, rng)
+        imm_tracker.step(k * DT, [d])
+        steady_tracker.step(k * DT, [d])
+        if 95 <= k < 120:             # the first second after the jump
+            imm_err.append(np.linalg.norm(imm_tracker.tracks[0].filter.velocity - v_after))
+            steady_err.append(np.linalg.norm(steady_tracker.tracks[0].filter.velocity - v_after))
+        if k == 100:
+            manoeuvring = 1.0 - imm_tracker.tracks[0].filter.mode_probability[0]
+    assert len(imm_tracker.tracks) == 1 and steady_before > 0.8 and manoeuvring > 0.5
+    assert np.mean(imm_err) < 0.75 * np.mean(steady_err)         # measured: 0.031 against 0.053 m/s
+    assert np.linalg.norm(imm_tracker.tracks[0].filter.position - p) < 0.05
+
+
+def test_imm_params_name_what_is_wrong():
+    from cbc_estimation.imm import IMMParams, MotionMode
+    from cbc_sim.errors import ConfigError
+    with pytest.raises(ConfigError, match="at least 2 motion modes"):
+        IMMParams((MotionMode("only", 1e-6, 1e-5),)).validate()
+    with pytest.raises(ConfigError, match=r"imm.modes\[1\].sigma_v2"):
+        IMMParams((MotionMode("a", 1e-6, 1e-5), MotionMode("b", 1e-6, -1.0))).validate()
+    with pytest.raises(ConfigError, match="imm.switch_rate_hz"):
+        IMMParams(switch_rate_hz=0.0).validate()
+    with pytest.raises(ConfigError, match="imm_sigma_p2.*imm_sigma_v2"):
+        IMMParams.from_lists([1e-6], [1e-5, 1e-3], 0.5)
+    with pytest.raises(ConfigError, match="imm"):
+        Tracker(P, imm=IMMParams(switch_rate_hz=-1.0))
+    modes = IMMParams.from_lists([1e-6, 1e-5], [1e-5, 5e-3], 0.5).modes
+    assert [(m.sigma_p2, m.sigma_v2) for m in modes] == [(1e-6, 1e-5), (1e-5, 5e-3)]
 
 
 def test_bench_refuses_a_missing_detector_model(tmp_path, capsys):
