@@ -6,6 +6,11 @@
 # and every frame starts new tracks.  gate_probability 0.9999: see cbc_estimation.tracks (at
 # 0.99 one true detection in a hundred starts a duplicate track).  merge_distance_m is not set:
 # it follows diameter_m (two tracks closer than one robot diameter follow one robot).
+# motion_model plkf is the paper's single PLKF per track; imm tracks each neighbour with an
+# IMM of PLKFs (cbc_estimation.imm; modes imm_sigma_p2 / imm_sigma_v2, imm_switch_rate_hz),
+# which `cbc bench plkf` finds more consistent.  In this chain (3 perception episodes x 20 s,
+# K-nearest on the committed policy, 2 shared cores) it gave AE 0.044 against 0.043, the same
+# TE 0.04 m and AMD 0.88 m, at 13 ms per frame against 5.5 ms: no gain here, so plkf stays.
 /**:
   ros__parameters:
     sigma_p2: 0.05
@@ -16,3 +21,4 @@
     track_timeout_s: 1.0
     gate_probability: 0.9999
     min_hits: 3
+    motion_model: plkf
