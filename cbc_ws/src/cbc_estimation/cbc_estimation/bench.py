@@ -524,6 +524,11 @@ def run(args) -> int:
                              sigma_omega2=fit["field_angle_error_std_rad"] ** 2).validate()
             source_filters.append((f"PLKF (paper Q, R fitted: sigma_mu^2 {fitted.sigma_mu2:.3g}, sigma_omega^2 "
                                    f"{fitted.sigma_omega2:.3g})", "plkf_fitted_r", fitted, None))
+            if imm is not None:
+                # The IMM's modes have little position noise: with the paper's R, 18 times too small for
+                # the detector's bearings, its gate drops the robot's own box and its tracks restart.
+                source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, R fitted)", "plkf_imm_fitted_r", fitted,
+                                       imm))
         runs = [(name, key, p, mm, simulate(p, records, args.range, baselines=(key == "plkf"), imm=mm))
                 for name, key, p, mm in source_filters]
         fig = figures if label == "synthetic" else figures.setdefault(label, {})

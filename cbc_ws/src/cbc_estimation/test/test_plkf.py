@@ -223,7 +223,8 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
         assert mc["runs"] == 20 and mc["cells"] > 0 and mc["band_low"] < 4 < mc["band_high"]
         assert mc["share_in_band"] + mc["share_below"] + mc["share_above"] == pytest.approx(1.0)
     assert figures["plkf_imm"]["imm"]["modes"][0]["name"] == "steady"
-    assert 0 < figures["detector"]["plkf_imm_all"]["pos_mean_m"] < 0.5
+    assert 0 < figures["detector"]["plkf_imm_fitted_r_all"]["pos_mean_m"] < 0.5
+    assert figures["detector"]["plkf_imm_fitted_r"]["sigma_mu2"] == pytest.approx(fitted["sigma_mu2"])
     text = (out / "bench_plkf.md").read_text()
     assert "PLKF consistency (NEES)" in text and "| detector | PLKF (paper Q) | converged |" in text
     assert "Monte Carlo over independent episodes" in text and "| PLKF-IMM (3 modes) | planar" in text
