@@ -47,12 +47,16 @@ def write_detection_bag(path, seconds=4.0, bad_every=25):
     return truth
 
 
-@pytest.mark.parametrize("motion_model", ["plkf", "imm"])
-def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path, motion_model):
+# Odometry and detections come on two topics, so a frame may be handled before its odometry:
+# its yaw rate is then a frame late.  The IMM's small Q needs that error in sigma_yaw2 (about
+# twice the heading disturbance's 0.09 rad^2/s); without it, it restarted tracks every few frames.
+@pytest.mark.parametrize("motion_model,sigma_yaw2", [("plkf", 0.0), ("imm", 0.18)])
+def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path, motion_model, sigma_yaw2):
     truth = write_detection_bag(tmp_path / "detections")
     out = tmp_path / "neighbors"
     rec = ros_processes("cbc_sim", "recorder_node", {"out": str(out), "topics": [f"/robot_{OBSERVER}/neighbors"]})
-    est = ros_processes("cbc_estimation", "estimator_node", {"use_sim_time": True, "motion_model": motion_model},
+    est = ros_processes("cbc_estimation", "estimator_node", {"use_sim_time": True, "motion_model": motion_model,
+                                                            "sigma_yaw2": sigma_yaw2},
                         ros_args=["-r", f"__ns:=/robot_{OBSERVER}"])
     player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "detections"), "startup_wait_s": 3.0,
                                                 "wait_for_subscribers": True, "rate": 0.5})

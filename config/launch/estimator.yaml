@@ -11,6 +11,8 @@
 # which `cbc bench plkf` finds more consistent.  In this chain (3 perception episodes x 20 s,
 # K-nearest on the committed policy, 2 shared cores) it gave AE 0.044 against 0.043, the same
 # TE 0.04 m and AMD 0.88 m, at 13 ms per frame against 5.5 ms: no gain here, so plkf stays.
+# With imm, set sigma_yaw2 (odometry yaw-rate error, rad^2/s; 0.18 for this simulator's
+# heading disturbance when a frame may be handled before its odometry): see cbc_estimation.imm.
 /**:
   ros__parameters:
     sigma_p2: 0.05

@@ -28,7 +28,10 @@ Caveat: every mode's position noise is small, so the IMM relies on the odometry'
 being the one measured.  Fed the commanded yaw rate of a robot whose heading is disturbed
 (0.3 rad/sqrt(s), unmeasured: 0.055 rad per frame), it lost its tracks 110 times in 120
 frames of one robot's view; the paper's PLKF, whose sigma_p^2 = 0.05 m^2/s absorbs such
-turns, started 2 tracks.  sim_node's odometry carries the measured yaw rate.
+turns, started 2 tracks.  sim_node's odometry carries the measured yaw rate, but odometry
+and detections come on two topics, and a frame handled before its odometry turns with a
+yaw rate a frame late: 652 tracks in 20 s.  PLKFParams.sigma_yaw2 (the odometry's yaw-rate
+error density) puts that error into Q: at 0.18 rad^2/s (twice the disturbance's 0.09), 4.
 """
 
 from __future__ import annotations

@@ -28,6 +28,9 @@ Ego-motion  the observer's own motion from odometry is taken out between frames:
             positions and velocities are rotated by the observer's yaw change, the
             change of its own velocity is subtracted from the relative velocity, and its
             own velocity is kept from turning with the frame (predict_relative_state).
+Odometry   its yaw change may be wrong (noise, or a yaw rate a frame late): sigma_yaw^2
+            (rad^2/s) adds the turn of the whole state by that error to Q.  0 by default, as
+            the paper's Q is large enough to absorb it; the IMM's small Q is not.
 Defaults are the paper's: sigma_p^2 = 0.05, sigma_v^2 = 0.1, sigma_mu^2 = 1e-6,
 sigma_omega^2 = 1e-4.
 """
@@ -50,10 +53,12 @@ class PLKFParams:
     sigma_omega2: float = 1e-4    # field-angle noise variance, rad^2
     diameter_m: float = 0.3       # l: physical diameter of a neighbour
     sigma_v0: float = 0.4         # initial velocity std, m/s (robots move at <= 0.2 m/s each)
+    sigma_yaw2: float = 0.0       # odometry yaw-rate error density, rad^2/s (0: the odometry is exact, the paper's)
 
     def validate(self) -> "PLKFParams":
         for name in ("sigma_p2", "sigma_v2", "sigma_mu2", "sigma_omega2", "diameter_m", "sigma_v0"):
             require_range(name, getattr(self, name), 0.0, lo_open=True)
+        require_range("sigma_yaw2", self.sigma_yaw2, 0.0)
         return self
 
 
@@ -153,6 +158,12 @@ def predict_relative_state(kf, dt_s: float, params: PLKFParams, yaw_change_rad: 
     F[:3, 3:] = dt_s * np.eye(3)
     kf.F = F
     kf.Q = np.diag([params.sigma_p2] * 3 + [params.sigma_v2] * 3) * dt_s
+    if params.sigma_yaw2 > 0:
+        # An error in the odometry's yaw change turns the whole relative state with the frame:
+        # d(R(-dpsi) x)/d(dpsi) at dpsi = 0 is (y, -x) for both p and v.
+        x = kf.x[:, 0]
+        turn = np.array([x[1], -x[0], 0.0, x[4], -x[3], 0.0])
+        kf.Q = kf.Q + params.sigma_yaw2 * dt_s * np.outer(turn, turn)
     kf.predict()
     if yaw_change_rad:
         # New body frame = old frame rotated by the yaw change: coordinates rotate back.

@@ -427,3 +427,35 @@ def test_one_track_per_robot():
     for k in range(30):
         tr.step(k * DT, [det(a, rng), det(b, rng)])
     assert len(tr.tracks) == 2
+
+
+def test_a_yaw_rate_a_frame_late_needs_sigma_yaw2_in_the_imm():
+    """The observer's heading is disturbed (0.3 rad/sqrt(s)) and its odometry's yaw rate arrives
+    one frame late: the IMM's small Q loses its tracks frame after frame unless sigma_yaw2
+    accounts for the error; the paper's PLKF absorbs it."""
+    from cbc_estimation.imm import IMMParams
+    from cbc_sim.kinematics import rotate
+    from cbc_sim.params import SimParams
+    from cbc_sim.scenarios import make_swarm
+
+    def tracks_started(params, imm):
+        sim = SimParams()
+        sim.scenario.name = "two_groups"
+        swarm = make_swarm(sim.validate(), 1, np.random.default_rng(0))
+        rng, tracker, late = np.random.default_rng(1), Tracker(params, imm=imm), np.zeros(3)
+        for k in range(150):
+            pos, yaw = swarm.pos[0], swarm.yaw[0]
+            near = [j for j in range(swarm.n_agents) if j != 1 and np.linalg.norm(pos[j] - pos[1]) < 3.0]
+            tracker.set_odometry(late[:2], float(late[2]))
+            tracker.step(k * DT, [det(np.r_[rotate(pos[j] - pos[1], -yaw[1]), -0.075], rng) for j in near])
+            c, _ = swarm.expert_command()
+            late = np.r_[c[0, 1, :2], swarm.yaw_rate[0, 1]] if swarm.yaw_rate is not None else np.zeros(3)
+            swarm.step(c)
+        return tracker.next_id
+
+    from dataclasses import replace
+    assert tracks_started(P, None) <= 3
+    assert tracks_started(P, IMMParams()) > 30                              # measured: 652 in 20 s
+    assert tracks_started(replace(P, sigma_yaw2=0.18), IMMParams()) <= 4      # measured: 4 in 20 s
+    with pytest.raises(Exception, match="sigma_yaw2"):
+        replace(P, sigma_yaw2=-1.0).validate()
