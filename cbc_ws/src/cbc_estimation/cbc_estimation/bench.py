@@ -64,9 +64,9 @@ from cbc_sim.results import results_dir, write_results
 from cbc_sim.scenarios import make_swarm
 
 from .bearing_only import BearingOnlyKF
+from .imm import IMMParams
 from .plkf import PLKFParams, pseudo_measurement, yaw_rotation
 from .synthetic import noisy_detection, true_field_angle
-from .imm import IMMParams
 from .tracks import Detection, Tracker
 
 GOAL_MEAN_M, GOAL_STD_M = 0.078, 0.035

@@ -89,6 +89,14 @@ def transition_matrix(n_modes: int, switch_rate_hz: float, dt_s: float) -> np.nd
     return off
 
 
+def moment_match(weights: np.ndarray, xs: np.ndarray, Ps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x, P) of the Gaussian mixture sum_k weights[k] N(xs[k], Ps[k]): the mean, and the
+    weighted covariances plus the spread of the means around it."""
+    x = weights @ xs
+    d = xs - x
+    return x, np.einsum("k,kij->ij", weights, Ps + d[:, :, None] * d[:, None, :])
+
+
 class IMMPLKF:
     """One neighbour's IMM filter; the same interface as plkf.PLKF."""
 
@@ -99,12 +107,11 @@ class IMMPLKF:
         self.mode_probability = np.full(len(self.modes), 1.0 / len(self.modes))
         self._combine()
 
+    def _mode_states(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.stack([m.kf.x[:, 0] for m in self.modes]), np.stack([m.kf.P for m in self.modes])
+
     def _combine(self) -> None:
-        xs = np.stack([m.kf.x[:, 0] for m in self.modes])
-        self.x = self.mode_probability @ xs
-        d = xs - self.x
-        Ps = np.stack([m.kf.P for m in self.modes])
-        self.P = np.einsum("k,kij->ij", self.mode_probability, Ps + d[:, :, None] * d[:, None, :])
+        self.x, self.P = moment_match(self.mode_probability, *self._mode_states())
 
     @property
     def position(self) -> np.ndarray:
@@ -124,13 +131,10 @@ class IMMPLKF:
         M = transition_matrix(len(self.modes), self.imm.switch_rate_hz, dt_s)
         predicted = self.mode_probability @ M                         # P(mode j at t + dt)
         mixing = self.mode_probability[:, None] * M / predicted[None, :]   # [i, j] = P(i before | j now)
-        xs = np.stack([m.kf.x[:, 0] for m in self.modes])
-        Ps = np.stack([m.kf.P for m in self.modes])
+        xs, Ps = self._mode_states()
         for j, mode in enumerate(self.modes):
-            x0 = mixing[:, j] @ xs
-            d = xs - x0
+            x0, mode.kf.P = moment_match(mixing[:, j], xs, Ps)
             mode.kf.x = x0.reshape(6, 1)
-            mode.kf.P = np.einsum("k,kij->ij", mixing[:, j], Ps + d[:, :, None] * d[:, None, :])
             mode.predict(dt_s, yaw_change_rad, own_velocity_before, own_velocity)
         self.mode_probability = predicted
         self._combine()
