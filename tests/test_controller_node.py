@@ -50,6 +50,7 @@ def test_controller_rate_clamp_and_stale_estimates(ros_processes, tmp_path):
     ctl = ros_processes("cbc_policy", "controller_node", {"policy_file": str(policy), "use_sim_time": True,
                                                           "estimate_timeout_s": 0.5},
                         ros_args=["-r", "__ns:=/robot_1"])
+    rec.wait_for_output("publisher(s) on /robot_1/cmd_vel", timeout_s=60)   # else early commands go unrecorded
     player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "input"), "startup_wait_s": 3.0,
                                                 "wait_for_subscribers": True})
     assert player.wait(timeout=60) == 0, player.output()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -58,10 +60,13 @@ def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path, mo
     est = ros_processes("cbc_estimation", "estimator_node", {"use_sim_time": True, "motion_model": motion_model,
                                                             "sigma_yaw2": sigma_yaw2},
                         ros_args=["-r", f"__ns:=/robot_{OBSERVER}"])
+    # The player waits for the estimator's subscription, not for the recorder to see the
+    # estimator's publisher: without this wait the first frames' neighbours can go unrecorded
+    # (CI, stop 19: 107 of 120 recorded, the estimator had published 120).
+    rec.wait_for_output(f"publisher(s) on /robot_{OBSERVER}/neighbors", timeout_s=60)
     player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "detections"), "startup_wait_s": 3.0,
                                                 "wait_for_subscribers": True, "rate": 0.5})
     assert player.wait(timeout=60) == 0, player.output()
-    import time
     time.sleep(1.0)
     for p in (est, rec):
         p.interrupt()
