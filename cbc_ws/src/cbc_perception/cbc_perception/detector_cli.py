@@ -88,7 +88,7 @@ def train(out: Path, profile: str, scenes: int, epochs: int | None, seed: int, p
             xb = torch.from_numpy(x[b].astype(np.float32))
             tb = torch.from_numpy(targets[b])
             if rng.random() < 0.5:      # mirror: robots look the same both ways
-                xb, tb = xb.flip(-1), _flip_targets(tb)
+                xb, tb = xb.flip(-1), flip_targets(tb)
             loss, parts = detector_loss(net(xb), tb)
             opt.zero_grad()
             loss.backward()
@@ -106,10 +106,15 @@ def train(out: Path, profile: str, scenes: int, epochs: int | None, seed: int, p
     return result
 
 
-def _flip_targets(t):
+def flip_targets(t):
+    """The targets of the mirrored image (flip(-1) of an input w cells wide): a centre at cx
+    cells (cell ix, offset dx = cx - ix) moves to w - cx, which is cell w - 1 - ix (where
+    the flipped maps put it) at offset 1 - dx.  (Until this was fixed the offset was -dx,
+    a cell too far left in every mirrored batch: the committed detector put its boxes
+    1.0 px left of their labels, a bearing bias of 12 mrad in the cpu profile.)"""
     import torch
     t = t.flip(-1).clone()
-    t[:, 3] = torch.where(t[:, 5] > 0, -t[:, 3], t[:, 3])   # dx of a mirrored centre cell
+    t[:, 3] = torch.where(t[:, 5] > 0, 1.0 - t[:, 3], t[:, 3])
     return t
 
 

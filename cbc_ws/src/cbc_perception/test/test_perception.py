@@ -282,6 +282,22 @@ def test_detector_targets_decode_back_to_their_boxes(stride):
     assert np.allclose(found[order], boxes[np.argsort(boxes[:, 0])], atol=1e-4)
 
 
+@pytest.mark.parametrize("stride", [2, 4])
+def test_mirrored_targets_decode_to_the_mirrored_boxes(stride):
+    """The training's mirror augmentation: the targets flipped with the image decode to the
+    boxes mirrored in the image (x -> W - x), to the sub-pixel."""
+    import torch
+    from cbc_perception.detector import decode, encode_targets
+    from cbc_perception.detector_cli import flip_targets
+    width = 544
+    boxes = np.array([[100.3, 20.7, 108.9, 31.2], [300.0, 40.0, 305.5, 46.0], [10.2, 5.1, 70.8, 90.4]])
+    t = flip_targets(torch.from_numpy(encode_targets([boxes], 96 // stride, width // stride, stride))).numpy()
+    heat = np.clip(t[:, :1], 1e-6, 1 - 1e-6)
+    found, _ = decode(np.concatenate([np.log(heat / (1 - heat)), t[:, 1:5]], 1), 0.5, 16, stride)[0]
+    mirrored = np.stack([width - boxes[:, 2], boxes[:, 1], width - boxes[:, 0], boxes[:, 3]], -1)
+    assert np.allclose(found[np.argsort(found[:, 0])], mirrored[np.argsort(mirrored[:, 0])], atol=1e-4)
+
+
 def test_detector_rejects_an_unknown_output_stride():
     with pytest.raises(ValueError, match="output_stride must be 2 or 4, got 8"):
         build_net(DetectorConfig(output_stride=8))

@@ -174,7 +174,12 @@ class Renderer:
         # Only points in front of the camera count; a robot straddling the image side is
         # clipped by the image border anyway (the FOV is well under 180 degrees).
         uv = np.stack([u, v], -1)[front]
-        hull = cv2.convexHull(np.round(uv * 16).astype(np.int32))
+        # project() puts pixel k's centre at k + 0.5 (the rays of the background and of the
+        # stitcher are cast there); OpenCV's drawing puts it at k: without the half-pixel
+        # shift every robot was drawn 0.5 px right of and below where it is (a bearing bias
+        # of 6 mrad per axis in the cpu profile).
+        draw_uv = np.stack([u, v], -1) - 0.5
+        hull = cv2.convexHull(np.round(draw_uv[front] * 16).astype(np.int32))
         W, H = cam.width_px, cam.height_px
         x0, y0 = np.floor(uv.min(0)).astype(int)
         x1, y1 = np.ceil(uv.max(0)).astype(int)
@@ -190,7 +195,7 @@ class Renderer:
         facing = np.einsum("fc,fc->f", normals, to_cam) > 0
         light = np.array([np.cos(self.light_dir), np.sin(self.light_dir)])
         body_color = self.robot_colors[j % len(self.robot_colors)]
-        uv_all = np.stack([u, v], -1).reshape(3, F, 2)
+        uv_all = draw_uv.reshape(3, F, 2)
         ok = depth.reshape(3, F) > 0.05
         for f in np.nonzero(facing)[0]:
             g = (f + 1) % F
