@@ -106,6 +106,30 @@ def test_a_rendered_robot_is_detected_within_two_degrees_of_its_bearing(rel_xy):
     assert 0.5 * expected_angle < angles[0] < 1.6 * expected_angle
 
 
+@pytest.mark.parametrize("distance_m", [0.6, 1.2, 2.5])
+def test_the_true_box_of_a_rendered_robot_points_at_its_centre(distance_m):
+    """Renderer, stitcher and box_measurements agree on the geometry: the box of a robot's
+    pixels in the stitched id buffer gives the bearing of the robot's centre without bias,
+    near or far (the elevation from the box's near-rim edges corrected; before, 31 mrad low
+    at 0.6-1 m), over 24 azimuths."""
+    from cbc_perception.detector import box_measurements
+    from cbc_perception.scenes import boxes_from_ids
+    rig = load_rig(None, "cpu")
+    robot = RobotParams()
+    renderer, stitcher = Renderer(rig, robot, 0, RenderOptions(randomize=False)), Stitcher(rig)
+    az_err, el_err = [], []
+    for az in np.linspace(-np.pi, np.pi, 24, endpoint=False) + 0.05:
+        rel = distance_m * np.array([np.cos(az), np.sin(az)])
+        _, ids, _ = renderer.render(np.zeros(2), 0.0, rel[None])
+        boxes, _ = boxes_from_ids(stitcher.stitch_ids(ids))
+        boxes = boxes[np.argsort(boxes[:, 2] - boxes[:, 0])[-1:]]          # a seam's wrap copy: the whole one
+        g = box_measurements(boxes, rig.panorama)[0][0]
+        centre_tan = (robot.height_m / 2 - rig.camera_height_m) / distance_m
+        az_err.append(np.angle(np.exp(1j * (np.arctan2(g[1], g[0]) - az))))
+        el_err.append(np.arcsin(g[2]) - np.arctan(centre_tan))
+    assert abs(np.mean(az_err)) < 2e-3 and abs(np.mean(el_err)) < 2e-3, (np.mean(az_err), np.mean(el_err))
+
+
 @pytest.mark.parametrize("azimuth_rad", [np.pi, np.pi - 0.25, -np.pi + 0.2])
 def test_a_robot_on_the_panorama_seam_is_measured_once(azimuth_rad):
     """The wrap margin shows a robot near the seam twice (one copy often cut by the edge):
