@@ -286,12 +286,15 @@ def measurement_figures(records: list) -> dict:
     """How good the measurements themselves are, against the truth of the robot each comes from:
     detection recall of the visible neighbours (Observation.visible: within the detection
     range, line of sight free), false boxes, and the bearing and field-angle errors (the R
-    model's sigma_mu and sigma_omega, measured)."""
+    model's sigma_mu and sigma_omega, measured).  The errors are broken down into azimuth,
+    elevation and field angle, each with its mean (a bias no filter removes) and its lag-1
+    autocorrelation between consecutive frames of one (observer, neighbour) pair (R assumes
+    0: a filter that averages many frames takes correlated errors for independent ones)."""
     diameter = PLKFParams().diameter_m
     visible = found = false = boxes = 0
-    bearing_err, angle_err = [], []
-    for steps in records:
-        for step in steps:
+    bearing_err, errors = [], {}              # errors: (episode, i, j, step) -> (azimuth, elevation, field angle)
+    for e, steps in enumerate(records):
+        for k, step in enumerate(steps):
             for i, obs in enumerate(step.observations):
                 near = set(obs.visible.tolist())
                 labels = {j for _, _, j in obs.detections}
@@ -304,13 +307,26 @@ def measurement_figures(records: list) -> dict:
                         continue
                     p = relative_truth(step.pos, step.yaw, step.vel, i, j, CENTER_DZ_M)[0]
                     bearing_err.append(np.arccos(np.clip(g @ (p / np.linalg.norm(p)), -1.0, 1.0)))
-                    angle_err.append(th - float(true_field_angle(p, diameter)))
-    be, ae = np.asarray(bearing_err), np.asarray(angle_err)
-    return {"visible_within_range": visible, "recall": found / max(visible, 1), "boxes": boxes,
-            "false_boxes": false, "false_box_share": false / max(boxes, 1),
-            "bearing_error_rms_rad": float(np.sqrt(np.mean(be ** 2))) if be.size else float("nan"),
-            "field_angle_error_mean_rad": float(ae.mean()) if ae.size else float("nan"),
-            "field_angle_error_std_rad": float(ae.std()) if ae.size else float("nan"), "n": int(be.size)}
+                    errors[(e, i, j, k)] = (np.angle(np.exp(1j * (np.arctan2(g[1], g[0]) - np.arctan2(p[1], p[0])))),
+                                            np.arcsin(np.clip(g[2], -1.0, 1.0)) - np.arcsin(p[2] / np.linalg.norm(p)),
+                                            th - float(true_field_angle(p, diameter)))
+    be = np.asarray(bearing_err)
+    out = {"visible_within_range": visible, "recall": found / max(visible, 1), "boxes": boxes,
+           "false_boxes": false, "false_box_share": false / max(boxes, 1),
+           "bearing_error_rms_rad": float(np.sqrt(np.mean(be ** 2))) if be.size else float("nan"), "n": int(be.size)}
+    keys = list(errors)
+    values = np.asarray([errors[key] for key in keys], float).reshape(-1, 3)
+    position = {key: n for n, key in enumerate(keys)}
+    following = [position.get(key[:3] + (key[3] + 1,), -1) for key in keys]     # the pair's next frame
+    pairs = np.asarray([(a, b) for a, b in enumerate(following) if b >= 0], int).reshape(-1, 2)
+    for c, name in enumerate(("azimuth", "elevation", "field_angle")):
+        x = values[:, c]
+        mean, std = (float(x.mean()), float(x.std())) if x.size else (float("nan"), float("nan"))
+        d = x - mean
+        lag1 = float(np.mean(d[pairs[:, 0]] * d[pairs[:, 1]]) / std ** 2) if len(pairs) and std > 0 else float("nan")
+        out.update({f"{name}_error_mean_rad": mean, f"{name}_error_std_rad": std,
+                    f"{name}_error_lag1_autocorrelation": lag1})
+    return out
 
 
 def monte_carlo_episodes(seed: int, runs: int, duration_s: float, params: PLKFParams, range_m: float) -> list:
@@ -549,8 +565,11 @@ def run(args) -> int:
                                             f["share_above"]])
         m = fig["measurements"] = measurement_figures(list(records.values()))
         measured.append([label, m["boxes"], m["false_box_share"], m["recall"],
-                         1e3 * m["bearing_error_rms_rad"] / np.sqrt(2), 1e3 * m["field_angle_error_mean_rad"],
-                         1e3 * m["field_angle_error_std_rad"], m["n"]])
+                         1e3 * m["bearing_error_rms_rad"] / np.sqrt(2)]
+                        + [1e3 * m[f"{part}_error_{what}_rad"] for part in ("azimuth", "elevation", "field_angle")
+                           for what in ("mean", "std")]
+                        + [m[f"{part}_error_lag1_autocorrelation"] for part in ("azimuth", "elevation", "field_angle")]
+                        + [m["n"]])
         plotted[label] = runs[0][4]
     seconds = time.monotonic() - t0
     figures.update({"episodes": args.episodes, "duration_s": args.duration, "seconds": seconds,
@@ -604,8 +623,11 @@ def run(args) -> int:
                   tables + [
                    ("Measurements of the neighbours within 3 m", ["measurements", "boxes", "false-box share",
                                                                    "recall of visible", "bearing error per axis (mrad)",
-                                                                   "field-angle bias (mrad)",
-                                                                   "field-angle std (mrad)", "n"], measured)],
+                                                                   "azimuth bias (mrad)", "azimuth std (mrad)",
+                                                                   "elevation bias (mrad)", "elevation std (mrad)",
+                                                                   "field-angle bias (mrad)", "field-angle std (mrad)",
+                                                                   "azimuth lag-1 corr.", "elevation lag-1 corr.",
+                                                                   "field-angle lag-1 corr.", "n"], measured)],
                   figures, args.results, notes)
     return 0
 

@@ -209,9 +209,15 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     assert synth["recall"] == 1.0 and synth["false_boxes"] == 0
     assert synth["bearing_error_rms_rad"] / np.sqrt(2) == pytest.approx(np.sqrt(P.sigma_mu2), rel=0.1)
     assert synth["field_angle_error_std_rad"] == pytest.approx(np.sqrt(P.sigma_omega2), rel=0.1)
+    # ... without bias and independent from frame to frame, as R assumes
+    for part in ("azimuth", "elevation", "field_angle"):
+        assert abs(synth[f"{part}_error_mean_rad"]) < 0.1 * synth[f"{part}_error_std_rad"]
+        assert abs(synth[f"{part}_error_lag1_autocorrelation"]) < 0.1
     # the detector's rows: the committed model on rendered frames, scored against the robot of each box
     det_fig = figures["detector"]
     assert det_fig["measurements"]["recall"] > 0.8 and det_fig["measurements"]["n"] > 100
+    # the box's elevation is the robot centre's (before the near-rim correction: 20 mrad low on average)
+    assert abs(det_fig["measurements"]["elevation_error_mean_rad"]) < 6e-3
     assert det_fig["plkf_converged"]["n"] > 100 and 0 < det_fig["plkf_converged"]["pos_mean_m"] < 0.5
     fitted = det_fig["plkf_fitted_r"]
     tuning_measured = det_fig["fitted_r_measurements"]
