@@ -16,7 +16,8 @@ Methods, on the same measurements:
   bearing-only KF      an EKF on azimuth/elevation only (box size unused);
   raw triangulation    z = (l / theta) g per frame, velocity by frame differences.
 A third table measures the measurements themselves (recall of the visible neighbours,
-false boxes, bearing and field-angle errors), i.e. what R should assume; on the detector
+false boxes, the azimuth, elevation and field-angle errors: bias, std and lag-1
+autocorrelation from frame to frame), i.e. what R should assume; on the detector
 a PLKF with R's two noise levels fitted to the detector (on the tuning seeds) runs too.
 Errors are taken against the true relative position (robot centre at mid-height, from
 the camera) and the true relative velocity in the observer's body frame, for
