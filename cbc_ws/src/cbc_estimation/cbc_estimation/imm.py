@@ -39,7 +39,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.special import logsumexp
 
 from cbc_sim.errors import ConfigError, require_range
 
@@ -157,5 +156,6 @@ class IMMPLKF:
             log_likelihood[k] = -0.5 * (y @ np.linalg.solve(S, y) + logdet + 3 * np.log(2 * np.pi))
             mode.kf.update(z.reshape(3, 1), R=R)
         log_posterior = np.log(np.maximum(self.mode_probability, 1e-300)) + log_likelihood
-        self.mode_probability = np.exp(log_posterior - logsumexp(log_posterior))
+        posterior = np.exp(log_posterior - log_posterior.max())       # the largest is 1: no underflow of all
+        self.mode_probability = posterior / posterior.sum()
         self._combine()

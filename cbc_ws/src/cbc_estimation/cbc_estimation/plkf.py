@@ -168,7 +168,8 @@ def predict_relative_state(kf, dt_s: float, params: PLKFParams, yaw_change_rad: 
     if yaw_change_rad:
         # New body frame = old frame rotated by the yaw change: coordinates rotate back.
         rotation = yaw_rotation(-yaw_change_rad)
-        T = np.kron(np.eye(2), rotation)
+        T = np.zeros((6, 6))
+        T[:3, :3] = T[3:, 3:] = rotation
         kf.x = T @ kf.x
         kf.P = T @ kf.P @ T.T
         kf.x[3:, 0] += rotation @ u - u
