@@ -80,19 +80,19 @@ class Recipe:
 RECIPES = [
     Recipe(
         model="detector_cpu.onnx",
-        commands=["cbc detector train --out results/models/detector_cpu_v4 --scenes 4000 --epochs 15",
-                  "cbc detector calibrate --model results/models/detector_cpu_v4/detector.onnx"],
-        artifact="results/models/detector_cpu_v4/detector.onnx", seed=0, inputs=[],
-        quality=Metric("json", "results/models/detector_cpu_v4/eval.json", "map50", True, 0.0),
+        commands=["cbc detector train --out results/models/detector_cpu_v5 --scenes 4000 --epochs 15",
+                  "cbc detector calibrate --model results/models/detector_cpu_v5/detector.onnx"],
+        artifact="results/models/detector_cpu_v5/detector.onnx", seed=0, inputs=[],
+        quality=Metric("json", "results/models/detector_cpu_v5/eval.json", "map50", True, 0.0),
         tiny_commands=["cbc detector train --out {tmp}/detector --scenes 400 --epochs 4 --eval-scenes 40 --seed 0 --quiet"],
         tiny_artifact="{tmp}/detector/detector.onnx",
         tiny_metric=Metric("json", "{tmp}/detector/eval.json", "map50", True, 0.1),
         note="scenes are rendered from the seed (no input files), 30% of them with a robot 0.32-0.7 m away; "
-             "mAP@0.5 on 300 held-out scenes, seed 999 (0.929 on 1000 others, seed 2999: "
-             "`cbc detector eval --scenes 1000 --seed 2999`); output stride 2; its 2255 s of training "
-             "shared the 2 cores with other jobs (the previous model, 3000 scenes x 12 epochs: 0.920 and 0.918); "
-             "mAP on the raw boxes; the width calibration (to the robots' physical widths) was added later, "
-             "on 2026-12-14, by the second command alone"),
+             "mAP@0.5 on 300 held-out scenes, seed 999; output stride 2; 1877 s of training on 2026-12-16, "
+             "sharing the 2 cores with lighter jobs. v5 is v4's recipe after two fixes: the mirror augmentation's "
+             "centre offset (v4 put its boxes 1.0 px left of their labels, mAP 0.927) and the renderer's "
+             "half-pixel drawing offset; the train command ends with a width calibration on 300 scenes, the "
+             "second command refits it on the same scenes"),
     Recipe(
         model="attention_cpu.onnx",
         commands=["cbc sim record --scenario two_groups --duration 90 --frame-rate 5 --seed 11 "
