@@ -18,7 +18,9 @@ Methods, on the same measurements:
 A third table measures the measurements themselves (recall of the visible neighbours,
 false boxes, the azimuth, elevation and field-angle errors: bias, std and lag-1
 autocorrelation from frame to frame), i.e. what R should assume; on the detector
-a PLKF with R's two noise levels fitted to the detector (on the tuning seeds) runs too.
+a PLKF and the PLKF-IMM with R's two noise levels fitted to the detector (on the tuning
+seeds) run too, and the IMM with R fitted to the errors' long-run variance, counting their
+correlation from frame to frame (frame_correlated_r).
 Errors are taken against the true relative position (robot centre at mid-height, from
 the camera) and the true relative velocity in the observer's body frame, for
 neighbours within 3 m; "converged" leaves out each track's first second.  NEES is the
@@ -330,6 +332,21 @@ def measurement_figures(records: list) -> dict:
     return out
 
 
+def frame_correlated_r(params: PLKFParams, fit: dict) -> PLKFParams:
+    """params with R's noise levels fitted to measured errors (measurement_figures) that are
+    correlated from frame to frame.  A filter that averages n frames of errors with lag-1
+    autocorrelation rho (a first-order autoregressive model) sees the variance of their mean
+    grow as sigma^2 (1 + rho) / (1 - rho) / n, not sigma^2 / n: that long-run variance is the
+    R of a filter with a long memory, such as the IMM's steady mode.  sigma^2 is each error's
+    second moment (its bias included: no filter removes a bias); sigma_mu^2, one level for
+    both bearing axes, is the mean of the azimuth's and the elevation's."""
+    def long_run(part: str) -> float:
+        rho = min(max(fit[f"{part}_error_lag1_autocorrelation"], 0.0), 0.95)
+        return (fit[f"{part}_error_std_rad"] ** 2 + fit[f"{part}_error_mean_rad"] ** 2) * (1 + rho) / (1 - rho)
+    return replace(params, sigma_mu2=(long_run("azimuth") + long_run("elevation")) / 2,
+                   sigma_omega2=long_run("field_angle")).validate()
+
+
 def monte_carlo_episodes(seed: int, runs: int, duration_s: float, params: PLKFParams, range_m: float) -> list:
     """`runs` independent episodes (seeds seed, seed + 1, ...) measured by the synthetic camera:
     each run its own truth (start, walkers' turns) and its own measurement noise, as
@@ -542,10 +559,14 @@ def run(args) -> int:
             source_filters.append((f"PLKF (paper Q, R fitted: sigma_mu^2 {fitted.sigma_mu2:.3g}, sigma_omega^2 "
                                    f"{fitted.sigma_omega2:.3g})", "plkf_fitted_r", fitted, None))
             if imm is not None:
-                # The IMM's modes have little position noise: with the paper's R, 18 times too small for
-                # the detector's bearings, its gate drops the robot's own box and its tracks restart.
+                # The IMM's modes have little position noise and average many frames: it needs an R
+                # that fits the detector's errors, and one that counts their correlation in time.
                 source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, R fitted)", "plkf_imm_fitted_r", fitted,
                                        imm))
+                correlated = frame_correlated_r(paper, fit)
+                source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, R fitted, frame-correlated: sigma_mu^2 "
+                                       f"{correlated.sigma_mu2:.3g}, sigma_omega^2 {correlated.sigma_omega2:.3g})",
+                                       "plkf_imm_correlated_r", correlated, imm))
         runs = [(name, key, p, mm, simulate(p, records, args.range, baselines=(key == "plkf"), imm=mm))
                 for name, key, p, mm in source_filters]
         fig = figures if label == "synthetic" else figures.setdefault(label, {})
@@ -588,8 +609,9 @@ def run(args) -> int:
              f"PLKF's noise model; 'detector' = every robot's four cameras rendered as sim_node renders them "
              f"(noise std 2), stitched and run through {args.detector}, boxes turned into bearings and field "
              f"angles as detector_node does (no attention: every detection goes to the tracker), each box scored "
-             f"against the robot whose visible pixels best match it (false boxes measure no error); its 'R fitted' filter takes "
-             f"sigma_mu^2 and sigma_omega^2 from the detector's errors on the tuning episodes' seeds. "
+             f"against the robot whose visible pixels best match it (false boxes measure no error); its 'R fitted' filters take "
+             f"sigma_mu^2 and sigma_omega^2 from the detector's errors on the tuning episodes' seeds ('frame-correlated': "
+             f"their long-run variance, sigma^2 (1 + rho) / (1 - rho) with rho their lag-1 autocorrelation, bias included). "
              f"Goal: mean position error <= {GOAL_MEAN_M} m with std <= {GOAL_STD_M} m, and the average NEES inside "
              f"its 95% band (here over {k} synthetic samples per filter). Paper Q: sigma_p^2 {paper.sigma_p2:g} "
              f"m^2/s, sigma_v^2 {paper.sigma_v2:g} m^2/s^3.")

@@ -216,14 +216,19 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     # the detector's rows: the committed model on rendered frames, scored against the robot of each box
     det_fig = figures["detector"]
     assert det_fig["measurements"]["recall"] > 0.8 and det_fig["measurements"]["n"] > 100
-    # the box's elevation is the robot centre's (before the near-rim correction: 20 mrad low on average)
-    assert abs(det_fig["measurements"]["elevation_error_mean_rad"]) < 6e-3
+    # the box's elevation is the robot centre's (before the near-rim correction: 20 mrad low on average),
+    # its azimuth too (detector v4, its mirror augmentation one output cell off: 13.7 mrad)
+    assert abs(det_fig["measurements"]["elevation_error_mean_rad"]) < 5e-3
+    assert abs(det_fig["measurements"]["azimuth_error_mean_rad"]) < 3e-3
     assert det_fig["plkf_converged"]["n"] > 100 and 0 < det_fig["plkf_converged"]["pos_mean_m"] < 0.5
     fitted = det_fig["plkf_fitted_r"]
     tuning_measured = det_fig["fitted_r_measurements"]
     assert fitted["sigma_mu2"] == pytest.approx(tuning_measured["bearing_error_rms_rad"] ** 2 / 2)
     assert fitted["sigma_omega2"] == pytest.approx(tuning_measured["field_angle_error_std_rad"] ** 2)
-    assert fitted["sigma_mu2"] > 10 * P.sigma_mu2          # box centres: far coarser bearings than the paper's R
+    assert fitted["sigma_mu2"] > 2 * P.sigma_mu2           # box centres: coarser bearings than the paper's R
+    correlated = det_fig["plkf_imm_correlated_r"]
+    assert correlated["sigma_mu2"] == pytest.approx(bench.frame_correlated_r(P, tuning_measured).sigma_mu2)
+    assert correlated["sigma_mu2"] > fitted["sigma_mu2"] and correlated["sigma_omega2"] > fitted["sigma_omega2"]
     for key in ("plkf_tuned", "plkf_imm"):
         mc = figures[key]["monte_carlo_nees"]["plkf_nees_planar"]["all"]
         assert mc["runs"] == 20 and mc["cells"] > 0 and mc["band_low"] < 4 < mc["band_high"]
@@ -359,6 +364,20 @@ def test_imm_params_name_what_is_wrong():
         Tracker(P, imm=IMMParams(switch_rate_hz=-1.0))
     modes = IMMParams.from_lists([1e-6, 1e-5], [1e-5, 5e-3], 0.5).modes
     assert [(m.sigma_p2, m.sigma_v2) for m in modes] == [(1e-6, 1e-5), (1e-5, 5e-3)]
+
+
+def test_frame_correlated_r_is_the_long_run_variance():
+    """Independent errors keep their second moment; errors with lag-1 autocorrelation 0.5
+    average out three times slower, so R triples."""
+    fit = {"azimuth_error_std_rad": 3e-3, "azimuth_error_mean_rad": 4e-3, "azimuth_error_lag1_autocorrelation": 0.0,
+           "elevation_error_std_rad": 1e-3, "elevation_error_mean_rad": 0.0, "elevation_error_lag1_autocorrelation": 0.5,
+           "field_angle_error_std_rad": 2e-3, "field_angle_error_mean_rad": 0.0,
+           "field_angle_error_lag1_autocorrelation": -0.2}
+    from cbc_estimation import bench
+    r = bench.frame_correlated_r(PLKFParams(), fit)
+    assert r.sigma_mu2 == pytest.approx((25e-6 + 3 * 1e-6) / 2)
+    assert r.sigma_omega2 == pytest.approx(4e-6)            # a negative correlation is not credited
+    assert (r.sigma_p2, r.sigma_v2) == (PLKFParams().sigma_p2, PLKFParams().sigma_v2)
 
 
 def test_bench_refuses_a_missing_detector_model(tmp_path, capsys):
