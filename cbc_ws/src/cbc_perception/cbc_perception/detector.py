@@ -38,6 +38,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from cbc_sim.camera import unit_direction
+
 
 @dataclass
 class DetectorConfig:
@@ -280,10 +282,8 @@ def box_measurements(boxes: np.ndarray, panorama, scale_x: float = 1.0, scale_y:
     u = (boxes[:, 0] + boxes[:, 2]) / 2 * scale_x
     v = (boxes[:, 1] + boxes[:, 3]) / 2 * scale_y
     angles = panorama.angle_of_width((boxes[:, 2] - boxes[:, 0]) * scale_x)
-    az = panorama.azimuth(u)
     el = np.arctan(centre_elevation_tan(np.tan(panorama.elevation(v)), angles))
-    bearings = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
-    return bearings.reshape(-1, 3), angles
+    return unit_direction(panorama.azimuth(u), el).reshape(-1, 3), angles
 
 
 def centre_elevation_tan(box_centre_tan: np.ndarray, field_angle_rad: np.ndarray) -> np.ndarray:

@@ -109,8 +109,7 @@ class Panorama:
 
     def bearing(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Unit body-frame direction [..., 3] of panorama pixel coordinates (u, v)."""
-        az, el = self.azimuth(u), self.elevation(v)
-        return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
+        return unit_direction(self.azimuth(u), self.elevation(v))
 
     def pixel(self, direction_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(u, v) of body-frame directions [..., 3] (u in the core range)."""
@@ -122,6 +121,12 @@ class Panorama:
     def angle_of_width(self, width_px: np.ndarray) -> np.ndarray:
         """Horizontal angle (rad) subtended by a span of `width_px` columns."""
         return np.asarray(width_px, float) * self.rad_per_px
+
+
+def unit_direction(azimuth_rad: np.ndarray, elevation_rad: np.ndarray) -> np.ndarray:
+    """Unit body-frame direction [..., 3] of an azimuth (counter-clockwise from x) and elevation."""
+    az, el = np.asarray(azimuth_rad, float), np.asarray(elevation_rad, float)
+    return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
 
 
 def subtended_angle_rad(distance_m: np.ndarray, diameter_m: float) -> np.ndarray:
