@@ -61,7 +61,7 @@ from scipy.stats import chi2
 from cbc_sim import cli_util
 from cbc_sim.errors import ConfigError, InputError, require_range
 from cbc_sim.graphs import vision_graph
-from cbc_sim.kinematics import rotate
+from cbc_sim.kinematics import rotate, wrap_angle
 from cbc_sim.params import SimParams
 from cbc_sim.results import results_dir, write_results
 from cbc_sim.scenarios import make_swarm
@@ -309,9 +309,10 @@ def measurement_figures(records: list) -> dict:
                     if j < 0 or j not in near:
                         continue
                     p = relative_truth(step.pos, step.yaw, step.vel, i, j, CENTER_DZ_M)[0]
-                    bearing_err.append(np.arccos(np.clip(g @ (p / np.linalg.norm(p)), -1.0, 1.0)))
-                    errors[(e, i, j, k)] = (np.angle(np.exp(1j * (np.arctan2(g[1], g[0]) - np.arctan2(p[1], p[0])))),
-                                            np.arcsin(np.clip(g[2], -1.0, 1.0)) - np.arcsin(p[2] / np.linalg.norm(p)),
+                    true_bearing = p / np.linalg.norm(p)
+                    bearing_err.append(np.arccos(np.clip(g @ true_bearing, -1.0, 1.0)))
+                    errors[(e, i, j, k)] = (wrap_angle(np.arctan2(g[1], g[0]) - np.arctan2(p[1], p[0])),
+                                            np.arcsin(np.clip(g[2], -1.0, 1.0)) - np.arcsin(true_bearing[2]),
                                             th - float(true_field_angle(p, diameter)))
     be = np.asarray(bearing_err)
     out = {"visible_within_range": visible, "recall": found / max(visible, 1), "boxes": boxes,

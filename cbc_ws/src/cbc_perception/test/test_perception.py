@@ -16,6 +16,7 @@ from cbc_perception.stitch import Stitcher
 from cbc_sim.bag import BagWriter
 from cbc_sim.camera import load_rig
 from cbc_sim.errors import InputError
+from cbc_sim.kinematics import wrap_angle
 from cbc_sim.params import RobotParams
 from cbc_sim.render import Renderer, RenderOptions
 from cbc_sim.ros_convert import odometry_msg
@@ -125,7 +126,7 @@ def test_the_true_box_of_a_rendered_robot_points_at_its_centre(distance_m):
         boxes = boxes[np.argsort(boxes[:, 2] - boxes[:, 0])[-1:]]          # a seam's wrap copy: the whole one
         g = box_measurements(boxes, rig.panorama)[0][0]
         centre_tan = (robot.height_m / 2 - rig.camera_height_m) / distance_m
-        az_err.append(np.angle(np.exp(1j * (np.arctan2(g[1], g[0]) - az))))
+        az_err.append(wrap_angle(np.arctan2(g[1], g[0]) - az))
         el_err.append(np.arcsin(g[2]) - np.arctan(centre_tan))
     assert abs(np.mean(az_err)) < 2e-3 and abs(np.mean(el_err)) < 2e-3, (np.mean(az_err), np.mean(el_err))
 
