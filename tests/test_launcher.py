@@ -49,8 +49,12 @@ def test_robot_mode_starts_one_robots_five_nodes_and_stops_cleanly(tmp_path):
     proc.send_signal(signal.SIGINT)
     t0 = time.monotonic()
     out, _ = proc.communicate(timeout=20)
+    stop_s = time.monotonic() - t0
     assert proc.returncode == 0, out
-    assert time.monotonic() - t0 < 5.0, "stopping took longer than 5 s"
+    # Every node stops on the launcher's SIGINT; none waits for its SIGKILL.
+    assert "killed:" not in out, out
+    assert "5 of 5 processes stopped on SIGINT" in out, out
+    assert stop_s < 5.0, f"stopping took {stop_s:.2f} s:\n{out}"
     logs = sorted(p.name for p in (tmp_path / "runs").glob("launch_*/logs/*.log"))
     assert logs == [f"robot_1_{n}.log" for n in ("attention", "controller", "detector", "estimator", "stitcher")]
     assert not any(p.name == "sim.log" for p in (tmp_path / "runs").rglob("*.log"))

@@ -74,6 +74,8 @@ class EstimatorNode(Node):
         self.log_throttle = Throttle(1.0)
         self.stats = ComputeStats()
         add_stats_reporting(self, self.stats)
+        self.get_logger().info(f"motion model {model}, track timeout {timeout} s, gate probability {gate}, "
+                               f"min_hits {self.min_hits}")
 
     def on_odom(self, msg: Odometry) -> None:
         t = msg.twist.twist

@@ -9,7 +9,8 @@ with parameters from config/launch/<node>.yaml (plus common.yaml: `/**` values s
 use_sim_time) and a few per-run overrides.  --single-process runs one process per
 robot with all five nodes in one executor (robot_stack).  Logs go to a new run folder,
 one file per process.  SIGINT/SIGTERM stop everything: SIGINT to every process group,
-SIGKILL to what is left after 5 s.  A node that dies is reported with the tail of its
+SIGKILL to what is left after 5 s (named on stdout, its Python stacks first dumped into
+its log by SIGUSR1).  A node that dies is reported with the tail of its
 log and restarted up to --max-restarts times; then the launch stops with exit code 1.
 The launch ends when sim_node reaches --duration (exit 0).
 
@@ -318,18 +319,34 @@ class Launcher:
         return STOPPED_EXIT
 
     def shutdown(self, grace_s: float = 5.0) -> None:
+        """SIGINT to every live process group, up to `grace_s` for them to exit, then SIGKILL.
+        A process that needed the SIGKILL is named on stdout: a node that does not stop on
+        SIGINT is a defect to find, not a detail to hide."""
         live = [p for p in self.lp.procs if p.popen and p.popen.poll() is None]
+        t0 = time.monotonic()
         for p in live:
             try:
                 os.killpg(p.popen.pid, signal.SIGINT)
             except ProcessLookupError:
                 pass
-        deadline = time.monotonic() + grace_s
+        deadline = t0 + grace_s
+        killed = []
         for p in live:
             try:
                 p.popen.wait(max(0.05, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                pass
+                killed.append(p.name)
+                try:
+                    os.kill(p.popen.pid, signal.SIGUSR1)    # a CBC node dumps its stacks into its log
+                    time.sleep(0.2)
+                except ProcessLookupError:
+                    pass
+        if live:
+            print(f"{len(live) - len(killed)} of {len(live)} processes stopped on SIGINT within "
+                  f"{time.monotonic() - t0:.2f} s", flush=True)
+        if killed:
+            print(f"not stopped {grace_s:.1f} s after SIGINT, killed: {', '.join(killed)} "
+                  f"(their logs: {', '.join(str(p.log) for p in live if p.name in killed)})", flush=True)
         for p in self.lp.procs:
             if p.popen is None:
                 continue

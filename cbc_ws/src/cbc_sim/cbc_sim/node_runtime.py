@@ -4,6 +4,7 @@ and log throttling.  Imported by node modules only (it imports rclpy).
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import signal
 import sys
@@ -123,11 +124,16 @@ def run_nodes(factories, args=None) -> int:
     # rclpy's own signal handler shuts the context down at once, so a callback that is
     # publishing at that moment dies with "context is invalid".  Instead SIGINT and
     # SIGTERM raise KeyboardInterrupt here, between callbacks, and we shut down in order.
-    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    # The handlers come before rclpy.init and the init is inside the try: a signal that lands
+    # while the context starts still ends in the clean shutdown below.
     signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     signal.signal(signal.SIGINT, _raise_keyboard_interrupt)
+    # `kill -USR1 PID` writes every thread's Python stack to stderr (the node's log): how a
+    # node that hangs shows where (cbc launch sends it before killing one that does not stop).
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     nodes, code = [], 0
     try:
+        rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
         executor = SingleThreadedExecutor()
         for make in factories:
             node = make()
