@@ -97,21 +97,23 @@ RECIPES = [
         model="attention_cpu.onnx",
         commands=["cbc sim record --scenario two_groups --duration 90 --frame-rate 5 --seed 11 "
                   "--out results/pipeline/expert_bag --quiet",
-                  "cbc labels --bag results/pipeline/expert_bag --graph results/pipeline/graph_bag "
-                  "--out results/pipeline/labels --quiet",
-                  "cbc attention train --labels results/pipeline/labels --use truth --epochs 30 --seed 0 "
-                  "--out results/models/attention_truth_cpu --quiet"],
-        artifact="results/models/attention_truth_cpu/attention.onnx", seed=0,
+                  "cbc labels --bag results/pipeline/expert_bag --out results/pipeline/labels --quiet",
+                  "cbc attention train --labels results/pipeline/labels --use truth --epochs 30 --seed 1 "
+                  "--out results/models/attention_truth_cpu_s1 --quiet"],
+        artifact="results/models/attention_truth_cpu_s1/attention.onnx", seed=1,
         inputs=["results/pipeline/labels/labels.npz"],
-        quality=Metric("json", "results/models/attention_truth_cpu/train.json", "val_kl", False, 0.0),
+        quality=Metric("json", "results/models/attention_truth_cpu_s1/train.json", "val_kl", False, 0.0),
         tiny_commands=["cbc labels --bag bags/sample_two_groups --out {tmp}/labels --quiet",
                        "cbc attention train --labels {tmp}/labels --use truth --epochs 10 --seed 0 "
                        "--out {tmp}/attention --quiet"],
         tiny_artifact="{tmp}/attention/attention.onnx",
         tiny_metric=Metric("json", "{tmp}/attention/train.json", "val_kl", False, 0.1),
-        reconstructed=True,
-        note="imitates the TRUE-graph labels, not the GVAE's: when it was made, the GVAE graph of this bag was "
-             "near empty; the current GVAE's is partly right (precision 0.41 on two_groups, issue 4)"),
+        note="imitates the TRUE-graph labels, not the GVAE's (cbc labels without --graph). Chosen on 2026-12-17 "
+             "among three nets by the lowest closed-loop AE on perception episodes of their own (cbc policy eval "
+             "--mode perception --episodes 10 --duration 20 --seed 200, the truth policy of that day's demo): "
+             "the previous committed net (2026-12-13 labels, drawn before the renderer's half-pixel fix) 0.068, "
+             "this recipe with --seed 0 0.057, with --seed 1 (this net) 0.056; the table's episodes (seeds "
+             "100-109) were not used for the choice. 30 epochs took 845 s on 2 shared cores"),
     Recipe(
         model="gvae_cpu.pt",
         commands=["cbc sim dataset --out results/data/flocking_2k --sims 2000 --steps 50 --seed 0 --workers 2 --quiet",
