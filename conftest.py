@@ -71,13 +71,21 @@ def running_nodes() -> list:
     return [str(p) for p in processes_on_domain(os.environ["ROS_DOMAIN_ID"], re.escape(str(INSTALL)) + r"/.*/lib/")]
 
 
+def _default_sigint() -> None:
+    """In the child before exec: SIGINT back to its default.  A test run started as a
+    background job of a non-interactive shell (`nohup make test &`, some CI runners) has
+    SIGINT ignored, and its children would inherit that: a node then drops a SIGINT that
+    comes before run_nodes installs its handler, as no terminal or launcher would make it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class NodeProcess:
     def __init__(self, cmd: list, log_path: Path, env: dict, cwd: Path) -> None:
         self.cmd = cmd
         self.log_path = log_path
         self._log = open(log_path, "w")
         self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env, cwd=cwd,
-                                     start_new_session=True)
+                                     start_new_session=True, preexec_fn=_default_sigint)
 
     @property
     def pid(self) -> int:
