@@ -86,3 +86,28 @@ def test_a_simulation_stopped_before_its_duration_exits_130(tmp_path):
     assert proc.returncode == 130, out
     assert "before the simulation reached its duration" in out
     assert running_nodes() == [], "orphan processes"
+
+
+def test_a_process_that_ignores_sigint_is_named_and_killed(tmp_path, capsys):
+    import sys
+    import time
+    from cbc_policy.launcher import LaunchPlan, Launcher, Proc
+    ignores = Proc("stubborn", [sys.executable, "-c", "import signal, time; signal.signal(signal.SIGINT, "
+                                "signal.SIG_IGN); print('re' + 'ady', flush=True); time.sleep(60)"], tmp_path / "stubborn.log")
+    stops = Proc("polite", [sys.executable, "-c", "import signal, time; signal.signal(signal.SIGINT, "
+                             "signal.default_int_handler); print('re' + 'ady', flush=True); time.sleep(60)"],
+                 tmp_path / "polite.log")
+    # each sets its SIGINT handling itself: a test run as a background job inherits SIGINT ignored
+    launcher = Launcher(LaunchPlan(procs=[ignores, stops], run_dir=tmp_path), max_restarts=0)
+    for p in launcher.lp.procs:
+        p.start({})
+    deadline = time.monotonic() + 20
+    # (the log's first line is the command itself, which spells the word apart)
+    while not all("\nready" in p.tail() for p in launcher.lp.procs):
+        assert time.monotonic() < deadline, [p.tail() for p in launcher.lp.procs]
+        time.sleep(0.05)
+    launcher.shutdown(grace_s=1.0)
+    out = capsys.readouterr().out
+    assert "1 of 2 processes stopped on SIGINT" in out
+    assert f"killed: stubborn (their logs: {tmp_path / 'stubborn.log'})" in out
+    assert ignores.popen.returncode is not None and stops.popen.returncode is not None

@@ -330,23 +330,24 @@ class Launcher:
             except ProcessLookupError:
                 pass
         deadline = t0 + grace_s
-        killed = []
+        stuck = []
         for p in live:
             try:
                 p.popen.wait(max(0.05, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                killed.append(p.name)
+                stuck.append(p)
+        if live:
+            print(f"{len(live) - len(stuck)} of {len(live)} processes stopped on SIGINT within "
+                  f"{time.monotonic() - t0:.2f} s", flush=True)
+        if stuck:
+            for p in stuck:
                 try:
                     os.kill(p.popen.pid, signal.SIGUSR1)    # a CBC node dumps its stacks into its log
-                    time.sleep(0.2)
                 except ProcessLookupError:
                     pass
-        if live:
-            print(f"{len(live) - len(killed)} of {len(live)} processes stopped on SIGINT within "
-                  f"{time.monotonic() - t0:.2f} s", flush=True)
-        if killed:
-            print(f"not stopped {grace_s:.1f} s after SIGINT, killed: {', '.join(killed)} "
-                  f"(their logs: {', '.join(str(p.log) for p in live if p.name in killed)})", flush=True)
+            time.sleep(0.2)                                 # for the dumps to be written
+            print(f"not stopped {grace_s:.1f} s after SIGINT, killed: {', '.join(p.name for p in stuck)} "
+                  f"(their logs: {', '.join(str(p.log) for p in stuck)})", flush=True)
         for p in self.lp.procs:
             if p.popen is None:
                 continue
