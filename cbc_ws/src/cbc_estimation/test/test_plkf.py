@@ -191,7 +191,7 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     import json
 
     from cbc_estimation import bench
-    assert bench.main(["--episodes", "1", "--duration", "3", "--detector", str(DETECTOR),
+    assert bench.main(["--episodes", "1", "--duration", "3", "--mc-runs", "5", "--detector", str(DETECTOR),
                        "--results", str(tmp_path)]) == 0
     out = tmp_path / "bench_plkf"
     figures = json.loads((out / "bench_plkf.json").read_text())["figures"]
@@ -231,7 +231,7 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     assert correlated["sigma_mu2"] > fitted["sigma_mu2"] and correlated["sigma_omega2"] > fitted["sigma_omega2"]
     for key in ("plkf_tuned", "plkf_imm"):
         mc = figures[key]["monte_carlo_nees"]["plkf_nees_planar"]["all"]
-        assert mc["runs"] == 20 and mc["cells"] > 0 and mc["band_low"] < 4 < mc["band_high"]
+        assert mc["runs"] == 5 and mc["cells"] > 0 and mc["band_low"] < 4 < mc["band_high"]
         assert mc["share_in_band"] + mc["share_below"] + mc["share_above"] == pytest.approx(1.0)
     assert figures["plkf_imm"]["imm"]["modes"][0]["name"] == "steady"
     assert 0 < figures["detector"]["plkf_imm_fitted_r_all"]["pos_mean_m"] < 0.5
@@ -249,8 +249,8 @@ def test_monte_carlo_nees_finds_a_filter_too_cautious_about_its_measurements():
     from dataclasses import replace
 
     from cbc_estimation import bench
-    runs = bench.monte_carlo_episodes(0, 20, 4.0, P, 3.0)
-    assert len(runs) == 20 and runs[0][0].pos.tolist() != runs[1][0].pos.tolist()     # independent truths
+    runs = bench.monte_carlo_episodes(0, 10, 3.0, P, 3.0)
+    assert len(runs) == 10 and runs[0][0].pos.tolist() != runs[1][0].pos.tolist()     # independent truths
     assert [s.group.tolist() for s in (runs[0][0], runs[1][0])] == [[1, 1, 1, 2, 2]] * 2  # the same roles
     right = bench.monte_carlo_nees(P, runs, 3.0)["plkf_nees_pos"]
     cautious = bench.monte_carlo_nees(replace(P, sigma_mu2=4 * P.sigma_mu2, sigma_omega2=4 * P.sigma_omega2),

@@ -84,7 +84,8 @@ RECIPES = [
                   "cbc detector calibrate --model results/models/detector_cpu_v5/detector.onnx"],
         artifact="results/models/detector_cpu_v5/detector.onnx", seed=0, inputs=[],
         quality=Metric("json", "results/models/detector_cpu_v5/eval.json", "map50", True, 0.0),
-        tiny_commands=["cbc detector train --out {tmp}/detector --scenes 400 --epochs 4 --eval-scenes 40 --seed 0 --quiet"],
+        tiny_commands=["cbc detector train --out {tmp}/detector --scenes 400 --epochs 4 --eval-scenes 40 "
+                       "--calibration-scenes 40 --seed 0 --quiet"],
         tiny_artifact="{tmp}/detector/detector.onnx",
         tiny_metric=Metric("json", "{tmp}/detector/eval.json", "map50", True, 0.1),
         note="scenes are rendered from the seed (no input files), 30% of them with a robot 0.32-0.7 m away; "
@@ -104,7 +105,7 @@ RECIPES = [
         inputs=["results/pipeline/labels/labels.npz"],
         quality=Metric("json", "results/models/attention_truth_cpu_s1/train.json", "val_kl", False, 0.0),
         tiny_commands=["cbc labels --bag bags/sample_two_groups --out {tmp}/labels --quiet",
-                       "cbc attention train --labels {tmp}/labels --use truth --epochs 10 --seed 0 "
+                       "cbc attention train --labels {tmp}/labels --use truth --epochs 5 --seed 0 "
                        "--out {tmp}/attention --quiet"],
         tiny_artifact="{tmp}/attention/attention.onnx",
         tiny_metric=Metric("json", "{tmp}/attention/train.json", "val_kl", False, 0.1),

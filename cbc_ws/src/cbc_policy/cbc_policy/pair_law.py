@@ -31,7 +31,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cbc_sim.kinematics import clip_speed
 
 BASIS = ("1", "d", "1/d", "1/d^2", "1/d^3")
 MIN_DISTANCE_M = 0.05            # distances are floored here (two robots never overlap this much)
@@ -70,17 +69,25 @@ def best_neighbour_subsets(pulls: np.ndarray, vel: np.ndarray, present: np.ndarr
     rows = np.arange(n)[:, None]
     adj = np.zeros((r_, n, n), np.float32)
     residual = np.full((r_, n), np.inf)
+    max_speed2 = max_speed ** 2
+    # x and y apart, summed pulls by a matrix product and squared errors compared: the same
+    # search as norm(clip_speed(sum) - v) per subset, 4x faster (it is the pair-law fit's cost).
     for lo in range(0, r_, chunk_rows):
         hi = min(r_, lo + chunk_rows)
-        u = np.einsum("km,rnmc->rnkc", bits, pulls[lo:hi][:, rows, others])            # [r, N, K, 2]
+        own = pulls[lo:hi][:, rows, others]                                             # [r, N, N-1, 2]
+        ux, uy = own[..., 0] @ bits.T, own[..., 1] @ bits.T                             # [r, N, K]
         if offset is not None:
-            u = u + offset[lo:hi, :, None, :]
-        err = np.linalg.norm(clip_speed(u, max_speed) - vel[lo:hi, :, None, :], axis=-1)
+            ux, uy = ux + offset[lo:hi, :, None, 0], uy + offset[lo:hi, :, None, 1]
+        speed2 = ux * ux + uy * uy
+        fast = speed2 > max_speed2
+        scale = np.sqrt(max_speed2 / np.where(fast, speed2, max_speed2))           # clip_speed's factor
+        ex, ey = ux * scale - vel[lo:hi, :, None, 0], uy * scale - vel[lo:hi, :, None, 1]
+        err2 = ex * ex + ey * ey
         slot_ok = present[lo:hi, :, None] & present[lo:hi][:, others]                    # [r, N, N-1]
-        allowed = ~np.any((bits[None, None] > 0) & ~slot_ok[:, :, None, :], axis=-1)    # [r, N, K]
-        err = np.where(allowed, err, np.inf)
-        best = err.argmin(-1)
-        res = np.take_along_axis(err, best[..., None], -1)[..., 0]
+        blocked = (~slot_ok).astype(np.float64) @ bits.T                                 # absent slots used
+        err2[blocked > 0] = np.inf
+        best = err2.argmin(-1)
+        res = np.sqrt(np.take_along_axis(err2, best[..., None], -1)[..., 0])
         chosen = bits[best] * (res <= tol_mps)[..., None]
         block = np.zeros((hi - lo, n, n), np.float32)
         np.put_along_axis(block, np.broadcast_to(others, chosen.shape), chosen, axis=-1)

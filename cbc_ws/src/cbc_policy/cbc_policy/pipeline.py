@@ -41,7 +41,8 @@ REPO = Path(os.environ.get("CBC_ROOT", Path(__file__).resolve().parents[4]))
 # 1.6x too far, the closed-loop collision of one launch seed in five), at 10 at 0.88.
 DEFAULT = {
     "seed": 0, "bag_duration_s": 60.0, "graph_sims": 1000, "gvae_epochs": 24, "detector_scenes": 1000,
-    "detector_epochs": 10, "attention_epochs": 15, "policy_sims": 40, "policy_epochs": 60,
+    "detector_epochs": 10, "detector_eval_scenes": 300, "detector_calibration_scenes": 300, "attention_epochs": 15,
+    "policy_sims": 40, "policy_epochs": 60,
     "policy_push_std_mps": 0.3,
     # The expert bag's followers (GVAE graph, attention labels) are pushed off their motion too.
     # Undisturbed, group I never spreads beyond 1.2 m, and the GVAE graph of the bag missed 14%
@@ -63,8 +64,8 @@ DEFAULT = {
 # Every stage on the smallest inputs it takes (about 2 minutes here): for the test of the demo
 # itself and for trying a change end to end; its figures mean nothing.
 TINY = dict(DEFAULT, bag_duration_s=12.0, graph_sims=200, gvae_epochs=6, detector_scenes=60, detector_epochs=1,
-            attention_epochs=1, policy_sims=10, policy_epochs=2, closed_loop_s=4.0, eval_episodes=1,
-            eval_duration_s=4.0)
+            detector_eval_scenes=40, detector_calibration_scenes=40, attention_epochs=1, policy_sims=10,
+            policy_epochs=2, closed_loop_s=4.0, eval_episodes=1, eval_duration_s=4.0)
 BUDGETS = {"default": DEFAULT, "tiny": TINY}
 
 
@@ -154,12 +155,14 @@ class Pipeline:
 
     def models(self):
         s = self.s
-        dkey = digest("detector", s["detector_scenes"], s["detector_epochs"], s["seed"],
+        dkey = digest("detector", s["detector_scenes"], s["detector_epochs"], s["seed"], s["detector_eval_scenes"],
+                      s["detector_calibration_scenes"],
                       REPO / "cbc_ws/src/cbc_perception/cbc_perception/detector.py",
                       REPO / "cbc_ws/src/cbc_perception/cbc_perception/detector_cli.py")
         self.detector_dir = self.cached("detector", dkey, lambda tmp: self.sh(
             ["detector", "train", "--out", tmp, "--scenes", s["detector_scenes"], "--epochs", s["detector_epochs"],
-             "--seed", s["seed"], "--quiet"], "detector_train"))
+             "--seed", s["seed"], "--eval-scenes", s["detector_eval_scenes"], "--calibration-scenes",
+             s["detector_calibration_scenes"], "--quiet"], "detector_train"))
         akey = digest("attention", self.labels_dir / "labels.npz", s["attention_epochs"], s["seed"], s["graph"])
         self.attention_dir = self.cached("attention", akey, lambda tmp: self.sh(
             ["attention", "train", "--labels", self.labels_dir, "--out", tmp,
