@@ -20,7 +20,9 @@ false boxes, the azimuth, elevation and field-angle errors: bias, std and lag-1
 autocorrelation from frame to frame), i.e. what R should assume; on the detector
 a PLKF and the PLKF-IMM with R's two noise levels fitted to the detector (on the tuning
 seeds) run too, and the IMM with R fitted to the errors' long-run variance, counting their
-correlation from frame to frame (frame_correlated_r).
+correlation from frame to frame (frame_correlated_r), once as it is and once with R's vertical
+entry from the elevation errors' 2-s means (window_long_run_variance: their bias persists
+longer than a lag-1 model says, and a ground robot's relative z is averaged over seconds).
 Errors are taken against the true relative position (robot centre at mid-height, from
 the camera) and the true relative velocity in the observer's body frame, for
 neighbours within 3 m; "converged" leaves out each track's first second.  NEES is the
@@ -75,6 +77,7 @@ from .tracks import Detection, Tracker
 GOAL_MEAN_M, GOAL_STD_M = 0.078, 0.035
 MONTE_CARLO_SEED_OFFSET = 2000      # the Monte Carlo runs' seeds: --seed + 2000, + 2001, ...
 CONVERGE_S = 1.0
+LONG_RUN_WINDOW_S = 2.0          # the error means behind the vertical-R row: about the IMM's memory
 CENTER_DZ_M = SimParams().robot.height_m / 2 - 0.2     # robot centre relative to the camera height
 
 
@@ -323,14 +326,40 @@ def measurement_figures(records: list) -> dict:
     position = {key: n for n, key in enumerate(keys)}
     following = [position.get(key[:3] + (key[3] + 1,), -1) for key in keys]     # the pair's next frame
     pairs = np.asarray([(a, b) for a, b in enumerate(following) if b >= 0], int).reshape(-1, 2)
+    window = int(round(LONG_RUN_WINDOW_S / SimParams().dt_s))
+    long_run = window_long_run_variance(errors, window)
     for c, name in enumerate(("azimuth", "elevation", "field_angle")):
         x = values[:, c]
         mean, std = (float(x.mean()), float(x.std())) if x.size else (float("nan"), float("nan"))
         d = x - mean
         lag1 = float(np.mean(d[pairs[:, 0]] * d[pairs[:, 1]]) / std ** 2) if len(pairs) and std > 0 else float("nan")
         out.update({f"{name}_error_mean_rad": mean, f"{name}_error_std_rad": std,
-                    f"{name}_error_lag1_autocorrelation": lag1})
+                    f"{name}_error_lag1_autocorrelation": lag1,
+                    f"{name}_error_long_run_variance_rad2": float(long_run[c])})
+    out["long_run_window_frames"] = window
     return out
+
+
+def window_long_run_variance(errors: dict, window: int) -> np.ndarray:
+    """W times the mean square of the means of W consecutive frames' errors, per error part:
+    errors {(episode, i, j, step): (azimuth, elevation, field angle)}.  For independent errors
+    this is their second moment at any W; errors that persist (a slowly varying bias of one
+    pair) make it grow with W, which a lag-1 (first-order autoregressive) model misses.  The
+    window means take consecutive frames of one pair only; nan when no pair has W of them."""
+    runs = defaultdict(list)
+    for key in sorted(errors):
+        runs[key[:3]].append(key)
+    means = []
+    for keys in runs.values():
+        start = 0
+        for n in range(1, len(keys) + 1):
+            if n == len(keys) or keys[n][3] != keys[n - 1][3] + 1:      # a contiguous run ends
+                for lo in range(start, n - window + 1, window):
+                    means.append(np.mean([errors[k] for k in keys[lo:lo + window]], 0))
+                start = n
+    if not means:
+        return np.full(3, np.nan)
+    return window * np.mean(np.square(means), 0)
 
 
 def frame_correlated_r(params: PLKFParams, fit: dict) -> PLKFParams:
@@ -509,7 +538,7 @@ def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[l
         parts = consistency_rows(name, merged)
         consistency += [[label] + r for r in parts]
         figures[key] = {"sigma_p2": p.sigma_p2, "sigma_v2": p.sigma_v2, "sigma_mu2": p.sigma_mu2,
-                        "sigma_omega2": p.sigma_omega2,
+                        "sigma_omega2": p.sigma_omega2, "sigma_el2": p.sigma_el2,
                         "nees": {row[1]: dict(zip(["average", "average_converged", "median", "band_low", "band_high",
                                                    "dof", "in_band", "track_ci_low", "track_ci_high",
                                                    "dof_in_track_ci"], row[2:])) for row in parts},
@@ -568,6 +597,14 @@ def run(args) -> int:
                 source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, R fitted, frame-correlated: sigma_mu^2 "
                                        f"{correlated.sigma_mu2:.3g}, sigma_omega^2 {correlated.sigma_omega2:.3g})",
                                        "plkf_imm_correlated_r", correlated, imm))
+                # The same, but the vertical gets the elevation errors' variance over the IMM's
+                # memory: their 2-s means persist more than a lag-1 model says (issue 6 notes).
+                el2 = fit["elevation_error_long_run_variance_rad2"]
+                if np.isfinite(el2) and el2 > 0:
+                    vertical = replace(correlated, sigma_el2=el2).validate()
+                    source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, R frame-correlated, vertical from "
+                                           f"{LONG_RUN_WINDOW_S:g}-s error means: sigma_el^2 {el2:.3g})",
+                                           "plkf_imm_vertical_r", vertical, imm))
         runs = [(name, key, p, mm, simulate(p, records, args.range, baselines=(key == "plkf"), imm=mm))
                 for name, key, p, mm in source_filters]
         fig = figures if label == "synthetic" else figures.setdefault(label, {})

@@ -46,7 +46,9 @@ class EstimatorNode(Node):
             diameter_m=declare(self, "diameter_m", d.diameter_m, "physical diameter of a neighbour, m", 0.0),
             sigma_v0=declare(self, "sigma_v0", d.sigma_v0, "initial velocity std of a new track, m/s", 0.0),
             sigma_yaw2=declare(self, "sigma_yaw2", d.sigma_yaw2, "odometry yaw-rate error density, rad^2/s "
-                               "(0: exact; the IMM needs it when odometry can arrive a frame late)", 0.0))
+                               "(0: exact; the IMM needs it when odometry can arrive a frame late)", 0.0),
+            sigma_el2=declare(self, "sigma_el2", d.sigma_el2, "vertical (elevation) bearing noise variance, rad^2 "
+                              "(0: sigma_mu2, the paper's isotropic R)", 0.0))
         timeout = declare(self, "track_timeout_s", 1.0, "delete a track not measured for this long, s", 0.0)
         gate = declare(self, "gate_probability", DEFAULT_GATE_PROBABILITY, "chi-square(3) gate of the association",
                        0.5, 0.99999)

@@ -54,11 +54,13 @@ class PLKFParams:
     diameter_m: float = 0.3       # l: physical diameter of a neighbour
     sigma_v0: float = 0.4         # initial velocity std, m/s (robots move at <= 0.2 m/s each)
     sigma_yaw2: float = 0.0       # odometry yaw-rate error density, rad^2/s (0: the odometry is exact, the paper's)
+    sigma_el2: float = 0.0        # vertical (elevation) bearing noise variance, rad^2 (0: sigma_mu2, the paper's R)
 
     def validate(self) -> "PLKFParams":
         for name in ("sigma_p2", "sigma_v2", "sigma_mu2", "sigma_omega2", "diameter_m", "sigma_v0"):
             require_range(name, getattr(self, name), 0.0, lo_open=True)
         require_range("sigma_yaw2", self.sigma_yaw2, 0.0)
+        require_range("sigma_el2", self.sigma_el2, 0.0)
         return self
 
 
@@ -113,7 +115,13 @@ def measurement_covariance(range_m: float, bearing: np.ndarray, p: PLKFParams) -
     theta = 2.0 * np.arcsin(0.5 * p.diameter_m / rho)
     drho_dtheta = rho / (2.0 * np.tan(0.5 * theta))
     u = g / level
-    return (rho / level) ** 2 * p.sigma_mu2 * np.eye(3) + drho_dtheta ** 2 * p.sigma_omega2 * (u @ u.T)
+    angular = (rho / level) ** 2 * p.sigma_mu2 * np.eye(3)
+    if p.sigma_el2 > 0:
+        # An elevation error moves z vertically.  A ground robot's relative z never changes, so a
+        # filter with a long memory averages it over seconds, and the detector's elevation errors
+        # persist that long (cbc bench plkf: their 2-s means): the vertical gets its own level.
+        angular[2, 2] = (rho / level) ** 2 * p.sigma_el2
+    return angular + drho_dtheta ** 2 * p.sigma_omega2 * (u @ u.T)
 
 
 def measurement_model(position: np.ndarray, bearing: np.ndarray, theta: float,

@@ -1,6 +1,7 @@
 """PLKF and track management."""
 
 from copy import deepcopy
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +36,9 @@ def test_measurement_covariance_hand_computed():
     # a bearing 45 deg up: the point at horizontal distance rho along it
     up = np.array([1.0, 0.0, 1.0]) / np.sqrt(2)
     assert np.allclose(pseudo_measurement(up, theta, 0.3), [2.0, 0, 2.0])
+    # a vertical level of its own (sigma_el^2) changes R's vertical entry only
+    vertical = measurement_covariance(2.0, g, replace(P, sigma_el2=9e-6))
+    assert np.allclose(vertical, expected + np.diag([0, 0, 4.0 * 8e-6]))
 
 
 def test_close_neighbour_is_not_biased():
@@ -226,6 +230,9 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     assert fitted["sigma_mu2"] == pytest.approx(tuning_measured["bearing_error_rms_rad"] ** 2 / 2)
     assert fitted["sigma_omega2"] == pytest.approx(tuning_measured["field_angle_error_std_rad"] ** 2)
     assert fitted["sigma_mu2"] > 2 * P.sigma_mu2           # box centres: coarser bearings than the paper's R
+    vertical = det_fig["plkf_imm_vertical_r"]
+    assert vertical["sigma_el2"] == pytest.approx(tuning_measured["elevation_error_long_run_variance_rad2"])
+    assert tuning_measured["long_run_window_frames"] == 60 and vertical["nees"]["position (3-D)"]["average"] > 0
     correlated = det_fig["plkf_imm_correlated_r"]
     assert correlated["sigma_mu2"] == pytest.approx(bench.frame_correlated_r(P, tuning_measured).sigma_mu2)
     assert correlated["sigma_mu2"] > fitted["sigma_mu2"] and correlated["sigma_omega2"] > fitted["sigma_omega2"]
@@ -246,7 +253,6 @@ def test_monte_carlo_nees_finds_a_filter_too_cautious_about_its_measurements():
     """Bar-Shalom's test over independent episodes: with R as the noise really is, the
     position NEES averaged over the runs lies in its band in most cells; with R four times
     too large, it lies below it in most."""
-    from dataclasses import replace
 
     from cbc_estimation import bench
     runs = bench.monte_carlo_episodes(0, 10, 3.0, P, 3.0)
@@ -322,7 +328,6 @@ def test_imm_turns_to_its_manoeuvre_modes_when_a_neighbour_jumps():
     """A neighbour standing still for 3 s, then walking off at 0.15 m/s: the IMM believes
     the steady mode before, its other modes after, and has the new velocity sooner than a
     PLKF with the steady mode's Q alone."""
-    from dataclasses import replace
 
     from cbc_estimation.imm import DEFAULT_MODES, IMMParams
     rng = np.random.default_rng(7)
@@ -378,6 +383,24 @@ def test_frame_correlated_r_is_the_long_run_variance():
     assert r.sigma_mu2 == pytest.approx((25e-6 + 3 * 1e-6) / 2)
     assert r.sigma_omega2 == pytest.approx(4e-6)            # a negative correlation is not credited
     assert (r.sigma_p2, r.sigma_v2) == (PLKFParams().sigma_p2, PLKFParams().sigma_v2)
+
+
+def test_window_long_run_variance_sees_a_bias_that_persists():
+    """Independent errors keep their second moment at any window; a bias that one pair keeps
+    for all its frames is not averaged away, so W * mean square of the W-frame means grows
+    like W, as the detector's elevation errors do (issue 6 notes)."""
+    from cbc_estimation import bench
+    rng = np.random.default_rng(0)
+    white = {(0, 1, j, k): rng.normal(0.0, 1e-3, 3) for j in range(20) for k in range(600)}
+    biased = {key: v + 1e-3 * (1 if key[2] % 2 else -1) for key, v in white.items()}
+    for window in (1, 10, 60):
+        assert bench.window_long_run_variance(white, window) == pytest.approx(np.full(3, 1e-6), rel=0.25)
+    assert bench.window_long_run_variance(biased, 1) == pytest.approx(np.full(3, 2e-6), rel=0.1)
+    assert bench.window_long_run_variance(biased, 60) == pytest.approx(np.full(3, 61e-6), rel=0.25)
+    # a gap ends a run: no window spans it, and a pair without W consecutive frames gives none
+    gappy = {(0, 1, 2, k): np.ones(3) for k in list(range(5)) + list(range(6, 11))}
+    assert np.isnan(bench.window_long_run_variance(gappy, 6)).all()
+    assert bench.window_long_run_variance(gappy, 5) == pytest.approx(np.full(3, 5.0))
 
 
 def test_bench_refuses_a_missing_detector_model(tmp_path, capsys):
@@ -478,7 +501,6 @@ def test_a_yaw_rate_a_frame_late_needs_sigma_yaw2_in_the_imm():
             swarm.step(c)
         return tracker.next_id
 
-    from dataclasses import replace
     assert tracks_started(P, None) <= 3
     assert tracks_started(P, IMMParams()) > 30                              # measured: 652 in 20 s
     assert tracks_started(replace(P, sigma_yaw2=0.18), IMMParams()) <= 4      # measured: 4 in 20 s
