@@ -77,7 +77,8 @@ from .tracks import Detection, Tracker
 GOAL_MEAN_M, GOAL_STD_M = 0.078, 0.035
 MONTE_CARLO_SEED_OFFSET = 2000      # the Monte Carlo runs' seeds: --seed + 2000, + 2001, ...
 CONVERGE_S = 1.0
-LONG_RUN_WINDOW_S = 2.0          # the error means behind the vertical-R row: about the IMM's memory
+LONG_RUN_WINDOW_S = 2.0          # the error means behind the vertical-R row (chosen on seeds 0-3;
+                                 # on seeds 10-13 that row stays overconfident: issue 6 notes)
 CENTER_DZ_M = SimParams().robot.height_m / 2 - 0.2     # robot centre relative to the camera height
 
 

@@ -71,7 +71,8 @@ def best_neighbour_subsets(pulls: np.ndarray, vel: np.ndarray, present: np.ndarr
     residual = np.full((r_, n), np.inf)
     max_speed2 = max_speed ** 2
     # x and y apart, summed pulls by a matrix product and squared errors compared: the same
-    # search as norm(clip_speed(sum) - v) per subset, 4x faster (it is the pair-law fit's cost).
+    # search as norm(clip_speed(sum) - v) per subset (cbc_sim.kinematics.clip_speed, inlined for the
+    # layout), 2.7x faster on 9 agents (it is the pair-law fit's cost: the fit became 2.1x faster).
     for lo in range(0, r_, chunk_rows):
         hi = min(r_, lo + chunk_rows)
         own = pulls[lo:hi][:, rows, others]                                             # [r, N, N-1, 2]
