@@ -53,8 +53,10 @@ def write_detection_bag(path, seconds=4.0, bad_every=25):
 # its yaw rate is then a frame late.  The IMM's small Q needs that error in sigma_yaw2 (about
 # twice the heading disturbance's 0.09 rad^2/s); without it, it restarted tracks every few frames.
 # The third case runs the IMM with measurement-bias states (cbc_estimation.plkf; levels of the
-# order cbc bench plkf fits to the detector): a 9-D state inside, the same 6x6 covariance out.
-BIAS_STATES = {"bias_sigma_mu2": 1.6e-6, "bias_sigma_el2": 1.4e-6, "bias_sigma_omega2": 4.8e-6, "bias_time_s": 5.7}
+# order cbc bench plkf fits to the detector), as consider states (Schmidt-Kalman): a 9-D state
+# inside, the same 6x6 covariance out.
+BIAS_STATES = {"bias_sigma_mu2": 1.6e-6, "bias_sigma_el2": 1.4e-6, "bias_sigma_omega2": 4.8e-6, "bias_time_s": 5.7,
+               "bias_consider": True}
 
 
 @pytest.mark.parametrize("motion_model,filter_params", [("plkf", {"sigma_yaw2": 0.0}), ("imm", {"sigma_yaw2": 0.18}),

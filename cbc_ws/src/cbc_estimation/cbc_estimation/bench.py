@@ -616,6 +616,7 @@ def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[l
                         "sigma_omega2": p.sigma_omega2, "sigma_el2": p.sigma_el2,
                         "bias_sigma_mu2": p.bias_sigma_mu2, "bias_sigma_el2": p.bias_sigma_el2,
                         "bias_sigma_omega2": p.bias_sigma_omega2, "bias_time_s": p.bias_time_s,
+                        "bias_consider": p.bias_consider,
                         "nees": {row[1]: dict(zip(["average", "average_converged", "median", "band_low", "band_high",
                                                    "dof", "in_band", "track_ci_low", "track_ci_high",
                                                    "dof_in_track_ci"], row[2:])) for row in parts},
@@ -692,6 +693,11 @@ def run(args) -> int:
                                            f"sigma_mu^2 {biased.bias_sigma_mu2:.3g}, sigma_el^2 "
                                            f"{biased.bias_sigma_el2:.3g}, sigma_omega^2 {biased.bias_sigma_omega2:.3g}, "
                                            f"tau {biased.bias_time_s:.2g} s)", "plkf_imm_bias_states", biased, imm))
+                    # the same bias model as consider states (Schmidt-Kalman): covariance carried,
+                    # estimate held at 0, so that the bias cannot take the neighbour's motion
+                    source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, R white + bias considered "
+                                           f"(Schmidt), the same levels)", "plkf_imm_bias_considered",
+                                           replace(biased, bias_consider=True), imm))
         runs = [(name, key, p, mm, simulate(p, records, args.range, baselines=(key == "plkf"), imm=mm))
                 for name, key, p, mm in source_filters]
         fig = figures if label == "synthetic" else figures.setdefault(label, {})

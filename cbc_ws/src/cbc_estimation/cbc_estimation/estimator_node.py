@@ -57,7 +57,9 @@ class EstimatorNode(Node):
             bias_sigma_omega2=declare(self, "bias_sigma_omega2", d.bias_sigma_omega2, "the same for the field "
                                       "angle, rad^2", 0.0),
             bias_time_s=declare(self, "bias_time_s", d.bias_time_s, "correlation time of the measurement bias "
-                                "(Gauss-Markov), s", 0.0))
+                                "(Gauss-Markov), s", 0.0),
+            bias_consider=declare(self, "bias_consider", d.bias_consider, "true: the bias states are consider "
+                                  "states (Schmidt-Kalman: their covariance is carried, their estimate stays 0)"))
         timeout = declare(self, "track_timeout_s", 1.0, "delete a track not measured for this long, s", 0.0)
         gate = declare(self, "gate_probability", DEFAULT_GATE_PROBABILITY, "chi-square(3) gate of the association",
                        0.5, 0.99999)

@@ -152,9 +152,7 @@ class IMMPLKF:
         z, R = self.measurement_model(bearing, theta)
         log_likelihood = np.empty(len(self.modes))
         for k, mode in enumerate(self.modes):
-            mode.kf.update(z.reshape(3, 1), R=R)
-            # filterpy keeps the prior's innovation y and its covariance S of this update
-            y, S = mode.kf.y[:, 0], mode.kf.S
+            y, S = mode.correct(z, R)
             _, logdet = np.linalg.slogdet(S)
             log_likelihood[k] = -0.5 * (y @ np.linalg.solve(S, y) + logdet + 3 * np.log(2 * np.pi))
         log_posterior = np.log(np.maximum(self.mode_probability, 1e-300)) + log_likelihood

@@ -55,6 +55,15 @@ Measurement bias (optional, off by default: the paper's filter has none)
             neighbour's relative motion goes into b for a while, and a track that took another
             robot's detections kept a 0.5 m "bias".  The smaller R (white part only) also
             gates more detections out: 490 tracks started against 207.
+Considered bias (bias_consider, Schmidt-Kalman; kalman_update)
+            the same model, but the gain's bias rows are 0: b's estimate stays 0 and only its
+            covariance and cross-covariance with [p, v] are carried, so the bias cannot take
+            the neighbour's motion.  Measured (the IMM, the same fitted levels, cbc bench plkf's
+            episodes): position error 0.0155 +- 0.0257 m on seeds 10-13 (estimated bias
+            0.0168 +- 0.0337), NEES position 3.76 (track interval 3.35-4.17) and planar 4.25
+            (3.83-4.68, holds); on seeds 0-3 position 3.29 (2.86-3.71, holds) and planar 3.65
+            (3.36-3.95, a little cautious).  Tracks under a second old carry much of the
+            rest: on seeds 10-13 their position NEES is 8.0 (vertical 4.4), the older ones' 3.45.
 Defaults are the paper's: sigma_p^2 = 0.05, sigma_v^2 = 0.1, sigma_mu^2 = 1e-6,
 sigma_omega^2 = 1e-4.
 """
@@ -84,6 +93,8 @@ class PLKFParams:
     bias_sigma_el2: float = 0.0   # the same for the elevation, rad^2 (0: bias_sigma_mu2)
     bias_sigma_omega2: float = 0.0  # the same for the field angle, rad^2
     bias_time_s: float = 2.0      # correlation time of that part (Gauss-Markov), s
+    bias_consider: bool = False   # True: b is a consider state (Schmidt-Kalman): its covariance is
+                                  # carried, its estimate stays 0 (see the module docstring)
 
     @property
     def has_bias(self) -> bool:
@@ -209,6 +220,31 @@ def innovation(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray) -> tu
     return z - x[:3], P[:3, :3] + R
 
 
+def kalman_update(kf, z: np.ndarray, R: np.ndarray, consider_bias: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """One Kalman update of the filterpy filter `kf` (x [6 or 9, 1], P) with the
+    pseudo-measurement z (m) of covariance R; returns the prior's (y, S).
+
+    consider_bias (9-D state only): the Schmidt-Kalman update.  The gain's bias rows are 0,
+    so b's estimate stays 0 while its covariance and its cross-covariance with [p, v] are
+    carried; with that suboptimal gain P follows the Joseph form, which holds for any gain.
+    Why: estimated, b is the quicker state in a filter whose motion model is stiff (the
+    IMM's steady mode), and a change of the neighbour's relative motion goes into b."""
+    if not (consider_bias and kf.x.shape[0] == 9):
+        kf.update(z.reshape(3, 1), R=R)
+        return kf.y[:, 0].copy(), kf.S.copy()      # filterpy keeps the prior's innovation
+    x, P = kf.x[:, 0], kf.P
+    y, S = innovation(x, P, z, R)
+    K = np.linalg.solve(S, (P[:, :3] + P[:, 6:]).T).T     # P H^T S^-1, H = [I 0 I]
+    K[6:] = 0.0
+    KH = np.zeros_like(P)
+    KH[:, :3] = KH[:, 6:] = K
+    I_KH = np.eye(9) - KH
+    kf.x = (x + K @ y).reshape(-1, 1)
+    kf.P = I_KH @ P @ I_KH.T + K @ R @ K.T
+    kf.y, kf.S, kf.K = y.reshape(3, 1), S, K
+    return y, S
+
+
 def yaw_rotation(angle_rad: float) -> np.ndarray:
     c, s = np.cos(angle_rad), np.sin(angle_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -312,6 +348,10 @@ class PLKF:
         """(y, S): innovation and its covariance for a pseudo-measurement."""
         return innovation(self.kf.x[:, 0], self.kf.P, z, R)
 
+    def correct(self, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Update with a pseudo-measurement z (m) of covariance R; returns the prior's
+        innovation and its covariance (y, S)."""
+        return kalman_update(self.kf, z, R, consider_bias=self.params.bias_consider)
+
     def update(self, bearing: np.ndarray, theta: float) -> None:
-        z, R = self.measurement_model(bearing, theta)
-        self.kf.update(z.reshape(3, 1), R=R)
+        self.correct(*self.measurement_model(bearing, theta))

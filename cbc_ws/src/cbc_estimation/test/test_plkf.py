@@ -100,6 +100,58 @@ def test_bias_states_keep_a_filter_with_a_long_memory_consistent():
     assert 2.0 < np.mean(nees["bias"]) < 4.2                # 3 dof, 40 runs: band 2.3-3.8
 
 
+def test_schmidt_update_keeps_the_bias_at_zero_and_its_covariance():
+    """The consider (Schmidt-Kalman) update: the gain's bias rows are 0, so b stays 0 and
+    Cov(b) does not change; P is the Joseph form of that gain.  Without a bias the update is
+    filterpy's."""
+    from cbc_estimation.plkf import kalman_update, measurement_matrix
+    consider = replace(BIASED, bias_consider=True)
+    g, theta = np.array([0.8, 0.6, 0.0]), 2 * np.arcsin(0.075)
+    f = PLKF(g, theta, consider)
+    f.predict(DT)
+    x0, P0 = f.kf.x.copy(), f.kf.P.copy()
+    z, R = f.measurement_model(np.array([0.79, 0.61, 0.01]) / np.linalg.norm([0.79, 0.61, 0.01]), theta * 1.01)
+    y, S = f.correct(z, R)
+    H = measurement_matrix(9)
+    K = P0 @ H.T @ np.linalg.inv(H @ P0 @ H.T + R)
+    K[6:] = 0
+    I_KH = np.eye(9) - K @ H
+    assert np.allclose(y, z - H @ x0[:, 0]) and np.allclose(S, H @ P0 @ H.T + R)
+    assert np.allclose(f.kf.x[:, 0], x0[:, 0] + K @ y) and np.allclose(f.kf.x[6:], 0)
+    assert np.allclose(f.kf.P, I_KH @ P0 @ I_KH.T + K @ R @ K.T) and np.allclose(f.kf.P[6:, 6:], P0[6:, 6:])
+    # the 6-D filter's update is filterpy's own
+    plain = PLKF(g, theta, P)
+    reference = PLKF(g, theta, P)
+    z6, R6 = plain.measurement_model(g, theta * 1.01)
+    kalman_update(plain.kf, z6, R6, consider_bias=True)
+    reference.kf.update(z6.reshape(3, 1), R=R6)
+    assert np.allclose(plain.kf.x, reference.kf.x) and np.allclose(plain.kf.P, reference.kf.P)
+
+
+def test_a_considered_bias_does_not_take_a_change_of_motion():
+    """A neighbour at rest starts to move (white measurement noise, no bias at all): the IMM's
+    steady mode holds p's motion stiff, so an estimated bias takes part of the change
+    (|b| > 1 cm); a considered bias stays 0.  (Their errors here differ little; on the
+    detector's boxes the estimated bias is what gives the larger position errors.)"""
+    from cbc_estimation.imm import IMMParams
+    base = replace(P, sigma_mu2=4e-6, sigma_omega2=2e-5, bias_sigma_mu2=4e-6, bias_sigma_omega2=2e-5, bias_time_s=5.0)
+    largest_bias = {}
+    for name, params in (("estimate", base), ("consider", replace(base, bias_consider=True))):
+        rng = np.random.default_rng(1)
+        largest_bias[name] = []
+        for _ in range(5):
+            tr = Tracker(params, imm=IMMParams())
+            biases = []
+            for k in range(240):
+                t = k * DT
+                p_true = np.array([1.5, 0.4, -0.05]) + max(t - 4.0, 0.0) * np.array([0.15, 0.1, 0.0])
+                tr.step(t, [det(p_true, rng, base)])
+                assert len(tr.tracks) == 1
+                biases.append(np.linalg.norm(tr.tracks[0].filter.x[6:]))
+            largest_bias[name].append(max(biases[120:]))
+    assert max(largest_bias["consider"]) == 0.0 and min(largest_bias["estimate"]) > 0.01
+
+
 def test_close_neighbour_is_not_biased():
     """At 0.5 m the paper's l / theta reads 7.7 mm short, about one noise std; the exact
     field-angle model leaves no bias that a static average can see."""
@@ -298,6 +350,9 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     assert bias_states["sigma_omega2"] + bias_states["bias_sigma_omega2"] == pytest.approx(
         tuning_measured["field_angle_error_second_moment_rad2"])
     assert bias_states["bias_time_s"] > 0 and bias_states["nees"]["planar (x, y, vx, vy)"]["average"] > 0
+    considered = det_fig["plkf_imm_bias_considered"]
+    assert considered["bias_consider"] and not bias_states["bias_consider"]
+    assert all(considered[k] == bias_states[k] for k in ("sigma_mu2", "bias_sigma_mu2", "bias_time_s"))
     correlated = det_fig["plkf_imm_correlated_r"]
     assert correlated["sigma_mu2"] == pytest.approx(bench.frame_correlated_r(P, tuning_measured).sigma_mu2)
     assert correlated["sigma_mu2"] > fitted["sigma_mu2"] and correlated["sigma_omega2"] > fitted["sigma_omega2"]
