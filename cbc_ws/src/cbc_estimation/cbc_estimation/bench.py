@@ -744,7 +744,8 @@ def run(args) -> int:
              f"sigma_mu^2 and sigma_omega^2 from the detector's errors on the tuning episodes' seeds ('frame-correlated': "
              f"their long-run variance, sigma^2 (1 + rho) / (1 - rho) with rho their lag-1 autocorrelation, bias included; "
              f"'bias states': R from the errors' white part, the rest a Gauss-Markov bias fitted to their lag moments "
-             f"over {BIAS_FIT_MAX_LAG_S:g} s and estimated by the filter). "
+             f"over {BIAS_FIT_MAX_LAG_S:g} s and estimated by the filter; 'bias considered': the same bias as consider "
+             f"states, Schmidt-Kalman, its covariance carried and its estimate held at 0). "
              f"Goal: mean position error <= {GOAL_MEAN_M} m with std <= {GOAL_STD_M} m, and the average NEES inside "
              f"its 95% band (here over {k} synthetic samples per filter). Paper Q: sigma_p^2 {paper.sigma_p2:g} "
              f"m^2/s, sigma_v^2 {paper.sigma_v2:g} m^2/s^3.")
