@@ -231,14 +231,12 @@ def kalman_update(kf, z: np.ndarray, R: np.ndarray, consider_bias: bool = False)
     IMM's steady mode), and a change of the neighbour's relative motion goes into b."""
     if not (consider_bias and kf.x.shape[0] == 9):
         kf.update(z.reshape(3, 1), R=R)
-        return kf.y[:, 0].copy(), kf.S.copy()      # filterpy keeps the prior's innovation
-    x, P = kf.x[:, 0], kf.P
+        return kf.y[:, 0], kf.S      # filterpy keeps the prior's innovation (new arrays each update)
+    x, P, H = kf.x[:, 0], kf.P, kf.H
     y, S = innovation(x, P, z, R)
-    K = np.linalg.solve(S, (P[:, :3] + P[:, 6:]).T).T     # P H^T S^-1, H = [I 0 I]
+    K = np.linalg.solve(S, H @ P).T                 # P H^T S^-1 (P, S symmetric)
     K[6:] = 0.0
-    KH = np.zeros_like(P)
-    KH[:, :3] = KH[:, 6:] = K
-    I_KH = np.eye(9) - KH
+    I_KH = np.eye(9) - K @ H
     kf.x = (x + K @ y).reshape(-1, 1)
     kf.P = I_KH @ P @ I_KH.T + K @ R @ K.T
     kf.y, kf.S, kf.K = y.reshape(3, 1), S, K
