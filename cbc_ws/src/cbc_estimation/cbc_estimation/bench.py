@@ -288,6 +288,8 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
         odom_before = step.odom_cmd
     out["rejections"] = [sum(tr.rejections.total for tr in trackers)]
     out["tracks_started"] = [sum(tr.next_id for tr in trackers)]
+    out["gate_misses"] = [sum(tr.association.gate_misses for tr in trackers)]
+    out["gate_miss_restarts"] = [sum(tr.association.restarts for tr in trackers)]
     return out
 
 
@@ -607,9 +609,10 @@ def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[l
     """Error and NEES rows of one measurement source; its figures go into `figures`."""
     rows, consistency = [], []
     for name, key, p, imm, merged in merged_by_filter:
-        # tracks started: a filter whose gate drops its own robot's detections restarts tracks,
-        # and a new track's first second carries most of the error
-        rows += [[label] + r + [sum(merged["tracks_started"])] for r in error_rows(name, "plkf", merged, figures, key)]
+        # tracks started, and gate misses: a filter whose gate drops its own robot's detections
+        # (tracks.py, step 6), and a new track's first second carries most of the error
+        counts = [sum(merged["tracks_started"]), sum(merged["gate_misses"])]
+        rows += [[label] + r + counts for r in error_rows(name, "plkf", merged, figures, key)]
         parts = consistency_rows(name, merged)
         consistency += [[label] + r for r in parts]
         figures[key] = {"sigma_p2": p.sigma_p2, "sigma_v2": p.sigma_v2, "sigma_mu2": p.sigma_mu2,
@@ -620,13 +623,14 @@ def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[l
                         "nees": {row[1]: dict(zip(["average", "average_converged", "median", "band_low", "band_high",
                                                    "dof", "in_band", "track_ci_low", "track_ci_high",
                                                    "dof_in_track_ci"], row[2:])) for row in parts},
-                        "tracks_started": sum(merged["tracks_started"]), "rejections": sum(merged["rejections"]),
+                        "tracks_started": counts[0], "gate_misses": counts[1],
+                        "gate_miss_restarts": sum(merged["gate_miss_restarts"]), "rejections": sum(merged["rejections"]),
                         "imm": None if imm is None else {"switch_rate_hz": imm.switch_rate_hz,
                                                          "modes": [vars(m) for m in imm.modes]}}
     merged = merged_by_filter[0][4]
-    rows += [[label] + r + ["-"] for r in error_rows("bearing-only KF", "bo", merged, figures, "bo")]
-    rows += [[label] + r + ["-"] for r in error_rows("raw triangulation", "raw", merged, figures, "raw",
-                                                     converged=False)]
+    rows += [[label] + r + ["-", "-"] for r in error_rows("bearing-only KF", "bo", merged, figures, "bo")]
+    rows += [[label] + r + ["-", "-"] for r in error_rows("raw triangulation", "raw", merged, figures, "raw",
+                                                          converged=False)]
     return rows, consistency
 
 
@@ -768,7 +772,8 @@ def run(args) -> int:
                   f"chi^2(m dof) / m: a consistent filter has about 95% of these cells in band (cells seen in fewer "
                   f"than 90% of the runs left out); by pairs: both robots in group I (flocking), both in group II "
                   f"(random walkers), or one of each.")
-    tables = [("Errors within 3 m", ["measurements", "method", "samples"] + ERROR_COLUMNS + ["tracks started"], rows),
+    tables = [("Errors within 3 m", ["measurements", "method", "samples"] + ERROR_COLUMNS
+               + ["tracks started", "gate misses"], rows),
               ("PLKF consistency (NEES)", ["measurements", "filter", "part", "average", "average (converged)",
                                            "median", "95% band low", "95% band high", "dof", "average in band",
                                            "track CI low", "track CI high", "dof in track CI"], consistency)]

@@ -85,6 +85,8 @@ class EstimatorNode(Node):
         self.create_subscription(Odometry, "odom", self.on_odom, QoSProfile(depth=10))
         self.reported_rejections = 0
         self.log_throttle = Throttle(1.0)
+        self.reported_gate_misses = 0
+        self.gate_miss_throttle = Throttle(5.0)
         self.stats = ComputeStats()
         add_stats_reporting(self, self.stats)
         self.get_logger().info(f"motion model {model}, track timeout {timeout} s, gate probability {gate}, "
@@ -120,6 +122,12 @@ class EstimatorNode(Node):
             self.get_logger().warning(f"rejected {rej.total - self.reported_rejections} measurement(s) "
                                       f"({rej.total} in all); last: {rej.reasons[-1]}")
             self.reported_rejections = rej.total
+        counts = self.tracker.association
+        if counts.gate_misses > self.reported_gate_misses and self.gate_miss_throttle():
+            # a track's own robot seen outside its gate: Q or R too small for these detections
+            self.get_logger().info(f"{counts.gate_misses} detection(s) outside their own track's gate, taken by "
+                                   f"that track ({counts.restarts} of them restarted it, same id)")
+            self.reported_gate_misses = counts.gate_misses
 
 
 def main(args=None) -> int:

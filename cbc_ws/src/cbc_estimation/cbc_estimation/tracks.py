@@ -14,8 +14,21 @@ Per frame of selected detections (stamp t):
      the gate starts a duplicate track, and at 0.99 that happened to one detection in a
      hundred, every 3 s for a neighbour seen at 30 Hz; the field angle's range error is
      skewed towards far readings, so its tail is heavier than the Gaussian's);
-  6. matched tracks are updated, unmatched detections start new tracks (new ids, never
-     reused), unmatched tracks coast on their prediction;
+  6. matched tracks are updated and unmatched tracks coast on their prediction.  An
+     unmatched detection whose pseudo-measurement lies within `merge_distance_m` of a track
+     belongs to that track's robot.  If the track was measured this frame, the detection is
+     a second box on the same robot and is dropped.  If the track coasts, the detection
+     outside its gate (a gate miss: the track's prediction or the detection is off) updates
+     it all the same, so that the robot keeps its track and id; before this rule the
+     detection started a new track, which replaced the converged one at the next step.  The
+     pseudo-linear update of a detection whose bearing is far off the track's can move the
+     estimate away from both (R's long, range axis lies along the detection's bearing, and
+     the two bearings meet only at the observer); then the track restarts at the detection
+     and keeps its id.  Both kinds are counted (`association`).  On `cbc bench plkf`'s
+     held-out detector episodes (seeds 10-13, the considered-bias IMM) this cut the tracks
+     started from 500 to 325 and the velocity error from 0.030 to 0.028 m/s; the paper's
+     PLKF had no gate miss there.  Any other unmatched detection starts a new track (a new
+     id, never reused);
   7. tracks whose positions are closer than `merge_distance_m` (default: the neighbours'
      diameter `PLKFParams.diameter_m`, the closest two robots' centres can be) follow the
      same robot: the one
@@ -36,7 +49,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
 from .imm import IMMPLKF, IMMParams
-from .plkf import PLKF, MeasurementError, PLKFParams, check_measurement
+from .plkf import PLKF, MeasurementError, PLKFParams, check_measurement, pseudo_measurement
 
 DEFAULT_GATE_PROBABILITY = 0.9999
 
@@ -57,6 +70,14 @@ class Track:
     hits: int = 1
     born_s: float = 0.0
     detection_index: int = -1     # index of the detection it took in the last frame (-1: coasting)
+
+
+@dataclass
+class AssociationCounts:
+    """Step 6 of the module docstring: detections that their own robot's track did not gate."""
+    gate_misses: int = 0      # folded into the coasting track of their robot
+    restarts: int = 0         # of those, the ones its track restarted at (same id)
+    second_boxes: int = 0     # dropped: their robot's track took another box this frame
 
 
 @dataclass
@@ -85,6 +106,7 @@ class Tracker:
         self.next_id = 0
         self.last_t = None
         self.rejections = Rejections()
+        self.association = AssociationCounts()
         self._own_velocity = np.zeros(3)
         self._own_omega = 0.0
         self._last_own_velocity = None
@@ -129,16 +151,45 @@ class Tracker:
         for tr in self.tracks:
             tr.detection_index = -1
         for ti, di in matches:
-            tr, (index, d) = self.tracks[ti], good[di]
-            tr.filter.update(d.bearing, d.field_angle_rad)
-            tr.last_update_s, tr.attention, tr.hits, tr.detection_index = t_s, d.attention, tr.hits + 1, index
+            self._take(self.tracks[ti], *good[di], t_s)
         for di in unmatched:
             index, d = good[di]
-            self.tracks.append(Track(self.next_id, self._new_filter(d), t_s, d.attention, born_s=t_s,
-                                     detection_index=index))
-            self.next_id += 1
+            owner, z = self._track_near(d)
+            if owner is None:
+                self.tracks.append(Track(self.next_id, self._new_filter(d), t_s, d.attention, born_s=t_s,
+                                         detection_index=index))
+                self.next_id += 1
+            elif owner.detection_index < 0:
+                self._take_gate_miss(owner, index, d, z, t_s)
+            else:
+                self.association.second_boxes += 1
         self._merge_duplicates()
         return self.tracks
+
+    def _take(self, tr: Track, index: int, d: Detection, t_s: float) -> None:
+        """Update track tr with detection d (number `index` of the frame at t_s)."""
+        tr.filter.update(d.bearing, d.field_angle_rad)
+        tr.last_update_s, tr.attention, tr.hits, tr.detection_index = t_s, d.attention, tr.hits + 1, index
+
+    def _take_gate_miss(self, tr: Track, index: int, d: Detection, z: np.ndarray, t_s: float) -> None:
+        """Step 6: detection d (pseudo-measurement z, m) fell outside the gate of its robot's
+        coasting track tr."""
+        self.association.gate_misses += 1
+        miss_m = np.linalg.norm(tr.filter.position - z)
+        self._take(tr, index, d, t_s)
+        if np.linalg.norm(tr.filter.position - z) > miss_m:
+            tr.filter, tr.born_s = self._new_filter(d), t_s
+            self.association.restarts += 1
+
+    def _track_near(self, d: Detection) -> tuple[Track | None, np.ndarray]:
+        """(the track nearest to d's pseudo-measurement if closer than merge_distance_m, else
+        None; the pseudo-measurement, m)."""
+        z = pseudo_measurement(d.bearing, d.field_angle_rad, self.params.diameter_m)
+        if self.merge_distance_m <= 0 or not self.tracks:
+            return None, z
+        distance_m = [np.linalg.norm(tr.filter.position - z) for tr in self.tracks]
+        nearest = int(np.argmin(distance_m))
+        return (self.tracks[nearest] if distance_m[nearest] < self.merge_distance_m else None), z
 
     def _new_filter(self, d: Detection) -> PLKF | IMMPLKF:
         if self.imm is None:

@@ -366,11 +366,12 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     text = (out / "bench_plkf.md").read_text()
     assert "PLKF consistency (NEES)" in text and "| detector | PLKF (paper Q) | converged |" in text
     assert "Monte Carlo over independent episodes" in text and "| PLKF-IMM (3 modes) | planar" in text
-    # every PLKF row says how many tracks its filter started (the baselines keep no tracks)
-    started = figures["plkf"]["tracks_started"]
-    assert started > 0 and "tracks started" in text
+    # every PLKF row says how many tracks its filter started and how many detections its gates
+    # missed (the baselines keep no tracks)
+    started, misses = figures["plkf"]["tracks_started"], figures["plkf"]["gate_misses"]
+    assert started > 0 and misses >= 0 and "| tracks started | gate misses |" in text
     assert [line for line in text.splitlines() if line.startswith("| synthetic | PLKF (paper Q) | all |")][0].rstrip(
-        " |").endswith(f"| {started}")
+        " |").endswith(f"| {started} | {misses}")
     assert (out / "position_error.png").exists()
 
 
@@ -606,8 +607,10 @@ def test_one_track_per_robot():
             tracker.step(k * DT, [Detection(g, th), Detection(g2, th)])
         return tracker.tracks
 
-    tracks = split_boxes(Tracker(P))
+    tracker = Tracker(P)
+    tracks = split_boxes(tracker)
     assert len(tracks) == 1 and tracks[0].track_id == 0
+    assert tracker.next_id == 1 and tracker.association.second_boxes == 30    # every frame's second box
     assert len(split_boxes(Tracker(P, merge_distance_m=0.0))) == 2
     # A coasting track yields to a measured one on the same robot, even a younger one.
     tr = Tracker(P)
@@ -629,16 +632,60 @@ def test_one_track_per_robot():
     assert len(tr.tracks) == 2
 
 
+def test_a_detection_outside_its_own_tracks_gate_keeps_the_track():
+    """A converged track's robot is seen outside the track's gate but within the merge
+    distance: the detection updates that track, which keeps its id, and counts as a gate
+    miss.  Seen 0.2 m further out along its bearing, the update moves the track towards it.
+    Seen 0.2 m to the side, the pseudo-linear update would pull the track towards the
+    observer (about 1 m here), so the track restarts at the detection, with its id.  With
+    merging off each starts a second track, as every unmatched detection did before."""
+    rng = np.random.default_rng(5)
+    a = np.array([2.0, 0.3, -0.075])
+
+    def run(seen_at, params, merge_distance_m=None):
+        tracker = Tracker(params, merge_distance_m=merge_distance_m)
+        for k in range(60):
+            tracker.step(k * DT, [det(a, rng, params)])
+        g, theta = seen_at / np.linalg.norm(seen_at), float(true_field_angle(seen_at, P.diameter_m))
+        predicted = deepcopy(tracker.tracks[0].filter)
+        predicted.predict(DT)                                                 # to the next frame, as step() will
+        y, S = predicted.innovation(*predicted.measurement_model(g, theta))
+        assert y @ np.linalg.solve(S, y) > tracker.gate                      # outside the gate
+        unguarded = deepcopy(predicted)
+        unguarded.update(g, theta)
+        tracker.step(60 * DT, [Detection(g, theta)])
+        return tracker, predicted.position, unguarded.position
+
+    # small Q, and a field angle 10x sharper than the paper's, so that a radial miss leaves the gate
+    sharp = replace(P, sigma_p2=1e-4, sigma_v2=1e-3, sigma_omega2=1e-6)
+    further = a * (1 + 0.2 / np.linalg.norm(a))
+    tracker, before, _ = run(further, sharp)
+    assert [t.track_id for t in tracker.tracks] == [0] and tracker.next_id == 1 and tracker.tracks[0].hits == 61
+    assert tracker.association.gate_misses == 1 and tracker.association.restarts == 0
+    assert np.linalg.norm(tracker.tracks[0].filter.position - further) < np.linalg.norm(before - further) - 0.02
+    aside = a + np.array([0.0, 0.2, 0.0])
+    tracker, before, unguarded = run(aside, replace(P, sigma_p2=1e-4, sigma_v2=1e-3))
+    assert np.linalg.norm(unguarded - aside) > 0.8                          # measured: 1.1 m
+    assert [t.track_id for t in tracker.tracks] == [0] and tracker.next_id == 1 and tracker.tracks[0].hits == 61
+    assert tracker.association.gate_misses == 1 and tracker.association.restarts == 1
+    assert np.allclose(tracker.tracks[0].filter.position, aside) and tracker.tracks[0].born_s == 60 * DT
+    tracker, _, _ = run(aside, replace(P, sigma_p2=1e-4, sigma_v2=1e-3), merge_distance_m=0.0)
+    newest = max(tracker.tracks, key=lambda t: t.track_id)
+    assert newest.born_s == 60 * DT and np.allclose(newest.filter.position, aside)
+    assert tracker.association.gate_misses == 0
+
+
 def test_a_yaw_rate_a_frame_late_needs_sigma_yaw2_in_the_imm():
     """The observer's heading is disturbed (0.3 rad/sqrt(s)) and its odometry's yaw rate arrives
-    one frame late: the IMM's small Q loses its tracks frame after frame unless sigma_yaw2
-    accounts for the error; the paper's PLKF absorbs it."""
+    one frame late: the IMM's small Q lets its own robots' detections fall outside its gates
+    frame after frame (the tracker folds them in as gate misses, or restarts the tracks)
+    unless sigma_yaw2 accounts for the error; the paper's PLKF absorbs it."""
     from cbc_estimation.imm import IMMParams
     from cbc_sim.kinematics import rotate
     from cbc_sim.params import SimParams
     from cbc_sim.scenarios import make_swarm
 
-    def tracks_started(params, imm):
+    def tracks_started_and_gate_misses(params, imm):
         sim = SimParams()
         sim.scenario.name = "two_groups"
         swarm = make_swarm(sim.validate(), 1, np.random.default_rng(0))
@@ -651,10 +698,11 @@ def test_a_yaw_rate_a_frame_late_needs_sigma_yaw2_in_the_imm():
             c, _ = swarm.expert_command()
             late = np.r_[c[0, 1, :2], swarm.yaw_rate[0, 1]] if swarm.yaw_rate is not None else np.zeros(3)
             swarm.step(c)
-        return tracker.next_id
+        return tracker.next_id, tracker.association.gate_misses
 
-    assert tracks_started(P, None) <= 3
-    assert tracks_started(P, IMMParams()) > 30                              # measured: 652 in 20 s
-    assert tracks_started(replace(P, sigma_yaw2=0.18), IMMParams()) <= 4      # measured: 4 in 20 s
+    assert tracks_started_and_gate_misses(P, None) == (2, 0)                 # the two neighbours in range
+    started, misses = tracks_started_and_gate_misses(P, IMMParams())
+    assert misses > 30 and started == 2                  # measured: 237 misses; the tracks and ids are kept
+    assert tracks_started_and_gate_misses(replace(P, sigma_yaw2=0.18), IMMParams()) == (2, 0)
     with pytest.raises(Exception, match="sigma_yaw2"):
         replace(P, sigma_yaw2=-1.0).validate()
