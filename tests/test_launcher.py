@@ -111,3 +111,22 @@ def test_a_process_that_ignores_sigint_is_named_and_killed(tmp_path, capsys):
     assert "1 of 2 processes stopped on SIGINT" in out
     assert f"killed: stubborn (their logs: {tmp_path / 'stubborn.log'})" in out
     assert ignores.popen.returncode is not None and stops.popen.returncode is not None
+
+
+def test_ctrl_c_while_the_launcher_still_imports_exits_130_without_a_traceback(tmp_path):
+    import signal
+    import time
+    # SIGINT at its default, so that Python installs its handler (a background job inherits it ignored)
+    proc = subprocess.Popen(["cbc", "launch", "--mode", "expert", "--robots", "3", "--duration", "120",
+                             "--run-dir", str(tmp_path / "runs")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # numpy's core library mapped: the launcher's imports have begun (Python's own start-up is
+    # over) and go on for about 0.1 s more, before the launcher sets its own SIGINT handling
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and "_multiarray_umath" not in open(f"/proc/{proc.pid}/maps").read():
+        time.sleep(0.001)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 130, out
+    assert "Traceback" not in out, out
+    assert running_nodes() == [], "orphan processes"
