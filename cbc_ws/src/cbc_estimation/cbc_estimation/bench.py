@@ -739,8 +739,9 @@ def run(args) -> int:
     k = len(plotted["synthetic"]["plkf_nees"])
     notes = (f"{args.episodes} episodes x {args.duration:.0f} s of two_groups at 30 Hz "
              f"(seeds {seeds[0]}..{seeds[-1]}), every robot observing its neighbours within {args.range} m; "
-             f"{figures['plkf']['tracks_started']} PLKF tracks started on the synthetic detections; computed in "
-             f"{seconds:.0f} s. Measurements: 'synthetic' = every visible neighbour (line of sight free) at the "
+             f"{figures['plkf']['tracks_started']} PLKF tracks started on the synthetic detections ('gate misses': "
+             f"detections outside the gate of their own robot's coasting track, which took them, "
+             f"cbc_estimation.tracks step 6); computed in {seconds:.0f} s. Measurements: 'synthetic' = every visible neighbour (line of sight free) at the "
              f"PLKF's noise model; 'detector' = every robot's four cameras rendered as sim_node renders them "
              f"(noise std 2), stitched and run through {args.detector}, boxes turned into bearings and field "
              f"angles as detector_node does (no attention: every detection goes to the tracker), each box scored "

@@ -59,11 +59,12 @@ Considered bias (bias_consider, Schmidt-Kalman; kalman_update)
             the same model, but the gain's bias rows are 0: b's estimate stays 0 and only its
             covariance and cross-covariance with [p, v] are carried, so the bias cannot take
             the neighbour's motion.  Measured (the IMM, the same fitted levels, cbc bench plkf's
-            episodes): position error 0.0155 +- 0.0257 m on seeds 10-13 (estimated bias
-            0.0168 +- 0.0337), NEES position 3.76 (track interval 3.35-4.17) and planar 4.25
-            (3.83-4.68, holds); on seeds 0-3 position 3.29 (2.86-3.71, holds) and planar 3.65
-            (3.36-3.95, a little cautious).  Tracks under a second old carry much of the
-            rest: on seeds 10-13 their position NEES is 8.0 (vertical 4.4), the older ones' 3.45.
+            episodes, with the tracker's gate-miss rule of tracks.py step 6): position error
+            0.0153 +- 0.0250 m on seeds 10-13 (estimated bias 0.0167 +- 0.0334), NEES position
+            3.71 (track interval 3.35-4.08) and planar 4.20 (3.81-4.59, holds); on seeds 0-3
+            position 3.20 (2.72-3.67, holds) and planar 3.55 (3.22-3.87, a little cautious).
+            Tracks under a second old carry much of the rest: on seeds 10-13 their position
+            NEES is 9.0, the older ones' 3.50.
 Defaults are the paper's: sigma_p^2 = 0.05, sigma_v^2 = 0.1, sigma_mu^2 = 1e-6,
 sigma_omega^2 = 1e-4.
 """
@@ -76,6 +77,9 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from cbc_sim.errors import require_range
+
+
+STATE_DIM_WITH_BIAS = 9          # x = [p, v, b]; without the bias states x = [p, v]
 
 
 @dataclass
@@ -103,7 +107,7 @@ class PLKFParams:
 
     @property
     def state_dim(self) -> int:
-        return 9 if self.has_bias else 6
+        return STATE_DIM_WITH_BIAS if self.has_bias else 6
 
     def validate(self) -> "PLKFParams":
         for name in ("sigma_p2", "sigma_v2", "sigma_mu2", "sigma_omega2", "diameter_m", "sigma_v0"):
@@ -198,7 +202,7 @@ def measurement_matrix(state_dim: int) -> np.ndarray:
     """H: z = p (+ b when the state carries the bias)."""
     H = np.zeros((3, state_dim))
     H[:, :3] = np.eye(3)
-    if state_dim == 9:
+    if state_dim == STATE_DIM_WITH_BIAS:
         H[:, 6:] = np.eye(3)
     return H
 
@@ -215,7 +219,7 @@ def measurement_model(position: np.ndarray, bearing: np.ndarray, theta: float,
 def innovation(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(y, S): innovation and its covariance of a pseudo-measurement z for the state x [6]
     ([p, v]; H = [I 0]) or [9] ([p, v, b]; H = [I 0 I]) with covariance P."""
-    if len(x) == 9:       # H = [I 0 I], written out: this runs for every track and detection pair
+    if len(x) == STATE_DIM_WITH_BIAS:    # H = [I 0 I], written out: this runs for every track and detection pair
         return z - x[:3] - x[6:], P[:3, :3] + P[:3, 6:] + P[6:, :3] + P[6:, 6:] + R
     return z - x[:3], P[:3, :3] + R
 
@@ -229,14 +233,14 @@ def kalman_update(kf, z: np.ndarray, R: np.ndarray, consider_bias: bool = False)
     carried; with that suboptimal gain P follows the Joseph form, which holds for any gain.
     Why: estimated, b is the quicker state in a filter whose motion model is stiff (the
     IMM's steady mode), and a change of the neighbour's relative motion goes into b."""
-    if not (consider_bias and kf.x.shape[0] == 9):
+    if not (consider_bias and kf.x.shape[0] == STATE_DIM_WITH_BIAS):
         kf.update(z.reshape(3, 1), R=R)
         return kf.y[:, 0], kf.S      # filterpy keeps the prior's innovation (new arrays each update)
     x, P, H = kf.x[:, 0], kf.P, kf.H
     y, S = innovation(x, P, z, R)
     K = np.linalg.solve(S, H @ P).T                 # P H^T S^-1 (P, S symmetric)
     K[6:] = 0.0
-    I_KH = np.eye(9) - K @ H
+    I_KH = np.eye(STATE_DIM_WITH_BIAS) - K @ H
     kf.x = (x + K @ y).reshape(-1, 1)
     kf.P = I_KH @ P @ I_KH.T + K @ R @ K.T
     kf.y, kf.S, kf.K = y.reshape(3, 1), S, K
@@ -272,7 +276,7 @@ def predict_relative_state(kf, dt_s: float, params: PLKFParams, yaw_change_rad: 
     F[:3, 3:6] = dt_s * np.eye(3)
     Q = np.zeros((n, n))
     Q[:6, :6] = np.diag([params.sigma_p2] * 3 + [params.sigma_v2] * 3) * dt_s
-    if n == 9:
+    if n == STATE_DIM_WITH_BIAS:
         # the bias decays towards 0 with its correlation time and is renewed at its stationary level
         decay = np.exp(-dt_s / params.bias_time_s)
         F[6:, 6:] = decay * np.eye(3)
@@ -311,7 +315,7 @@ class PLKF:
         kf.P = np.zeros((n, n))
         kf.P[:3, :3] = measurement_covariance(np.linalg.norm(z[:2]), g, params)
         kf.P[3:6, 3:6] = params.sigma_v0 ** 2 * np.eye(3)
-        if n == 9:
+        if n == STATE_DIM_WITH_BIAS:
             B = bias_covariance(z, params)      # z = p + b + n, b ~ N(0, B): p = z - b - n
             kf.P[:3, :3] += B
             kf.P[6:, 6:] = B
