@@ -624,7 +624,8 @@ def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[l
                                                    "dof", "in_band", "track_ci_low", "track_ci_high",
                                                    "dof_in_track_ci"], row[2:])) for row in parts},
                         "tracks_started": counts[0], "gate_misses": counts[1],
-                        "gate_miss_restarts": sum(merged["gate_miss_restarts"]), "rejections": sum(merged["rejections"]),
+                        "gate_miss_restarts": sum(merged["gate_miss_restarts"]),
+                        "rejections": sum(merged["rejections"]),
                         "imm": None if imm is None else {"switch_rate_hz": imm.switch_rate_hz,
                                                          "modes": [vars(m) for m in imm.modes]}}
     merged = merged_by_filter[0][4]
