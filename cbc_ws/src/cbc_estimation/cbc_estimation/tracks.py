@@ -11,7 +11,7 @@ Per frame of selected detections (stamp t):
   5. detections are associated to tracks by optimal assignment (Hungarian, scipy) on
      the squared Mahalanobis distance of the pseudo-measurement, gated at the
      chi-square(3) quantile `gate_probability` (default 0.9999: a true detection outside
-     the gate starts a duplicate track, and at 0.99 that happened to one detection in a
+     the gate is a gate miss, step 6, and at 0.99 that happened to one detection in a
      hundred, every 3 s for a neighbour seen at 30 Hz; the field angle's range error is
      skewed towards far readings, so its tail is heavier than the Gaussian's);
   6. matched tracks are updated and unmatched tracks coast on their prediction.  An
@@ -26,7 +26,7 @@ Per frame of selected detections (stamp t):
      the two bearings meet only at the observer); then the track restarts at the detection
      and keeps its id.  Both kinds are counted (`association`).  On `cbc bench plkf`'s
      held-out detector episodes (seeds 10-13, the considered-bias IMM) this cut the tracks
-     started from 500 to 325 and the velocity error from 0.030 to 0.028 m/s; the paper's
+     started from 500 to 329 and the velocity error from 0.030 to 0.028 m/s; the paper's
      PLKF had no gate miss there.  Any other unmatched detection starts a new track (a new
      id, never reused);
   7. tracks whose positions are closer than `merge_distance_m` (default: the neighbours'
