@@ -609,8 +609,9 @@ def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[l
     """Error and NEES rows of one measurement source; its figures go into `figures`."""
     rows, consistency = [], []
     for name, key, p, imm, merged in merged_by_filter:
-        # tracks started, and gate misses: a filter whose gate drops its own robot's detections
-        # (tracks.py, step 6), and a new track's first second carries most of the error
+        # tracks started (a new track's first second carries most of the error), and gate misses:
+        # detections outside the gate of their own robot's track, a sign of a Q or R too small
+        # for these measurements (tracks.py, step 6)
         counts = [sum(merged["tracks_started"]), sum(merged["gate_misses"])]
         rows += [[label] + r + counts for r in error_rows(name, "plkf", merged, figures, key)]
         parts = consistency_rows(name, merged)
