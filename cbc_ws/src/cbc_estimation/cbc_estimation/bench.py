@@ -342,7 +342,8 @@ def measurement_figures(records: list) -> dict:
                     f"{name}_error_long_run_variance_rad2": float(long_run[c]),
                     f"{name}_error_bias_variance_rad2": bias["bias_variance_rad2"][c],
                     f"{name}_error_second_moment_rad2": bias["second_moment_rad2"][c],
-                    f"{name}_error_bias_time_s": bias["bias_time_s"][c]})
+                    f"{name}_error_bias_time_s": bias["bias_time_s"][c],
+                    f"{name}_error_white_lag1_autocorrelation": bias["white_lag1_autocorrelation"][c]})
     out["long_run_window_frames"] = window
     return out
 
@@ -371,13 +372,18 @@ def gauss_markov_fit(errors: dict, dt_s: float, max_lag_s: float = BIAS_FIT_MAX_
     for k >= 1 and C(0) = s^2 + var(n).  log C(k) is fitted by least squares on a line over
     k dt in (0, max_lag_s] (every lag_step-th frame); second moments, not covariances, so a
     bias shared by every pair counts as bias too.  s^2 is held below 0.99 C(0) (white noise
-    left for R) and tau at >= one frame.  Returns lists per part: second_moment_rad2 (C(0)),
-    bias_variance_rad2 (s^2), bias_time_s (tau); nan where no pair has enough frames."""
+    left for R) and tau at >= one frame.  n is then checked for whiteness: its lag-1
+    autocorrelation (C(1) - s^2 exp(-dt / tau)) / (C(0) - s^2), held in [0, 0.95], is what the
+    bias leaves of the errors' correlation from one frame to the next (the detector's elevation
+    errors keep 0.44 of it: a fast part the slow bias does not hold).  Returns lists per part:
+    second_moment_rad2 (C(0)), bias_variance_rad2 (s^2), bias_time_s (tau),
+    white_lag1_autocorrelation; nan where no pair has enough frames."""
     keys = list(errors)
     values = np.asarray([errors[key] for key in keys], float).reshape(-1, 3)
     nan3 = [float("nan")] * 3
     if not len(values):
-        return {"second_moment_rad2": nan3, "bias_variance_rad2": nan3, "bias_time_s": nan3}
+        return {"second_moment_rad2": nan3, "bias_variance_rad2": nan3, "bias_time_s": nan3,
+                "white_lag1_autocorrelation": nan3}
     second = np.mean(values ** 2, 0)
     lags, moments = [], []
     frame_lags = list(range(1, int(round(max_lag_s / dt_s)) + 1, lag_step))
@@ -385,7 +391,8 @@ def gauss_markov_fit(errors: dict, dt_s: float, max_lag_s: float = BIAS_FIT_MAX_
         if len(pairs) >= 10:
             lags.append(lag * dt_s)
             moments.append(np.mean(values[pairs[:, 0]] * values[pairs[:, 1]], 0))
-    out = {"second_moment_rad2": second.tolist(), "bias_variance_rad2": list(nan3), "bias_time_s": list(nan3)}
+    out = {"second_moment_rad2": second.tolist(), "bias_variance_rad2": list(nan3), "bias_time_s": list(nan3),
+           "white_lag1_autocorrelation": list(nan3)}
     if len(lags) < 2:
         return out
     lags, moments = np.asarray(lags), np.asarray(moments)
@@ -396,17 +403,28 @@ def gauss_markov_fit(errors: dict, dt_s: float, max_lag_s: float = BIAS_FIT_MAX_
         slope, intercept = np.polyfit(lags[ok], np.log(moments[ok, c]), 1)
         out["bias_variance_rad2"][c] = float(min(np.exp(intercept), 0.99 * second[c]))
         out["bias_time_s"][c] = float(max(-1.0 / slope, dt_s)) if slope < 0 else float("inf")
+        if lags[0] == dt_s:                       # frame_lags starts at 1: moments[0] is C(1)
+            bias_lag1 = out["bias_variance_rad2"][c] * np.exp(-dt_s / out["bias_time_s"][c])
+            rho = (moments[0, c] - bias_lag1) / (second[c] - out["bias_variance_rad2"][c])
+            out["white_lag1_autocorrelation"][c] = float(np.clip(rho, 0.0, 0.95))
     return out
 
 
 def bias_model_r(params: PLKFParams, fit: dict, max_time_s: float = 60.0) -> PLKFParams:
     """params with the measurement model of gauss_markov_fit (measurement_figures' figures):
-    R from the white part of each error (its second moment less the bias's variance), the
-    bias states from the rest (plkf: bias_sigma_*), one correlation time for all three
-    parts (the geometric mean of theirs, held at <= max_time_s)."""
+    the bias states from each error's slowly varying part (plkf: bias_sigma_*), one
+    correlation time for all three parts (the geometric mean of theirs, held at <= max_time_s),
+    and R from the rest: its variance (the second moment less the bias's) times
+    (1 + rho) / (1 - rho), rho its lag-1 autocorrelation.  That factor is the long-run variance
+    of a first-order autoregressive error (as in frame_correlated_r), the variance a filter
+    that averages many frames sees.  Why: the rest is not white.  With R from its variance
+    alone (before 2026-12-18), the IMM's vertical NEES was 1.30 on the very episodes R was
+    fitted on, its median 1.77 times the chi-square's: the elevation errors keep 0.44 of
+    their correlation from one frame to the next once the bias is taken out."""
     def level(part: str) -> tuple[float, float]:
         bias = fit[f"{part}_error_bias_variance_rad2"]
-        return fit[f"{part}_error_second_moment_rad2"] - bias, bias
+        rho = fit[f"{part}_error_white_lag1_autocorrelation"]
+        return (fit[f"{part}_error_second_moment_rad2"] - bias) * (1 + rho) / (1 - rho), bias
     (az_white, az_bias), (el_white, el_bias), (th_white, th_bias) = (level(part) for part in
                                                                       ("azimuth", "elevation", "field_angle"))
     times = [min(fit[f"{part}_error_bias_time_s"], max_time_s) for part in ("azimuth", "elevation", "field_angle")]

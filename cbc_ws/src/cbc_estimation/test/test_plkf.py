@@ -347,8 +347,9 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     bias_states = det_fig["plkf_imm_bias_states"]
     expected = bench.bias_model_r(P, tuning_measured)
     assert bias_states["bias_sigma_omega2"] == pytest.approx(expected.bias_sigma_omega2)
-    assert bias_states["sigma_omega2"] + bias_states["bias_sigma_omega2"] == pytest.approx(
-        tuning_measured["field_angle_error_second_moment_rad2"])
+    assert bias_states["sigma_omega2"] == pytest.approx(expected.sigma_omega2)
+    assert bias_states["sigma_omega2"] + bias_states["bias_sigma_omega2"] >= tuning_measured[
+        "field_angle_error_second_moment_rad2"]            # R counts the rest's correlation, never less
     assert bias_states["bias_time_s"] > 0 and bias_states["nees"]["planar (x, y, vx, vy)"]["average"] > 0
     considered = det_fig["plkf_imm_bias_considered"]
     assert considered["bias_consider"] and not bias_states["bias_consider"]
@@ -531,29 +532,45 @@ def test_window_long_run_variance_sees_a_bias_that_persists():
 
 def test_gauss_markov_fit_splits_white_noise_from_a_slow_bias():
     """Errors = white noise (6e-6 rad^2) + a first-order Gauss-Markov bias (2e-6 rad^2, 3 s):
-    the fit finds both levels and the time; white errors alone leave next to no bias."""
+    the fit finds both levels and the time, and the rest white; white errors alone leave next
+    to no bias.  A fast part that is not white (lag-1 autocorrelation 0.5) is found as such,
+    and R counts it with its long-run variance."""
     from cbc_estimation import bench
     rng = np.random.default_rng(1)
     decay = np.exp(-DT / 3.0)
-    errors, white = {}, {}
+    errors, white, fast = {}, {}, {}
     for j in range(40):
         b = rng.normal(0.0, np.sqrt(2e-6), 3)
+        a = rng.normal(0.0, np.sqrt(6e-6), 3)
         for k in range(900):
             b = decay * b + rng.normal(0.0, np.sqrt(2e-6 * (1 - decay ** 2)), 3)
             n = rng.normal(0.0, np.sqrt(6e-6), 3)
-            errors[(0, 1, j, k)], white[(0, 1, j, k)] = b + n, n
+            a = 0.5 * a + rng.normal(0.0, np.sqrt(6e-6 * (1 - 0.25)), 3)
+            errors[(0, 1, j, k)], white[(0, 1, j, k)], fast[(0, 1, j, k)] = b + n, n, b + a
     fit = bench.gauss_markov_fit(errors, DT)
     assert fit["second_moment_rad2"] == pytest.approx([8e-6] * 3, rel=0.1)
     assert fit["bias_variance_rad2"] == pytest.approx([2e-6] * 3, rel=0.3)
     assert fit["bias_time_s"] == pytest.approx([3.0] * 3, rel=0.4)
+    assert all(0 <= rho < 0.05 for rho in fit["white_lag1_autocorrelation"])
     assert all(v < 0.05 * 6e-6 for v in bench.gauss_markov_fit(white, DT)["bias_variance_rad2"])
-    # R keeps the white part, the bias states the rest, one time for all parts
-    measured = {f"{part}_error_{key}": fit[key][c] for c, part in enumerate(("azimuth", "elevation", "field_angle"))
-                for key in ("second_moment_rad2", "bias_variance_rad2", "bias_time_s")}
-    r = bench.bias_model_r(P, measured)
-    assert r.sigma_mu2 + r.bias_sigma_mu2 == pytest.approx(fit["second_moment_rad2"][0])
-    assert r.sigma_el2 + r.bias_sigma_el2 == pytest.approx(fit["second_moment_rad2"][1])
+    fast_fit = bench.gauss_markov_fit(fast, DT)
+    assert fast_fit["bias_variance_rad2"] == pytest.approx([2e-6] * 3, rel=0.3)
+    assert fast_fit["white_lag1_autocorrelation"] == pytest.approx([0.5] * 3, abs=0.1)
+
+    def measured(f: dict) -> dict:
+        return {f"{part}_error_{key}": f[key][c] for c, part in enumerate(("azimuth", "elevation", "field_angle"))
+                for key in ("second_moment_rad2", "bias_variance_rad2", "bias_time_s", "white_lag1_autocorrelation")}
+    # R keeps the rest (white: its variance), the bias states the bias, one time for all parts
+    r = bench.bias_model_r(P, measured(fit))
+    assert r.sigma_mu2 + r.bias_sigma_mu2 == pytest.approx(fit["second_moment_rad2"][0], rel=0.1)
+    assert r.sigma_el2 + r.bias_sigma_el2 == pytest.approx(fit["second_moment_rad2"][1], rel=0.1)
     assert r.bias_time_s == pytest.approx(np.exp(np.mean(np.log(fit["bias_time_s"]))))
+    # a fast part with correlation rho: R is its variance times (1 + rho) / (1 - rho), about 3
+    r_fast = bench.bias_model_r(P, measured(fast_fit))
+    rho = fast_fit["white_lag1_autocorrelation"][2]
+    assert r_fast.sigma_omega2 == pytest.approx((fast_fit["second_moment_rad2"][2] - r_fast.bias_sigma_omega2)
+                                                * (1 + rho) / (1 - rho))
+    assert r_fast.sigma_omega2 > 2 * (fast_fit["second_moment_rad2"][2] - r_fast.bias_sigma_omega2)
 
 
 def test_bench_refuses_a_missing_detector_model(tmp_path, capsys):
