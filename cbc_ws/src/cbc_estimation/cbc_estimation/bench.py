@@ -23,8 +23,9 @@ seeds) run too, and the IMM with R fitted to the errors' long-run variance, coun
 correlation from frame to frame (frame_correlated_r), once as it is and once with R's vertical
 entry from the elevation errors' 2-s means (window_long_run_variance: their bias persists
 longer than a lag-1 model says, and a ground robot's relative z is averaged over seconds);
-and the IMM with the errors split into white noise (R) and a slowly varying bias that the
-filter estimates as states of its own (gauss_markov_fit, bias_model_r; cbc_estimation.plkf).
+and the IMM with the errors split into a slowly varying bias that the filter estimates as
+states of its own and a fast rest for R, its frame-to-frame correlation counted
+(gauss_markov_fit, bias_model_r; cbc_estimation.plkf).
 Errors are taken against the true relative position (robot centre at mid-height, from
 the camera) and the true relative velocity in the observer's body frame, for
 neighbours within 3 m; "converged" leaves out each track's first second.  NEES is the
@@ -708,18 +709,18 @@ def run(args) -> int:
                     source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, R frame-correlated, vertical from "
                                            f"{LONG_RUN_WINDOW_S:g}-s error means: sigma_el^2 {el2:.3g})",
                                            "plkf_imm_vertical_r", vertical, imm))
-                # R for the white part of the errors, and the rest as bias states of the filter
-                # (plkf: Gauss-Markov, fitted to the errors' lag moments by gauss_markov_fit)
+                # The errors' slowly varying part as bias states of the filter (plkf: Gauss-Markov,
+                # fitted to the errors' lag moments by gauss_markov_fit), R for the rest
                 if all(np.isfinite(fit[f"{part}_error_bias_variance_rad2"])
                        for part in ("azimuth", "elevation", "field_angle")):
                     biased = bias_model_r(paper, fit)
-                    source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, R white + bias states: bias "
+                    source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, R the rest (lag-1 correlated) + bias states: bias "
                                            f"sigma_mu^2 {biased.bias_sigma_mu2:.3g}, sigma_el^2 "
                                            f"{biased.bias_sigma_el2:.3g}, sigma_omega^2 {biased.bias_sigma_omega2:.3g}, "
                                            f"tau {biased.bias_time_s:.2g} s)", "plkf_imm_bias_states", biased, imm))
                     # the same bias model as consider states (Schmidt-Kalman): covariance carried,
                     # estimate held at 0, so that the bias cannot take the neighbour's motion
-                    source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, R white + bias considered "
+                    source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, R the rest + bias considered "
                                            f"(Schmidt), the same levels)", "plkf_imm_bias_considered",
                                            replace(biased, bias_consider=True), imm))
         runs = [(name, key, p, mm, simulate(p, records, args.range, baselines=(key == "plkf"), imm=mm))
@@ -769,8 +770,9 @@ def run(args) -> int:
              f"against the robot whose visible pixels best match it (false boxes measure no error); its 'R fitted' filters take "
              f"sigma_mu^2 and sigma_omega^2 from the detector's errors on the tuning episodes' seeds ('frame-correlated': "
              f"their long-run variance, sigma^2 (1 + rho) / (1 - rho) with rho their lag-1 autocorrelation, bias included; "
-             f"'bias states': R from the errors' white part, the rest a Gauss-Markov bias fitted to their lag moments "
-             f"over {BIAS_FIT_MAX_LAG_S:g} s and estimated by the filter; 'bias considered': the same bias as consider "
+             f"'bias states': a Gauss-Markov bias fitted to the errors' lag moments over {BIAS_FIT_MAX_LAG_S:g} s and "
+             f"estimated by the filter, R from the rest, its variance times (1 + rho) / (1 - rho) with rho its lag-1 "
+             f"autocorrelation; 'bias considered': the same bias as consider "
              f"states, Schmidt-Kalman, its covariance carried and its estimate held at 0). "
              f"Goal: mean position error <= {GOAL_MEAN_M} m with std <= {GOAL_STD_M} m, and the average NEES inside "
              f"its 95% band (here over {k} synthetic samples per filter). Paper Q: sigma_p^2 {paper.sigma_p2:g} "

@@ -43,7 +43,8 @@ Measurement bias (optional, off by default: the paper's filter has none)
             b_{t+dt} = a b_t + w, a = exp(-dt / bias_time_s), Cov(w) = (1 - a^2) B, where B has
             R's form with the bias's levels (B = R(bias_sigma_mu2, bias_sigma_el2,
             bias_sigma_omega2) at the estimate's range and bearing): b's stationary covariance.
-            R then holds the white part only.  b turns with the body frame as p does (it lies
+            R then holds the rest only (cbc bench plkf fits it with the rest's frame-to-frame
+            correlation counted: bench.bias_model_r).  b turns with the body frame as p does (it lies
             along the line of sight).  A track starts with p = z, b = 0, Cov(p) = R + B,
             Cov(b) = B, Cov(p, b) = -B (z = p + b + n).  position / velocity / covariance give
             the [p, v] part, so nothing downstream changes.
@@ -54,17 +55,17 @@ Measurement bias (optional, off by default: the paper's filter has none)
             the quicker state (its Q is (1 - a^2) B per frame, p's nearly 0), so a change of the
             neighbour's relative motion goes into b for a while, and a track that took another
             robot's detections kept a 0.5 m "bias".  The smaller R (white part only) also
-            gates more detections out: 490 tracks started against 207.
+            gates more detections out: 490 tracks started against 207.  (Those figures are
+            from before the gate-miss rule of tracks.py and the correlated R of 2026-12-18.)
 Considered bias (bias_consider, Schmidt-Kalman; kalman_update)
             the same model, but the gain's bias rows are 0: b's estimate stays 0 and only its
             covariance and cross-covariance with [p, v] are carried, so the bias cannot take
-            the neighbour's motion.  Measured (the IMM, the same fitted levels, cbc bench plkf's
-            episodes, with the tracker's gate-miss rule of tracks.py step 6): position error
-            0.0153 +- 0.0250 m on seeds 10-13 (estimated bias 0.0167 +- 0.0334), NEES position
-            3.71 (track interval 3.35-4.08) and planar 4.20 (3.81-4.59, holds); on seeds 0-3
-            position 3.20 (2.72-3.67, holds) and planar 3.55 (3.22-3.87, a little cautious).
-            Tracks under a second old carry much of the rest: on seeds 10-13 their position
-            NEES is 9.0, the older ones' 3.50.
+            the neighbour's motion.  Measured (the IMM, the same fitted levels, cbc bench plkf
+            at its defaults and with --seed 10, the tracker's gate-miss rule of tracks.py step 6,
+            R counting the rest's lag-1 correlation): position error 0.0151 +- 0.0247 m on seeds
+            10-13 (estimated bias 0.0160 +- 0.0301), NEES position 3.22 (track interval
+            2.92-3.53, holds) and planar 3.75 (3.38-4.13, holds); on seeds 0-3 position 2.68
+            (2.34-3.02, holds) and planar 3.06 (2.76-3.37, cautious: its velocity part).
 Defaults are the paper's: sigma_p^2 = 0.05, sigma_v^2 = 0.1, sigma_mu^2 = 1e-6,
 sigma_omega^2 = 1e-4.
 """
