@@ -34,7 +34,11 @@ the 95% two-sided chi-square band of its average (a band that treats the samples
 independent; they are correlated in time, so it is narrower than it should be), and with
 a 95% interval of that average that treats each track as one cluster of correlated
 samples (cluster-robust standard error): "dof in track CI" is the consistency test that
-these correlated samples support.  A third test is the textbook one (Bar-Shalom): `--mc-runs`
+these correlated samples support.  The per-axis table splits the position NEES along the
+true line of sight (radial), across it (tangential) and along z, 1 dof each, and gives the
+planar velocity's (2 dof): which axis makes a filter cautious or overconfident (a filter's
+position NEES can hold its 3 with one axis at half its share and another above it).
+A third test is the textbook one (Bar-Shalom): `--mc-runs`
 independent synthetic episodes (each its own start, walker turns and noise; the robots keep
 their roles), and at every (observer, neighbour, step) the NEES averaged over the runs is
 compared with the band of chi^2(m dof) / m; a consistent filter has about 95% of these cells
@@ -253,6 +257,8 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
                 planar = [0, 1, 3, 4]            # the robots move in the plane: z and vz are known
                 out["plkf_nees_planar"].append(float(err[planar] @ np.linalg.solve(P[np.ix_(planar, planar)],
                                                                                    err[planar])))
+                for key, nees in axis_nees(err, P, p_true).items():
+                    out[key].append(nees)
             if not baselines:
                 continue
             # bearing-only EKF, associated by the true source (an easier task than the PLKF's)
@@ -292,6 +298,25 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
     out["gate_misses"] = [sum(tr.association.gate_misses for tr in trackers)]
     out["gate_miss_restarts"] = [sum(tr.association.restarts for tr in trackers)]
     return out
+
+
+# (key in run_filters' output, degrees of freedom, label) of the NEES along single axes: where
+# a filter's inconsistency sits (the line of sight, across it, the vertical, the planar velocity)
+AXIS_NEES_PARTS = (("plkf_nees_radial", 1, "radial"), ("plkf_nees_tangential", 1, "tangential"),
+                   ("plkf_nees_vertical", 1, "vertical"), ("plkf_nees_planar_velocity", 2, "planar velocity"))
+
+
+def axis_nees(err: np.ndarray, P: np.ndarray, p_true: np.ndarray) -> dict:
+    """NEES of the error err = [p, v] (6) with covariance P (6x6) along the true horizontal
+    line of sight (radial), across it (tangential), along z, and of the planar velocity."""
+    radial = np.r_[p_true[:2] / np.linalg.norm(p_true[:2]), 0.0]
+    tangential = np.array([-radial[1], radial[0], 0.0])
+
+    def along(axis: np.ndarray) -> float:
+        return float((axis @ err[:3]) ** 2 / (axis @ P[:3, :3] @ axis))
+    return {"plkf_nees_radial": along(radial), "plkf_nees_tangential": along(tangential),
+            "plkf_nees_vertical": float(err[2] ** 2 / P[2, 2]),
+            "plkf_nees_planar_velocity": float(err[3:5] @ np.linalg.solve(P[3:5, 3:5], err[3:5]))}
 
 
 def measurement_figures(records: list) -> dict:
@@ -624,9 +649,19 @@ def consistency_rows(name: str, merged: dict) -> list:
     return rows
 
 
-def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[list, list]:
-    """Error and NEES rows of one measurement source; its figures go into `figures`."""
-    rows, consistency = [], []
+def axis_nees_figures(merged: dict) -> dict:
+    """{label: {average, dof, track_ci_low, track_ci_high}} of each AXIS_NEES_PARTS part."""
+    out = {}
+    for key, dof, label in AXIS_NEES_PARTS:
+        values = np.asarray(merged[key])
+        ci_lo, ci_hi = clustered_mean_ci(values, merged["plkf_track"])
+        out[label] = {"average": float(values.mean()), "dof": dof, "track_ci_low": ci_lo, "track_ci_high": ci_hi}
+    return out
+
+
+def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[list, list, list]:
+    """Error, NEES and per-axis NEES rows of one measurement source; its figures go into `figures`."""
+    rows, consistency, axes = [], [], []
     for name, key, p, imm, merged in merged_by_filter:
         # tracks started (a new track's first second carries most of the error), and gate misses:
         # detections outside the gate of their own robot's track, a sign of a Q or R too small
@@ -635,6 +670,9 @@ def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[l
         rows += [[label] + r + counts for r in error_rows(name, "plkf", merged, figures, key)]
         parts = consistency_rows(name, merged)
         consistency += [[label] + r for r in parts]
+        along = axis_nees_figures(merged)
+        axes.append([label, name] + [f"{a['average']:.3g} [{a['track_ci_low']:.3g}, {a['track_ci_high']:.3g}]"
+                                     for a in along.values()])
         figures[key] = {"sigma_p2": p.sigma_p2, "sigma_v2": p.sigma_v2, "sigma_mu2": p.sigma_mu2,
                         "sigma_omega2": p.sigma_omega2, "sigma_el2": p.sigma_el2,
                         "bias_sigma_mu2": p.bias_sigma_mu2, "bias_sigma_el2": p.bias_sigma_el2,
@@ -643,6 +681,7 @@ def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[l
                         "nees": {row[1]: dict(zip(["average", "average_converged", "median", "band_low", "band_high",
                                                    "dof", "in_band", "track_ci_low", "track_ci_high",
                                                    "dof_in_track_ci"], row[2:])) for row in parts},
+                        "nees_axes": along,
                         "tracks_started": counts[0], "gate_misses": counts[1],
                         "gate_miss_restarts": sum(merged["gate_miss_restarts"]),
                         "rejections": sum(merged["rejections"]),
@@ -652,7 +691,7 @@ def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[l
     rows += [[label] + r + ["-", "-"] for r in error_rows("bearing-only KF", "bo", merged, figures, "bo")]
     rows += [[label] + r + ["-", "-"] for r in error_rows("raw triangulation", "raw", merged, figures, "raw",
                                                           converged=False)]
-    return rows, consistency
+    return rows, consistency, axes
 
 
 def run(args) -> int:
@@ -681,7 +720,7 @@ def run(args) -> int:
         filters.append((f"PLKF (tuned Q, x{scale:.3g})", "plkf_tuned", tuned, None))
     if imm is not None:
         filters.append((f"PLKF-IMM ({len(imm.modes)} modes)", "plkf_imm", paper, imm))
-    rows, consistency, measured, figures, plotted, monte_carlo = [], [], [], {}, {}, []
+    rows, consistency, axis_rows, measured, figures, plotted, monte_carlo = [], [], [], [], {}, {}, []
     for label, camera in cameras:
         records = {s: record_episode(s, args.duration, camera(s), args.range) for s in seeds}
         source_filters, fit = list(filters), None
@@ -728,9 +767,10 @@ def run(args) -> int:
         fig = figures if label == "synthetic" else figures.setdefault(label, {})
         if fit is not None:
             fig["fitted_r_measurements"] = fit             # the tuning episodes' measurements R was fitted to
-        r, c = source_figures(label, runs, fig)
+        r, c, a = source_figures(label, runs, fig)
         rows += r
         consistency += c
+        axis_rows += a
         if label == "synthetic" and args.mc_runs:
             mc_runs = monte_carlo_episodes(args.seed + MONTE_CARLO_SEED_OFFSET, args.mc_runs, args.duration, paper,
                                            args.range)
@@ -800,7 +840,9 @@ def run(args) -> int:
                + ["tracks started", "gate misses"], rows),
               ("PLKF consistency (NEES)", ["measurements", "filter", "part", "average", "average (converged)",
                                            "median", "95% band low", "95% band high", "dof", "average in band",
-                                           "track CI low", "track CI high", "dof in track CI"], consistency)]
+                                           "track CI low", "track CI high", "dof in track CI"], consistency),
+              ("PLKF consistency along single axes: average NEES [track-clustered 95% interval]",
+               ["measurements", "filter"] + [f"{label} ({dof} dof)" for _, dof, label in AXIS_NEES_PARTS], axis_rows)]
     if monte_carlo:
         tables.append(("PLKF consistency, Monte Carlo over independent episodes (synthetic; Bar-Shalom's test)",
                        ["filter", "part", "pairs", "dof", "runs", "cells", "average", "95% band low", "95% band high",

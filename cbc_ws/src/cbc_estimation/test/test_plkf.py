@@ -312,6 +312,11 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     figures = json.loads((out / "bench_plkf.json").read_text())["figures"]
     parts = {"state (6-D)", "position (3-D)", "velocity (3-D)", "planar (x, y, vx, vy)"}
     assert set(figures["plkf"]["nees"]) == parts and set(figures["plkf_tuned"]["nees"]) == parts
+    axes = figures["plkf"]["nees_axes"]
+    assert {label: a["dof"] for label, a in axes.items()} == {"radial": 1, "tangential": 1, "vertical": 1,
+                                                               "planar velocity": 2}
+    assert all(a["track_ci_low"] <= a["average"] <= a["track_ci_high"] and a["average"] > 0 for a in axes.values())
+    assert "PLKF consistency along single axes" in (out / "bench_plkf.md").read_text()
     assert 0 < figures["plkf_all"]["pos_mean_m"] < 0.5 and 0 < figures["plkf_tuned_all"]["pos_mean_m"] < 0.5
     # the tuned Q is the paper's times one scale, found on other seeds than the evaluation's
     tuning = figures["tuning"]
@@ -723,3 +728,16 @@ def test_a_yaw_rate_a_frame_late_needs_sigma_yaw2_in_the_imm():
     assert tracks_started_and_gate_misses(replace(P, sigma_yaw2=0.18), IMMParams()) == (2, 0)
     with pytest.raises(Exception, match="sigma_yaw2"):
         replace(P, sigma_yaw2=-1.0).validate()
+
+
+def test_axis_nees_splits_the_error_along_the_line_of_sight():
+    """Hand-computed: a neighbour straight ahead (radial = x) and one to the left (radial = y)."""
+    from cbc_estimation import bench
+    P = np.diag([4.0, 1.0, 9.0, 1.0, 1.0, 1.0]) * 1e-2
+    err = np.array([0.1, 0.1, 0.3, 0.1, 0.2, 0.0])
+    ahead = bench.axis_nees(err, P, np.array([2.0, 0.0, 0.1]))
+    assert ahead == pytest.approx({"plkf_nees_radial": 0.25, "plkf_nees_tangential": 1.0,
+                                   "plkf_nees_vertical": 1.0, "plkf_nees_planar_velocity": 5.0})
+    left = bench.axis_nees(err, P, np.array([0.0, 2.0, 0.1]))
+    assert left["plkf_nees_radial"] == pytest.approx(1.0) and left["plkf_nees_tangential"] == pytest.approx(0.25)
+    assert set(ahead) == {key for key, _, _ in bench.AXIS_NEES_PARTS}
