@@ -451,10 +451,10 @@ def bias_model_r(params: PLKFParams, fit: dict, max_time_s: float = 60.0) -> PLK
         bias = fit[f"{part}_error_bias_variance_rad2"]
         rho = fit[f"{part}_error_white_lag1_autocorrelation"]
         return (fit[f"{part}_error_second_moment_rad2"] - bias) * (1 + rho) / (1 - rho), bias
-    (az_white, az_bias), (el_white, el_bias), (th_white, th_bias) = (level(part) for part in
-                                                                      ("azimuth", "elevation", "field_angle"))
+    (az_rest, az_bias), (el_rest, el_bias), (th_rest, th_bias) = (level(part) for part in
+                                                                   ("azimuth", "elevation", "field_angle"))
     times = [min(fit[f"{part}_error_bias_time_s"], max_time_s) for part in ("azimuth", "elevation", "field_angle")]
-    return replace(params, sigma_mu2=az_white, sigma_el2=el_white, sigma_omega2=th_white, bias_sigma_mu2=az_bias,
+    return replace(params, sigma_mu2=az_rest, sigma_el2=el_rest, sigma_omega2=th_rest, bias_sigma_mu2=az_bias,
                    bias_sigma_el2=el_bias, bias_sigma_omega2=th_bias,
                    bias_time_s=float(np.exp(np.mean(np.log(times))))).validate()
 
@@ -634,11 +634,16 @@ NEES_PARTS = (("plkf_nees", 6, "state (6-D)"), ("plkf_nees_pos", 3, "position (3
 MONTE_CARLO_PARTS = ("plkf_nees_pos", "plkf_nees_planar")
 
 
-def consistency_rows(name: str, merged: dict) -> list:
+NEES_FIELDS = ["average", "average_converged", "median", "band_low", "band_high", "dof", "in_band", "track_ci_low",
+               "track_ci_high", "dof_in_track_ci"]      # consistency_rows' columns after name and part
+
+
+def consistency_rows(name: str, merged: dict, parts: tuple = NEES_PARTS) -> list:
+    """One row per NEES part of `parts`: [name, label] + the NEES_FIELDS."""
     conv = np.asarray(merged["plkf_conv"], bool)
     tracks = merged["plkf_track"]
     rows = []
-    for key, dof, label in NEES_PARTS:
+    for key, dof, label in parts:
         values = np.asarray(merged[key])
         k = len(values)
         lo, hi = float(chi2.ppf(0.025, dof * k) / k), float(chi2.ppf(0.975, dof * k) / k)
@@ -647,16 +652,6 @@ def consistency_rows(name: str, merged: dict) -> list:
         rows.append([name, label, mean, float(values[conv].mean()), float(np.median(values)), lo, hi, dof,
                      "yes" if lo <= mean <= hi else "no", ci_lo, ci_hi, "yes" if ci_lo <= dof <= ci_hi else "no"])
     return rows
-
-
-def axis_nees_figures(merged: dict) -> dict:
-    """{label: {average, dof, track_ci_low, track_ci_high}} of each AXIS_NEES_PARTS part."""
-    out = {}
-    for key, dof, label in AXIS_NEES_PARTS:
-        values = np.asarray(merged[key])
-        ci_lo, ci_hi = clustered_mean_ci(values, merged["plkf_track"])
-        out[label] = {"average": float(values.mean()), "dof": dof, "track_ci_low": ci_lo, "track_ci_high": ci_hi}
-    return out
 
 
 def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[list, list, list]:
@@ -670,7 +665,7 @@ def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[l
         rows += [[label] + r + counts for r in error_rows(name, "plkf", merged, figures, key)]
         parts = consistency_rows(name, merged)
         consistency += [[label] + r for r in parts]
-        along = axis_nees_figures(merged)
+        along = {row[1]: dict(zip(NEES_FIELDS, row[2:])) for row in consistency_rows(name, merged, AXIS_NEES_PARTS)}
         axes.append([label, name] + [f"{a['average']:.3g} [{a['track_ci_low']:.3g}, {a['track_ci_high']:.3g}]"
                                      for a in along.values()])
         figures[key] = {"sigma_p2": p.sigma_p2, "sigma_v2": p.sigma_v2, "sigma_mu2": p.sigma_mu2,
@@ -678,9 +673,7 @@ def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[l
                         "bias_sigma_mu2": p.bias_sigma_mu2, "bias_sigma_el2": p.bias_sigma_el2,
                         "bias_sigma_omega2": p.bias_sigma_omega2, "bias_time_s": p.bias_time_s,
                         "bias_consider": p.bias_consider,
-                        "nees": {row[1]: dict(zip(["average", "average_converged", "median", "band_low", "band_high",
-                                                   "dof", "in_band", "track_ci_low", "track_ci_high",
-                                                   "dof_in_track_ci"], row[2:])) for row in parts},
+                        "nees": {row[1]: dict(zip(NEES_FIELDS, row[2:])) for row in parts},
                         "nees_axes": along,
                         "tracks_started": counts[0], "gate_misses": counts[1],
                         "gate_miss_restarts": sum(merged["gate_miss_restarts"]),
