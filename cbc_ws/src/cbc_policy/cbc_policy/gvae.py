@@ -61,6 +61,18 @@ the loss, adds false positives); with the exact law as decoder (`pair_law`, fitt
 labels) only 0.55-0.60, because a near-deterministic likelihood gives the relaxed samples poor
 gradients.  So a right decoder is needed but not enough.  The law itself is found without
 labels by a consensus search (`pair_law.fit_pair_law`, F1 0.99 on the same data).
+A good start does not rescue the ELBO either (2026-12-18, one seed each, cpu sizes, validation
+split; exploration scripts, not in the tree): with 6 epochs that fit the encoder to the law's
+exact posterior and this decoder to the law's graph (F1 0.84), the ELBO then moved the graph to
+F1 0.66-0.74 (precision 0.51-0.62) while the validation loss fell from 1.44e5 to 0.67e5: the
+objective prefers extra edges that this decoder uses to fit what it cannot explain (the 27% of
+rows with no true edge, the leaders' above all, cost 43,000 of its 47,000 NLL per agent on the
+law's graph).  Given the own velocity on rows with no edge, the ELBO turned every edge off within
+one epoch, both with this decoder and with the law itself frozen as decoder.  With the law, the
+NLL per agent is 14 on the law's graph, 8,951 with every edge off (persistence) and 171,779 on
+the mode of the F1-0.86 posterior it started from: at sigma^2 = 5e-5 a per-edge posterior that is
+right on 86% of edges reconstructs twenty times worse than none, so the relaxed samples lead
+the posterior to no edges, not to the right ones.
 
 Exact-posterior variant (`posterior_fit = "exact"`, not the paper's scheme; `cbc gvae train
 --posterior-fit exact`, row "gvae_exact" of `cbc bench graph`): the same encoder and prior, but
