@@ -28,7 +28,10 @@ states of its own and a fast rest for R, its frame-to-frame correlation counted
 (gauss_markov_fit, bias_model_r; cbc_estimation.plkf), the same with the bias as consider
 states, and that one again with the IMM's switch rate bisected on the tuning episodes for a
 planar NEES of 4, as the tuned Q's scale is (tune_switch_rate): at the default rate group I's
-flocking robots keep a share in the jump mode, which makes the velocity cautious.
+flocking robots keep a share in the jump mode, which makes the velocity cautious; and last
+with every measurement-error variance scaled on the tuning episodes for a position NEES of 3
+(tune_r_scale, scaled_r), then the switch rate bisected again: fitted on the very episodes it
+is scored on, that filter's position NEES was still 3.2-3.5.
 Errors are taken against the true relative position (robot centre at mid-height, from
 the camera) and the true relative velocity in the observer's body frame, for
 neighbours within 3 m; "converged" leaves out each track's first second.  NEES is the
@@ -584,16 +587,24 @@ def scaled_q(params: PLKFParams, scale: float) -> PLKFParams:
     return replace(params, sigma_p2=params.sigma_p2 * scale, sigma_v2=params.sigma_v2 * scale).validate()
 
 
-def bisect_planar_nees(planar_nees, lo: float, hi: float, iterations: int) -> tuple[float, list]:
-    """The log10 of a filter setting at which planar_nees(10 ** x), the average planar NEES,
-    is 4 (its dof), by bisection on x in [lo, hi]; the NEES must fall as the setting grows (a
-    more cautious filter).  Returns (setting, [(setting, anees), ...])."""
+def scaled_r(params: PLKFParams, scale: float) -> PLKFParams:
+    """params with every measurement-error variance, white (R) and bias, times scale."""
+    return replace(params, sigma_mu2=params.sigma_mu2 * scale, sigma_el2=params.sigma_el2 * scale,
+                   sigma_omega2=params.sigma_omega2 * scale, bias_sigma_mu2=params.bias_sigma_mu2 * scale,
+                   bias_sigma_el2=params.bias_sigma_el2 * scale,
+                   bias_sigma_omega2=params.bias_sigma_omega2 * scale).validate()
+
+
+def bisect_nees(nees, dof: int, lo: float, hi: float, iterations: int) -> tuple[float, list]:
+    """The log10 of a filter setting at which nees(10 ** x), an average NEES, is dof, by
+    bisection on x in [lo, hi]; the NEES must fall as the setting grows (a more cautious
+    filter).  Returns (setting, [(setting, anees), ...])."""
     tried = []
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
-        anees = float(planar_nees(10 ** mid))
+        anees = float(nees(10 ** mid))
         tried.append((10 ** mid, anees))
-        lo, hi = (lo, mid) if anees < 4.0 else (mid, hi)
+        lo, hi = (lo, mid) if anees < dof else (mid, hi)
     return 10 ** (0.5 * (lo + hi)), tried
 
 
@@ -601,9 +612,9 @@ def tune_q_scale(params: PLKFParams, records: dict, range_m: float, iterations: 
     """Scale of (sigma_p^2, sigma_v^2) at which the average planar NEES is 4 (its dof):
     bisection on log10(scale) in [-4, 0] (a larger Q makes the filter more cautious).
     Returns (scale, [(scale, anees), ...])."""
-    return bisect_planar_nees(lambda scale: np.mean(simulate(scaled_q(params, scale), records, range_m,
-                                                             baselines=False)["plkf_nees_planar"]),
-                              -4.0, 0.0, iterations)
+    return bisect_nees(lambda scale: np.mean(simulate(scaled_q(params, scale), records, range_m,
+                                                      baselines=False)["plkf_nees_planar"]),
+                       4, -4.0, 0.0, iterations)
 
 
 def tune_switch_rate(params: PLKFParams, imm: IMMParams, records: dict, range_m: float,
@@ -614,7 +625,20 @@ def tune_switch_rate(params: PLKFParams, imm: IMMParams, records: dict, range_m:
     def planar(rate: float) -> float:
         return np.mean(simulate(params, records, range_m, baselines=False,
                                 imm=replace(imm, switch_rate_hz=rate))["plkf_nees_planar"])
-    return bisect_planar_nees(planar, np.log10(0.05), np.log10(2.0), iterations)
+    return bisect_nees(planar, 4, np.log10(0.05), np.log10(2.0), iterations)
+
+
+def tune_r_scale(params: PLKFParams, imm: IMMParams, records: dict, range_m: float,
+                 iterations: int = 7) -> tuple[float, list]:
+    """The scale of every measurement-error variance (scaled_r) at which the IMM's average
+    position NEES is 3: bisection on its log10 in [-0.5, 1].  Why: fitted on the very episodes
+    it is scored on, the considered-bias IMM's position NEES was still 3.2-3.5 (seeds 1000-1003,
+    1010-1013, 2026-12-18), so the fitted levels fall short of what the filter needs, as the
+    position's radial and vertical parts (1.3 of 1 each) said.  Returns (scale, [(scale, anees), ...])."""
+    def position(scale: float) -> float:
+        return np.mean(simulate(scaled_r(params, scale), records, range_m, baselines=False,
+                                imm=imm)["plkf_nees_pos"])
+    return bisect_nees(position, 3, -0.5, 1.0, iterations)
 
 
 ERROR_COLUMNS = ["pos mean (m)", "pos std (m)", "pos median (m)", "pos p95 (m)", "vel mean (m/s)",
@@ -806,6 +830,20 @@ def run(args) -> int:
                     source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, the same bias considered, switch "
                                            f"rate tuned: {rate:.3g} Hz)", "plkf_imm_bias_considered_tuned_rate",
                                            considered, replace(imm, switch_rate_hz=rate)))
+                    # Its position NEES stays above 3 even on the episodes R was fitted on: every
+                    # measurement-error variance scaled there for a position NEES of 3, then the
+                    # switch rate bisected again for a planar NEES of 4
+                    r_scale, r_tried = tune_r_scale(considered, imm, tune_source, args.range)
+                    scaled = scaled_r(considered, r_scale)
+                    rate_r, rate_r_tried = tune_switch_rate(scaled, imm, tune_source, args.range)
+                    fig_source["r_scale_tuning"] = {
+                        "seeds": tune_seeds, "scale": r_scale,
+                        "tried": [{"scale": a, "position_anees": b} for a, b in r_tried], "rate_hz": rate_r,
+                        "rate_tried": [{"rate_hz": a, "planar_anees": b} for a, b in rate_r_tried]}
+                    source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, the same bias considered, its "
+                                           f"measurement variances x {r_scale:.3g} and switch rate {rate_r:.3g} Hz "
+                                           "tuned)", "plkf_imm_bias_considered_tuned_r", scaled,
+                                           replace(imm, switch_rate_hz=rate_r)))
         runs = [(name, key, p, mm, simulate(p, records, args.range, baselines=(key == "plkf"), imm=mm))
                 for name, key, p, mm in source_filters]
         fig = figures if label == "synthetic" else figures.setdefault(label, {})

@@ -349,6 +349,22 @@ REPO = Path(__file__).resolve().parents[4]
 DETECTOR = REPO / "models" / "detector_cpu.onnx"
 
 
+def test_bisect_nees_finds_the_setting_of_a_nees_at_its_dof_and_scaled_r_scales_every_level():
+    from cbc_estimation import bench
+    # a NEES that falls as the setting grows, 3 at 2.0
+    setting, tried = bench.bisect_nees(lambda x: 6.0 / x, 3, -1.0, 1.0, 20)
+    assert setting == pytest.approx(2.0, rel=1e-4) and len(tried) == 20
+    assert tried[0] == (1.0, 6.0)                      # the first guess is the middle of [0.1, 10]
+    base = PLKFParams(sigma_mu2=2e-6, sigma_el2=0.0, sigma_omega2=3e-5, bias_sigma_mu2=1e-6,
+                      bias_sigma_el2=4e-6, bias_sigma_omega2=5e-6)
+    scaled = bench.scaled_r(base, 2.5)
+    assert scaled.sigma_mu2 == pytest.approx(5e-6) and scaled.sigma_omega2 == pytest.approx(7.5e-5)
+    assert scaled.sigma_el2 == 0.0                     # 0 still means "the azimuth's level"
+    assert (scaled.bias_sigma_mu2, scaled.bias_sigma_el2, scaled.bias_sigma_omega2) == pytest.approx(
+        (2.5e-6, 1e-5, 1.25e-5))
+    assert (scaled.sigma_p2, scaled.sigma_v2) == (base.sigma_p2, base.sigma_v2)
+
+
 def test_bench_writes_its_tables_and_figures(tmp_path):
     import json
 
@@ -413,6 +429,13 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     assert rate_tuning["seeds"] == [1000, 1001] and len(rate_tuning["tried"]) == 7
     assert 0.05 <= rate_tuned["imm"]["switch_rate_hz"] == rate_tuning["rate_hz"] <= 2.0
     assert all(rate_tuned[k] == considered[k] for k in ("sigma_mu2", "bias_sigma_mu2", "bias_consider"))
+    # ... and with its measurement variances scaled there for a position NEES of 3, the rate again
+    r_tuned, r_tuning = det_fig["plkf_imm_bias_considered_tuned_r"], det_fig["r_scale_tuning"]
+    assert r_tuning["seeds"] == [1000, 1001] and len(r_tuning["tried"]) == len(r_tuning["rate_tried"]) == 7
+    assert 10 ** -0.5 <= r_tuning["scale"] <= 10.0 and r_tuned["imm"]["switch_rate_hz"] == r_tuning["rate_hz"]
+    for k in ("sigma_mu2", "sigma_el2", "sigma_omega2", "bias_sigma_mu2", "bias_sigma_el2", "bias_sigma_omega2"):
+        assert r_tuned[k] == pytest.approx(considered[k] * r_tuning["scale"])
+    assert r_tuned["bias_consider"] and r_tuned["bias_time_s"] == considered["bias_time_s"]
     correlated = det_fig["plkf_imm_correlated_r"]
     assert correlated["sigma_mu2"] == pytest.approx(bench.frame_correlated_r(P, tuning_measured).sigma_mu2)
     assert correlated["sigma_mu2"] > fitted["sigma_mu2"] and correlated["sigma_omega2"] > fitted["sigma_omega2"]
