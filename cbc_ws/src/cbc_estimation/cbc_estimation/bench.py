@@ -31,7 +31,7 @@ planar NEES of 4, as the tuned Q's scale is (tune_switch_rate): at the default r
 flocking robots keep a share in the jump mode, which makes the velocity cautious; and last
 with every measurement-error variance scaled on the tuning episodes for a position NEES of 3
 (tune_r_scale, scaled_r), then the switch rate bisected again: fitted on the very episodes it
-is scored on, that filter's position NEES was still 3.2-3.5.
+is scored on, that filter's position NEES was still 3.19-3.50.
 Errors are taken against the true relative position (robot centre at mid-height, from
 the camera) and the true relative velocity in the observer's body frame, for
 neighbours within 3 m; "converged" leaves out each track's first second.  NEES is the
@@ -631,10 +631,11 @@ def tune_switch_rate(params: PLKFParams, imm: IMMParams, records: dict, range_m:
 def tune_r_scale(params: PLKFParams, imm: IMMParams, records: dict, range_m: float,
                  iterations: int = 7) -> tuple[float, list]:
     """The scale of every measurement-error variance (scaled_r) at which the IMM's average
-    position NEES is 3: bisection on its log10 in [-0.5, 1].  Why: fitted on the very episodes
-    it is scored on, the considered-bias IMM's position NEES was still 3.2-3.5 (seeds 1000-1003,
-    1010-1013, 2026-12-18), so the fitted levels fall short of what the filter needs, as the
-    position's radial and vertical parts (1.3 of 1 each) said.  Returns (scale, [(scale, anees), ...])."""
+    position NEES is 3 (at imm's switch rate): bisection on its log10 in [-0.5, 1].  Why: scored
+    on the very episodes its levels were fitted on, the considered-bias IMM's position NEES was
+    still 3.19-3.50 (seeds 1000-1001, 1010-1011, at 0.404 Hz, 2026-12-18), so the fitted levels
+    fall short of what the filter needs, as the position's radial and vertical parts (1.3 of 1
+    each on seeds 10-13) said.  Returns (scale, [(scale, anees), ...])."""
     def position(scale: float) -> float:
         return np.mean(simulate(scaled_r(params, scale), records, range_m, baselines=False,
                                 imm=imm)["plkf_nees_pos"])
