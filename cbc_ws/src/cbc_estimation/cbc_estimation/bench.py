@@ -608,6 +608,11 @@ def bisect_nees(nees, dof: int, lo: float, hi: float, iterations: int) -> tuple[
     return 10 ** (0.5 * (lo + hi)), tried
 
 
+def bisection_figures(tried: list, setting: str, nees: str) -> list:
+    """bisect_nees' (setting, anees) pairs as JSON records {setting: ..., nees: ...}."""
+    return [{setting: a, nees: b} for a, b in tried]
+
+
 def tune_q_scale(params: PLKFParams, records: dict, range_m: float, iterations: int = 8) -> tuple[float, list]:
     """Scale of (sigma_p^2, sigma_v^2) at which the average planar NEES is 4 (its dof):
     bisection on log10(scale) in [-4, 0] (a larger Q makes the filter more cautious).
@@ -826,8 +831,8 @@ def run(args) -> int:
                     # for a planar NEES of 4, as the tuned Q's scale is
                     rate, rate_tried = tune_switch_rate(considered, imm, tune_source, args.range)
                     fig_source = figures.setdefault(label, {})
-                    fig_source["switch_rate_tuning"] = {"seeds": tune_seeds, "rate_hz": rate, "tried": [
-                        {"rate_hz": a, "planar_anees": b} for a, b in rate_tried]}
+                    fig_source["switch_rate_tuning"] = {"seeds": tune_seeds, "rate_hz": rate, "tried":
+                                                        bisection_figures(rate_tried, "rate_hz", "planar_anees")}
                     source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, the same bias considered, switch "
                                            f"rate tuned: {rate:.3g} Hz)", "plkf_imm_bias_considered_tuned_rate",
                                            considered, replace(imm, switch_rate_hz=rate)))
@@ -839,8 +844,8 @@ def run(args) -> int:
                     rate_r, rate_r_tried = tune_switch_rate(scaled, imm, tune_source, args.range)
                     fig_source["r_scale_tuning"] = {
                         "seeds": tune_seeds, "scale": r_scale,
-                        "tried": [{"scale": a, "position_anees": b} for a, b in r_tried], "rate_hz": rate_r,
-                        "rate_tried": [{"rate_hz": a, "planar_anees": b} for a, b in rate_r_tried]}
+                        "tried": bisection_figures(r_tried, "scale", "position_anees"), "rate_hz": rate_r,
+                        "rate_tried": bisection_figures(rate_r_tried, "rate_hz", "planar_anees")}
                     source_filters.append((f"PLKF-IMM ({len(imm.modes)} modes, the same bias considered, its "
                                            f"measurement variances x {r_scale:.3g} and switch rate {rate_r:.3g} Hz "
                                            "tuned)", "plkf_imm_bias_considered_tuned_r", scaled,
@@ -877,8 +882,8 @@ def run(args) -> int:
                     "detector_model": None if args.detector == "none" else str(args.detector),
                     "goal": {"pos_mean_m": GOAL_MEAN_M, "pos_std_m": GOAL_STD_M}})
     if tuned is not None:
-        figures["tuning"] = {"seeds": tune_seeds, "scale": scale, "tried": [{"scale": a, "planar_anees": b}
-                                                                           for a, b in tried]}
+        figures["tuning"] = {"seeds": tune_seeds, "scale": scale,
+                             "tried": bisection_figures(tried, "scale", "planar_anees")}
     plot(results_dir("bench_plkf", args.results), plotted)
     k = len(plotted["synthetic"]["plkf_nees"])
     notes = (f"{args.episodes} episodes x {args.duration:.0f} s of two_groups at 30 Hz "
