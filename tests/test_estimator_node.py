@@ -1,24 +1,38 @@
-"""estimator_node as a real process: a recorded bag of detections becomes tracked neighbours."""
+"""estimator_node as a real process: a recorded bag of detections becomes tracked neighbours; and
+`cbc plkf fit-noise`, which fits its measurement model to such a bag, its parameters files taken by
+the node."""
 
 from __future__ import annotations
 
+import json
+import subprocess
 import time
 
 import numpy as np
 import pytest
 
+from conftest import REPO
+
 from cbc_estimation.plkf import PLKFParams
 from cbc_estimation.synthetic import noisy_detection
 from cbc_sim.bag import BagWriter, open_bag, read_messages
-from cbc_sim.kinematics import rotate
+from cbc_sim.graphs import vision_graph
+from cbc_sim.kinematics import rotate, wrap_angle
 from cbc_sim.params import SimParams
-from cbc_sim.ros_convert import detection_array_msg, odometry_msg, stamp_to_ns
+from cbc_sim.ros_convert import detection_array_msg, odometry_msg, stamp_to_ns, swarm_state_msg
 from cbc_sim.scenarios import make_swarm
 
 OBSERVER = 1
 
 
-def write_detection_bag(path, seconds=4.0, bad_every=25):
+def write_detection_bag(path, seconds=4.0, bad_every=25, ground_truth_every=0, azimuth_bias_rad=0.0,
+                        false_every=0, visible_only=False):
+    """Robot OBSERVER's odometry and `selected` detections of its neighbours within 3 m at the
+    PLKF's noise model (every bad_every-th frame one bad field angle), 30 Hz; returns {stamp:
+    true relative positions}.  For cbc plkf fit-noise: ground_truth_every > 0 writes
+    /swarm/ground_truth every that many frames, azimuth_bias_rad turns every bearing, false_every
+    adds a box on no robot every that many frames, visible_only leaves out robots hidden behind
+    nearer ones (the set fit-noise labels)."""
     sim = SimParams()
     sim.scenario.name = "two_groups"
     swarm = make_swarm(sim.validate(), 1, np.random.default_rng(0))
@@ -29,19 +43,33 @@ def write_detection_bag(path, seconds=4.0, bad_every=25):
         for k in range(int(seconds * 30)):
             t_ns = int(round(k * sim.dt_s * 1e9))
             pos, yaw = swarm.pos[0], swarm.yaw[0]
-            others = [j for j in range(swarm.n_agents) if j != OBSERVER and np.linalg.norm(pos[j] - pos[OBSERVER]) < 3.0]
+            seen = vision_graph(swarm.pos, swarm.mask, 3.0, sim.robot.diameter_m)[0][OBSERVER]
+            others = [j for j in range(swarm.n_agents) if j != OBSERVER and np.linalg.norm(pos[j] - pos[OBSERVER]) < 3.0
+                      and (seen[j] or not visible_only)]
             rel = [np.r_[rotate(pos[j] - pos[OBSERVER], -yaw[OBSERVER]), -0.075] for j in others]
             dets = [noisy_detection(p, PLKFParams(), rng) for p in rel]
-            bearings = np.array([g for g, _ in dets]).reshape(-1, 3)
+            bearings = np.array([np.r_[rotate(g[:2], azimuth_bias_rad), g[2]] for g, _ in dets]).reshape(-1, 3)
             thetas = np.array([th for _, th in dets])
             if k % bad_every == 0 and len(thetas):
                 thetas[0] = -0.1                     # a bad measurement: must be rejected
+            if false_every and k % false_every == 0:
+                # a box where no robot is: the azimuth farthest from every other robot's
+                azimuths = [np.arctan2(*rotate(pos[j] - pos[OBSERVER], -yaw[OBSERVER])[::-1])
+                            for j in range(swarm.n_agents) if j != OBSERVER]
+                grid = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+                az = grid[np.argmax([min(abs(wrap_angle(a - b)) for b in azimuths) for a in grid])]
+                bearings = np.vstack([bearings, [np.cos(az), np.sin(az), 0.0]])
+                thetas = np.r_[thetas, 0.1]
             truth[t_ns] = rel
+            if ground_truth_every and k % ground_truth_every == 0:
+                bag.write_msg("/swarm/ground_truth", t_ns,
+                              swarm_state_msg(t_ns, np.arange(swarm.n_agents), pos, yaw, swarm.vel[0],
+                                              np.zeros(swarm.n_agents), swarm.group[0], None))
             bag.write_msg(f"/robot_{OBSERVER}/odom", t_ns,
                           odometry_msg(t_ns, f"robot_{OBSERVER}/base_link", pos[OBSERVER], yaw[OBSERVER], cmd))
             bag.write_msg(f"/robot_{OBSERVER}/selected", t_ns,
-                          detection_array_msg(t_ns, f"robot_{OBSERVER}/base_link", np.zeros((len(others), 4)),
-                                              np.ones(len(others)), bearings, thetas, np.ones(len(others))))
+                          detection_array_msg(t_ns, f"robot_{OBSERVER}/base_link", np.zeros((len(thetas), 4)),
+                                              np.ones(len(thetas)), bearings, thetas, np.ones(len(thetas))))
             c, _ = swarm.expert_command()
             swarm.step(c)
             # odometry as sim_node publishes it: the commanded velocity, the yaw rate measured (disturbance included)
@@ -108,3 +136,71 @@ def test_estimator_node_refuses_bad_motion_parameters(ros_processes):
     no_time = ros_processes("cbc_estimation", "estimator_node", {"bias_sigma_mu2": 1e-6, "bias_time_s": 0.0})
     assert no_time.wait(timeout=30) == 2
     assert "bias_time_s" in no_time.output()
+
+
+def fit_noise(tmp_path, *args):
+    return subprocess.run(["cbc", "plkf", "fit-noise", "--results", str(tmp_path / "results"), *args],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_fit_noise_recovers_the_measurement_model_of_a_bag(ros_processes, tmp_path):
+    """Detections at the paper's noise (1 mrad bearing per axis, 10 mrad field angle) with a 3 mrad
+    azimuth bias, a bad field angle every 25 frames and a false box every 10: fit-noise measures
+    each level and counts each kind of box, and estimator_node starts with the parameters file it
+    writes.  The truth is at every frame: this simulator's heading disturbance turns a robot by
+    55 mrad (std) from one step to the next, which no interpolation between steps recovers."""
+    write_detection_bag(tmp_path / "bag", seconds=8.0, ground_truth_every=1, azimuth_bias_rad=3e-3,
+                        false_every=10, visible_only=True)
+    proc = fit_noise(tmp_path, "--bag", str(tmp_path / "bag"), "--topic", "selected")
+    assert proc.returncode == 0, proc.stderr
+    out = tmp_path / "results" / "noise_fit"
+    figures = json.loads((out / "noise_fit.json").read_text())["figures"]
+    counts, errors = figures["counts"], figures["errors"]
+    frames = 8 * 30
+    assert counts["frames"] == frames and counts["frames_without_truth"] == 0
+    assert counts["rejected"] == len(range(0, frames, 25)) and counts["unmatched"] == len(range(0, frames, 10))
+    assert counts["observers"] == [OBSERVER] and counts["recall"] > 0.95
+    assert errors["azimuth_error_mean_rad"] == pytest.approx(3e-3, abs=2e-4)
+    assert errors["azimuth_error_std_rad"] == pytest.approx(1e-3, rel=0.15)
+    assert abs(errors["elevation_error_mean_rad"]) < 2e-4
+    assert errors["elevation_error_std_rad"] == pytest.approx(1e-3, rel=0.15)
+    assert errors["field_angle_error_std_rad"] == pytest.approx(1e-2, rel=0.15)
+    assert abs(errors["azimuth_error_lag1_autocorrelation"]) < 0.15
+    white = figures["models"]["white"]
+    assert white["sigma_omega2"] == pytest.approx(1e-4, rel=0.3)
+    assert white["sigma_mu2"] == pytest.approx((1e-6 + 9e-6 + 1e-6) / 2, rel=0.3)   # the bias counts
+    assert {p.name for p in out.glob("estimator_*.yaml")} >= {"estimator_white.yaml", "estimator_frame_correlated.yaml"}
+    est = ros_processes("cbc_estimation", "estimator_node",
+                        ros_args=["--params-file", str(REPO / "config" / "launch" / "estimator.yaml"),
+                                  "--params-file", str(out / "estimator_white.yaml")])
+    est.wait_for_output("measurement model:", timeout_s=60)
+    assert f"sigma_mu2 {white['sigma_mu2']:.4g}," in est.output()
+    assert f"sigma_omega2 {white['sigma_omega2']:.4g} rad^2; no bias states" in est.output()
+
+
+def test_fit_noise_names_what_a_bag_lacks_and_writes_nothing(tmp_path):
+    write_detection_bag(tmp_path / "no_truth", seconds=1.0)
+    missing = fit_noise(tmp_path, "--bag", str(tmp_path / "no_truth"), "--topic", "selected")
+    assert missing.returncode == 2 and "/swarm/ground_truth" in missing.stderr and "missing" in missing.stderr
+    write_detection_bag(tmp_path / "short", seconds=0.2, ground_truth_every=1)
+    other_topic = fit_noise(tmp_path, "--bag", str(tmp_path / "short"))            # default topic: detections
+    assert other_topic.returncode == 2 and "/robot_<i>/detections" in other_topic.stderr
+    assert f"/robot_{OBSERVER}/selected" in other_topic.stderr                       # what the bag has instead
+    # the truth every third frame, 0.1 s apart: the two frames between are skipped beyond a 0.05-s
+    # gap (the default), which leaves too few to fit, and interpolated within a 0.11-s one
+    write_detection_bag(tmp_path / "sparse", seconds=1.0, ground_truth_every=3)
+    sparse = fit_noise(tmp_path, "--bag", str(tmp_path / "sparse"), "--topic", "selected")
+    assert sparse.returncode == 2 and "'frames_without_truth': 20," in sparse.stderr
+    loose = fit_noise(tmp_path / "loose", "--bag", str(tmp_path / "sparse"), "--topic", "selected",
+                      "--max-truth-gap", "0.11")
+    assert loose.returncode == 0, loose.stderr
+    counts = json.loads((tmp_path / "loose" / "results" / "noise_fit" / "noise_fit.json").read_text())["figures"]["counts"]
+    assert counts["frames"] == 30 and counts["frames_without_truth"] == 2          # 28, 29: after the last truth
+    too_few = fit_noise(tmp_path, "--bag", str(tmp_path / "short"), "--topic", "selected")
+    assert too_few.returncode == 2 and "expected at least 30" in too_few.stderr
+    not_a_bag = fit_noise(tmp_path, "--bag", str(tmp_path / "nothing_here"))
+    assert not_a_bag.returncode == 2 and "nothing_here" in not_a_bag.stderr and "bag not found" in not_a_bag.stderr
+    bad_gate = fit_noise(tmp_path, "--bag", str(tmp_path / "short"), "--gate-widths", "0")
+    assert bad_gate.returncode == 2 and "--gate-widths" in bad_gate.stderr
+    assert not (tmp_path / "results" / "noise_fit" / "noise_fit.json").exists()
+    assert not list((tmp_path / "results").glob("**/*.yaml"))

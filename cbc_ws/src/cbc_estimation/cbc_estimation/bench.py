@@ -82,7 +82,7 @@ import numpy as np
 from cbc_sim import cli_util
 from cbc_sim.errors import ConfigError, InputError, require_range
 from cbc_sim.graphs import vision_graph
-from cbc_sim.kinematics import rotate, wrap_angle
+from cbc_sim.kinematics import rotate
 from cbc_sim.params import SimParams
 from cbc_sim.results import results_dir, write_results
 from cbc_sim.scenarios import make_swarm
@@ -90,17 +90,16 @@ from cbc_sim.scenarios import make_swarm
 from .bearing_only import BearingOnlyKF
 from .consistency import average_band, axis_nees, bisect_nees, clustered_mean_ci, monte_carlo_cells
 from .imm import IMMParams
-from .noise_fit import (BIAS_FIT_MAX_LAG_S, bias_model_r, error_figures, frame_correlated_r, has_bias_fit,
-                        scaled_r, white_r)
+from .labelled_errors import angle_errors
+from .noise_fit import (BIAS_FIT_MAX_LAG_S, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r,
+                        has_bias_fit, scaled_r, white_r)
 from .plkf import PLKFParams, pseudo_measurement, yaw_rotation
-from .synthetic import noisy_detection, true_field_angle
+from .synthetic import noisy_detection
 from .tracks import Detection, Tracker
 
 GOAL_MEAN_M, GOAL_STD_M = 0.078, 0.035
 MONTE_CARLO_SEED_OFFSET = 2000      # the Monte Carlo runs' seeds: --seed + 2000, + 2001, ...
 CONVERGE_S = 1.0
-LONG_RUN_WINDOW_S = 2.0          # the error means behind the vertical-R row (chosen on seeds 0-3;
-                                 # on seeds 10-13 that row stays overconfident: issue 6 notes)
 CENTER_DZ_M = SimParams().robot.height_m / 2 - 0.2     # robot centre relative to the camera height
 
 
@@ -346,9 +345,7 @@ def measurement_figures(records: list) -> dict:
                     p = relative_truth(step.pos, step.yaw, step.vel, i, j, CENTER_DZ_M)[0]
                     true_bearing = p / np.linalg.norm(p)
                     bearing_err.append(np.arccos(np.clip(g @ true_bearing, -1.0, 1.0)))
-                    errors[(e, i, j, k)] = (wrap_angle(np.arctan2(g[1], g[0]) - np.arctan2(p[1], p[0])),
-                                            np.arcsin(np.clip(g[2], -1.0, 1.0)) - np.arcsin(true_bearing[2]),
-                                            th - float(true_field_angle(p, diameter)))
+                    errors[(e, i, j, k)] = angle_errors(g, th, p, diameter)
     be = np.asarray(bearing_err)
     out = {"visible_within_range": visible, "recall": found / max(visible, 1), "boxes": boxes,
            "false_boxes": false, "false_box_share": false / max(boxes, 1),

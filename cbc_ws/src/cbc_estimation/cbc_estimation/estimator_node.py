@@ -91,6 +91,12 @@ class EstimatorNode(Node):
         add_stats_reporting(self, self.stats)
         self.get_logger().info(f"motion model {model}, track timeout {timeout} s, gate probability {gate}, "
                                f"min_hits {self.min_hits}")
+        # the measurement model, so that a fitted parameters file (cbc plkf fit-noise) shows in the log
+        bias = (f"bias states {params.bias_sigma_mu2:.4g} / {params.bias_sigma_el2:.4g} / "
+                f"{params.bias_sigma_omega2:.4g} rad^2, {params.bias_time_s:.4g} s"
+                f"{' (considered)' if params.bias_consider else ''}" if params.has_bias else "no bias states")
+        self.get_logger().info(f"measurement model: sigma_mu2 {params.sigma_mu2:.4g}, sigma_el2 "
+                               f"{params.sigma_el2:.4g}, sigma_omega2 {params.sigma_omega2:.4g} rad^2; {bias}")
 
     def on_odom(self, msg: Odometry) -> None:
         t = msg.twist.twist

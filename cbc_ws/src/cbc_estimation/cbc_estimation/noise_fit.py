@@ -32,6 +32,8 @@ from .plkf import PLKFParams
 
 ANGLES = ("azimuth", "elevation", "field_angle")
 BIAS_FIT_MAX_LAG_S = 4.0        # the lags the Gauss-Markov fit sees (the W-frame means grew up to 4 s)
+LONG_RUN_WINDOW_S = 2.0         # the error means of window_long_run_variance (chosen on the bench's seeds 0-3;
+                                # on seeds 10-13 the vertical-R row built on it stays overconfident: issue 6 notes)
 
 
 def lagged_pairs(keys: list, lags: list) -> list:

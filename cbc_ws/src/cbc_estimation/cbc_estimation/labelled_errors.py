@@ -1,0 +1,245 @@
+"""A robot's detections labelled with the robot each one measures, and their angle errors.
+
+What the PLKF's measurement model (R, and the bias states) should assume is a property of
+the camera and the detector, so it is measured on the robot's own detections against ground
+truth (the simulator's, or a motion-capture system's `/swarm/ground_truth`), then fitted by
+cbc_estimation.noise_fit.  This module does the labelling; `cbc plkf fit-noise` (noise_cli)
+runs it on a recorded bag.
+
+Labelling: at a frame's stamp, the truth (its message of that stamp, or linear between the
+two around it when they are close: a robot's motion must be smooth between them) places
+every other robot in the observer's body frame, relative to the camera centre, at the robot's
+mid-height.  The candidates are the robots the observer can see, the ones not hidden behind a
+nearer robot (cbc_sim.graphs.vision_graph, robots as discs of `diameter_m`); only those within
+`range_m` (horizontal distance) have their errors kept.  Each detection goes to one candidate
+by an optimal gated assignment (Hungarian: the most pairs within the gate, and of those the
+smallest total angle between measured and true bearing); the gate is the candidate's own
+angular half-width asin((l / 2) / d) times `gate_widths`.  A detection that does not lie on
+a robot is a false box, not a large error of that robot, and would make R describe the
+detector's mistakes rather than its noise.
+
+Errors are measured minus true, in rad: azimuth, elevation (of the unit bearing) and the
+field angle, keyed (episode, observer, neighbour, frame) as noise_fit expects, where frame
+counts the observer's detection messages, so consecutive frames of one pair are consecutive
+keys.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from cbc_sim.errors import InputError
+from cbc_sim.graphs import vision_graph
+from cbc_sim.kinematics import rotate, wrap_angle
+
+from .plkf import MeasurementError, check_measurement
+from .synthetic import true_field_angle
+
+GROUND_TRUTH = "/swarm/ground_truth"
+
+
+def angle_errors(bearing: np.ndarray, field_angle_rad: float, rel_true: np.ndarray,
+                 diameter_m: float) -> tuple[float, float, float]:
+    """(azimuth, elevation, field angle) errors in rad, measured minus true, of one detection
+    (unit bearing [3], field angle) of a robot at body-frame position rel_true [3] (camera to
+    its centre, m)."""
+    g = np.asarray(bearing, float)
+    p = np.asarray(rel_true, float)
+    true_bearing = p / np.linalg.norm(p)
+    return (float(wrap_angle(np.arctan2(g[1], g[0]) - np.arctan2(p[1], p[0]))),
+            float(np.arcsin(np.clip(g[2], -1.0, 1.0)) - np.arcsin(true_bearing[2])),
+            float(field_angle_rad - true_field_angle(p, diameter_m)))
+
+
+def match_to_truth(bearings: np.ndarray, rel_true: np.ndarray, diameter_m: float,
+                   gate_widths: float = 1.0) -> list[tuple[int, int, float]]:
+    """(detection k, candidate m, angle rad) triples: the optimal assignment of unit bearings [K, 3] to the
+    candidates at body-frame positions rel_true [M, 3] by the angle between measured and true
+    bearing, each pair kept only within gate_widths times the candidate's angular half-width."""
+    bearings = np.asarray(bearings, float).reshape(-1, 3)
+    rel_true = np.asarray(rel_true, float).reshape(-1, 3)
+    if not len(bearings) or not len(rel_true):
+        return []
+    true_dirs = rel_true / np.linalg.norm(rel_true, axis=1, keepdims=True)
+    angle = np.arccos(np.clip(bearings @ true_dirs.T, -1.0, 1.0))                     # [K, M]
+    half_width = np.arcsin(np.clip(diameter_m / 2 / np.linalg.norm(rel_true, axis=1), 0.0, 1.0))
+    inside = angle <= gate_widths * half_width[None, :]
+    # pairs outside the gate cost more than any set of pairs inside it, so that a box on no
+    # robot can never push a true detection off its robot to lower the sum of the angles
+    rows, cols = linear_sum_assignment(np.where(inside, angle, np.pi * (len(bearings) + 1)))
+    return [(int(k), int(m), float(angle[k, m])) for k, m in zip(rows, cols) if inside[k, m]]
+
+
+@dataclass
+class TruthSeries:
+    """Ground truth as arrays: stamp_ns [T] (increasing), ids [N], pos [T, N, 2] m, yaw [T, N] rad."""
+    stamp_ns: np.ndarray
+    ids: np.ndarray
+    pos: np.ndarray
+    yaw: np.ndarray
+
+    def at(self, t_ns: int, max_gap_s: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """(pos [N, 2], yaw [N]) at t_ns, linear between the two messages around it (yaw along
+        the shorter turn); None when t_ns lies outside the series or the messages around it
+        are more than max_gap_s apart."""
+        k = int(np.searchsorted(self.stamp_ns, t_ns))
+        if k < len(self.stamp_ns) and self.stamp_ns[k] == t_ns:
+            return self.pos[k], self.yaw[k]
+        if k == 0 or k == len(self.stamp_ns):
+            return None
+        t0, t1 = self.stamp_ns[k - 1], self.stamp_ns[k]
+        if (t1 - t0) * 1e-9 > max_gap_s:
+            return None
+        w = (t_ns - t0) / (t1 - t0)
+        pos = (1 - w) * self.pos[k - 1] + w * self.pos[k]
+        yaw = wrap_angle(self.yaw[k - 1] + w * wrap_angle(self.yaw[k] - self.yaw[k - 1]))
+        return pos, yaw
+
+
+@dataclass
+class LabelledErrors:
+    """The labelled errors of one or more bags and what labelling them found (counts)."""
+    errors: dict = field(default_factory=dict)      # (episode, observer id, neighbour id, frame) -> 3 errors rad
+    bearing_angles_rad: list = field(default_factory=list)  # per labelled detection: measured to true bearing
+    frame_periods_s: list = field(default_factory=list)     # between consecutive frames of one observer
+    frames: int = 0                                 # detection messages read
+    frames_without_truth: int = 0                   # no ground truth around their stamp: skipped
+    detections: int = 0                             # in the frames with truth
+    rejected: int = 0                               # of them, bad measurements (plkf.check_measurement)
+    visible: int = 0                                # robots the observers could see within range_m then
+    unmatched: int = 0                              # good detections on no robot in sight (false boxes)
+    beyond_range: int = 0                           # good detections on a robot farther than range_m
+    observers: list = field(default_factory=list)   # robot ids whose detections were read
+
+    @property
+    def labelled(self) -> int:
+        return len(self.errors)
+
+    @property
+    def bearing_error_rms_rad(self) -> float:
+        """The rms angle between measured and true bearing, rad (both axes; nan: no errors)."""
+        return float(np.sqrt(np.mean(np.square(self.bearing_angles_rad)))) if self.bearing_angles_rad else float("nan")
+
+    @property
+    def frame_period_s(self) -> float:
+        """The median time between consecutive frames of one observer, s (nan: fewer than 2 frames)."""
+        return float(np.median(self.frame_periods_s)) if self.frame_periods_s else float("nan")
+
+    def counts(self) -> dict:
+        return {"frames": self.frames, "frames_without_truth": self.frames_without_truth,
+                "detections": self.detections, "rejected": self.rejected, "labelled": self.labelled,
+                "unmatched": self.unmatched, "beyond_range": self.beyond_range,
+                "unmatched_share": self.unmatched / max(self.detections, 1), "visible": self.visible,
+                "recall": self.labelled / max(self.visible, 1), "frame_period_s": self.frame_period_s,
+                "observers": list(self.observers)}
+
+
+def usable(bearing: np.ndarray, field_angle_rad: float) -> bool:
+    """Whether the PLKF would take this measurement (plkf.check_measurement): a bad one measures
+    no error."""
+    try:
+        check_measurement(bearing, field_angle_rad)
+    except MeasurementError:
+        return False
+    return True
+
+
+def read_truth(reader, path: Path) -> TruthSeries:
+    """The bag's /swarm/ground_truth as a TruthSeries; InputError when it is missing, empty or
+    changes its robots."""
+    from cbc_sim.bag import read_messages, require_topics
+    from cbc_sim.ros_convert import stamp_to_ns, swarm_state_arrays
+    require_topics(reader, path, {GROUND_TRUTH: "cbc_msgs/SwarmState: every robot's true pose"})
+    rows = {}
+    for _, _, msg in read_messages(reader, [GROUND_TRUTH]):
+        rows[stamp_to_ns(msg.header.stamp)] = swarm_state_arrays(msg)
+    if not rows:
+        raise InputError(path, GROUND_TRUTH, "no messages")
+    stamps = sorted(rows)
+    ids = rows[stamps[0]]["ids"]
+    for t in stamps:
+        if not np.array_equal(rows[t]["ids"], ids):
+            raise InputError(path, GROUND_TRUTH, f"robot ids change at stamp {t} ns ({rows[t]['ids'].tolist()} "
+                             f"after {ids.tolist()}): expected the same robots in every message")
+        if not (np.isfinite(rows[t]["pos"]).all() and np.isfinite(rows[t]["yaw"]).all()):
+            raise InputError(path, GROUND_TRUTH, f"NaN or inf pose at stamp {t} ns")
+    return TruthSeries(np.array(stamps, np.int64), ids, np.array([rows[t]["pos"] for t in stamps]),
+                       np.array([rows[t]["yaw"] for t in stamps]))
+
+
+def detection_topics(reader, topic: str) -> dict:
+    """{robot id: topic} of every /robot_<id>/<topic> in the bag."""
+    out = {}
+    for c in reader.connections:
+        parts = c.topic.strip("/").split("/")
+        if len(parts) == 2 and parts[1] == topic and parts[0].startswith("robot_") and parts[0][6:].isdigit():
+            out[int(parts[0][6:])] = c.topic
+    return dict(sorted(out.items()))
+
+
+def bag_errors(path: Path | str, topic: str = "detections", diameter_m: float = 0.3, center_dz_m: float = -0.075,
+               range_m: float = 3.0, gate_widths: float = 1.0, max_truth_gap_s: float = 0.05,
+               episode: int = 0, into: LabelledErrors | None = None) -> LabelledErrors:
+    """Label every /robot_<i>/<topic> (cbc_msgs/DetectionArray) frame of a bag against its
+    /swarm/ground_truth; the errors go into `into` (a new LabelledErrors by default) under
+    `episode`.  center_dz_m: the robots' centre height above the camera, m (negative: below)."""
+    from cbc_sim.bag import open_bag, read_messages
+    from cbc_sim.ros_convert import detection_array_arrays, stamp_to_ns
+    path = Path(path)
+    out = into if into is not None else LabelledErrors()
+    reader = open_bag(path)
+    try:
+        truth = read_truth(reader, path)
+        topics = detection_topics(reader, topic)
+        if not topics:
+            have = sorted(c.topic for c in reader.connections)
+            raise InputError(path, f"/robot_<i>/{topic}", "no such detection topic (cbc_msgs/DetectionArray) "
+                             f"in the bag (it has: {', '.join(have)})")
+        index = {int(rid): n for n, rid in enumerate(truth.ids)}
+        unknown = [rid for rid in topics if rid not in index]
+        if unknown:
+            raise InputError(path, GROUND_TRUTH, f"no ground truth of observer robot(s) {unknown}: its robot ids "
+                             f"are {truth.ids.tolist()}")
+        mask = np.ones((1, len(truth.ids)), bool)
+        frame_of = {rid: 0 for rid in topics}
+        last_stamp = {}
+        for tp, _, msg in read_messages(reader, list(topics.values())):
+            rid = int(tp.strip("/").split("/")[0][6:])
+            frame = frame_of[rid]
+            frame_of[rid] += 1
+            out.frames += 1
+            t_ns = stamp_to_ns(msg.header.stamp)
+            if rid in last_stamp:
+                out.frame_periods_s.append((t_ns - last_stamp[rid]) * 1e-9)
+            last_stamp[rid] = t_ns
+            state = truth.at(t_ns, max_truth_gap_s)
+            if state is None:
+                out.frames_without_truth += 1
+                continue
+            pos, yaw = state
+            dets = detection_array_arrays(msg)
+            good = [(g, th) for g, th in zip(dets["bearings"], dets["field_angles"]) if usable(g, th)]
+            out.detections += len(dets["field_angles"])
+            out.rejected += len(dets["field_angles"]) - len(good)
+            i = index[rid]
+            # every robot in sight is a candidate, so that a box on a robot beyond range_m is
+            # counted as such, not as a false box
+            seen = np.nonzero(vision_graph(pos[None], mask, np.inf, diameter_m)[0][i])[0]
+            rel = np.array([np.r_[rotate(pos[j] - pos[i], -yaw[i]), center_dz_m] for j in seen]).reshape(-1, 3)
+            near = np.linalg.norm(rel[:, :2], axis=1) <= range_m
+            out.visible += int(near.sum())
+            matches = match_to_truth(np.array([g for g, _ in good]), rel, diameter_m, gate_widths)
+            out.unmatched += len(good) - len(matches)
+            out.beyond_range += sum(not near[m] for _, m, _ in matches)
+            for k, m, angle in ((k, m, a) for k, m, a in matches if near[m]):
+                key = (episode, rid, int(truth.ids[seen[m]]), frame)
+                out.errors[key] = angle_errors(good[k][0], good[k][1], rel[m], diameter_m)
+                out.bearing_angles_rad.append(angle)
+        out.observers = sorted(set(out.observers) | set(topics))
+    finally:
+        reader.close()
+    return out

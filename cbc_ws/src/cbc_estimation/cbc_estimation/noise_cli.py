@@ -1,0 +1,154 @@
+"""`cbc plkf fit-noise`: the PLKF's measurement model fitted to a robot's own recorded detections.
+
+    cbc launch --mode cloned --duration 60 --record run_bag \\
+        --record-topics '/swarm/ground_truth,/robot_*/detections'
+    cbc plkf fit-noise --bag run_bag
+    ros2 run cbc_estimation estimator_node --ros-args --params-file config/launch/estimator.yaml \\
+        --params-file results/noise_fit/estimator_bias_considered.yaml
+
+The bag needs /swarm/ground_truth (cbc_msgs/SwarmState: the simulator's, or a motion-capture
+system's) and one or more robots' /robot_<i>/<topic> (cbc_msgs/DetectionArray; `detections`,
+the detector's every box, by default).  Each detection is labelled with the robot it lies on
+(cbc_estimation.labelled_errors) and its azimuth, elevation and field-angle errors are fitted
+by cbc_estimation.noise_fit, as `cbc bench plkf` fits the detector on rendered frames:
+  white              R's two levels from the errors' spread (the paper's model, fitted)
+  frame_correlated   R from the errors' long-run variance (their frame-to-frame correlation)
+  bias_considered    bias states for the errors' slowly varying part, as consider states
+                     (Schmidt-Kalman), R for the rest: the measurement model of the bench's
+                     most consistent rows
+Each set is written as a ROS 2 parameters file holding only the measurement-model parameters,
+to be given after the estimator's own file, beside noise_fit.md / noise_fit.json (every
+figure, the counts, the machine).  Not done here: the bench's last rows also scale every
+variance and tune the IMM's switch rate by running the filters against the truth; those
+stay `cbc bench plkf`'s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from cbc_sim import cli_util
+from cbc_sim.errors import InputError, require_range
+from cbc_sim.params import SimParams
+from cbc_sim.results import results_dir, write_results
+
+from .labelled_errors import LabelledErrors, bag_errors
+from .noise_fit import (ANGLES, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r, has_bias_fit,
+                        white_r)
+from .plkf import PLKFParams
+
+MIN_LABELLED = 30               # detections below which no fit is made
+MEASUREMENT_PARAMETERS = ("sigma_mu2", "sigma_el2", "sigma_omega2", "bias_sigma_mu2", "bias_sigma_el2",
+                          "bias_sigma_omega2", "bias_time_s", "bias_consider")
+
+
+def fit_measurement_model(labelled: LabelledErrors, base: PLKFParams) -> tuple[dict, dict]:
+    """(figures, {model name: PLKFParams}) fitted to labelled errors; base gives everything else
+    (Q, the diameter).  bias_considered is left out when the errors hold too few frames of one
+    pair for the bias fit."""
+    dt = labelled.frame_period_s
+    window = max(int(round(LONG_RUN_WINDOW_S / dt)), 1)
+    fit = error_figures(labelled.errors, dt, window)
+    fit["bearing_error_rms_rad"] = labelled.bearing_error_rms_rad
+    fit["long_run_window_frames"] = window
+    models = {"white": white_r(base, fit), "frame_correlated": frame_correlated_r(base, fit)}
+    if has_bias_fit(fit):
+        models["bias_considered"] = replace(bias_model_r(base, fit), bias_consider=True).validate()
+    return fit, models
+
+
+def params_yaml(params: PLKFParams, comment: str) -> str:
+    """A ROS 2 parameters file (any node name) with the measurement-model parameters of params."""
+    lines = [f"# {line}" if line else "#" for line in comment.splitlines()]
+    lines += ["/**:", "  ros__parameters:"]
+    for name in MEASUREMENT_PARAMETERS:
+        value = getattr(params, name)
+        lines.append(f"    {name}: {str(value).lower() if isinstance(value, bool) else repr(float(value))}")
+    return "\n".join(lines) + "\n"
+
+
+def run_fit(args) -> int:
+    require_range("--range", args.range, 0.0, lo_open=True)
+    require_range("--gate-widths", args.gate_widths, 0.0, lo_open=True)
+    require_range("--max-truth-gap", args.max_truth_gap, 0.0, lo_open=True)
+    require_range("--diameter", args.diameter, 0.0, lo_open=True)
+    from cbc_sim.camera import load_rig
+    rig = load_rig(args.camera_file, args.profile)
+    center_dz = args.robot_height / 2 - rig.camera_height_m
+    labelled = LabelledErrors()
+    for episode, bag in enumerate(args.bag):
+        bag_errors(bag, args.topic, args.diameter, center_dz, args.range, args.gate_widths, args.max_truth_gap,
+                   episode, into=labelled)
+    where = ", ".join(args.bag)
+    if labelled.labelled < MIN_LABELLED:
+        raise InputError(where, f"/robot_<i>/{args.topic}", f"{labelled.labelled} detections lie on a robot in sight "
+                         f"within {args.range:g} m ({labelled.counts()}): expected at least {MIN_LABELLED} to fit "
+                         "a noise model")
+    base = PLKFParams(diameter_m=args.diameter).validate()
+    fit, models = fit_measurement_model(labelled, base)
+    counts = labelled.counts()
+    figures = {"bags": [str(Path(b)) for b in args.bag], "topic": args.topic, "range_m": args.range,
+               "gate_widths": args.gate_widths, "center_dz_m": center_dz, "diameter_m": args.diameter,
+               "counts": counts, "errors": fit,
+               "models": {name: {k: getattr(p, k) for k in MEASUREMENT_PARAMETERS} for name, p in models.items()}}
+    sections = [
+        ("Detections labelled against the ground truth",
+         ["frames", "without truth", "detections", "rejected (bad fields)", f"on a robot within {args.range:g} m",
+          "on a robot beyond", "false (on none)", "recall of the robots in sight within range", "frame period (s)"],
+         [[counts["frames"], counts["frames_without_truth"], counts["detections"], counts["rejected"],
+           counts["labelled"], counts["beyond_range"], counts["unmatched"], round(counts["recall"], 3),
+           round(counts["frame_period_s"], 4)]]),
+        ("Measurement errors (measured - true)",
+         ["angle", "mean (mrad)", "std (mrad)", "lag-1 autocorrelation", f"{LONG_RUN_WINDOW_S:g}-s long-run std (mrad)",
+          "slow bias std (mrad)", "bias time (s)"],
+         [[a, 1e3 * fit[f"{a}_error_mean_rad"], 1e3 * fit[f"{a}_error_std_rad"],
+           fit[f"{a}_error_lag1_autocorrelation"], 1e3 * np.sqrt(fit[f"{a}_error_long_run_variance_rad2"]),
+           1e3 * np.sqrt(fit[f"{a}_error_bias_variance_rad2"]), fit[f"{a}_error_bias_time_s"]] for a in ANGLES]),
+        ("Fitted measurement models (estimator_node parameters)", ["model", *MEASUREMENT_PARAMETERS],
+         [[name, *(getattr(p, k) if isinstance(getattr(p, k), bool) else float(getattr(p, k))
+                   for k in MEASUREMENT_PARAMETERS)] for name, p in models.items()]),
+    ]
+    if "bias_considered" not in models:
+        sections[-1][2].append(["bias_considered", "not fitted: no pair kept in view long enough for the bias fit"]
+                               + [""] * (len(MEASUREMENT_PARAMETERS) - 1))
+    out = results_dir("noise_fit", args.results)
+    for name, p in models.items():
+        comment = (f"cbc plkf fit-noise: measurement model '{name}' fitted to {counts['labelled']} detections\n"
+                   f"of {args.topic} in {where} (noise_fit.md beside this file).\n"
+                   "Give it after the estimator's own parameters file; it sets only these parameters.")
+        (out / f"estimator_{name}.yaml").write_text(params_yaml(p, comment))
+    write_results("noise_fit", "PLKF measurement model fitted to recorded detections", sections, figures,
+                  base=args.results, notes="Parameters files: " + ", ".join(f"estimator_{n}.yaml" for n in models))
+    return 0
+
+
+def main(argv=None) -> int:
+    p = cli_util.parser("cbc plkf", __doc__)
+    sub = cli_util.subparsers(p)
+    f = cli_util.add_command(sub, "fit-noise", run_fit, "fit the PLKF's measurement noise to a bag's detections "
+                             "against its ground truth")
+    f.add_argument("--bag", action="append", required=True,
+                   help="bag with /swarm/ground_truth and /robot_<i>/<topic>; repeat for more bags")
+    f.add_argument("--topic", default="detections", help="DetectionArray topic under each robot_<i> namespace "
+                   "(selected: after attention)")
+    f.add_argument("--range", type=float, default=3.0, help="neighbours farther than this are not labelled, m")
+    f.add_argument("--gate-widths", dest="gate_widths", type=float, default=1.0,
+                   help="a detection belongs to a robot only within this many of its angular half-widths")
+    f.add_argument("--max-truth-gap", dest="max_truth_gap", type=float, default=0.05,
+                   help="ground-truth messages further apart than this around a frame: frame skipped, s "
+                        "(between them the truth is interpolated: motion capture at 100 Hz and more)")
+    f.add_argument("--diameter", type=float, default=PLKFParams.diameter_m, help="the robots' diameter, m")
+    f.add_argument("--robot-height", dest="robot_height", type=float, default=SimParams().robot.height_m,
+                   help="the robots' height, m (the bearing points at mid-height)")
+    f.add_argument("--camera-file", dest="camera_file", default=None,
+                   help="camera YAML for the camera height (default: the simulator's rig)")
+    f.add_argument("--profile", default="cpu", help="camera profile in the camera YAML")
+    f.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
+    return cli_util.run(p, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
