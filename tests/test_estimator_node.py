@@ -26,13 +26,13 @@ OBSERVER = 1
 
 
 def write_detection_bag(path, seconds=4.0, bad_every=25, ground_truth_every=0, azimuth_bias_rad=0.0,
-                        false_every=0, visible_only=False):
+                        false_every=0, visible_only=False, odometry=True):
     """Robot OBSERVER's odometry and `selected` detections of its neighbours within 3 m at the
     PLKF's noise model (every bad_every-th frame one bad field angle), 30 Hz; returns {stamp:
     true relative positions}.  For cbc plkf fit-noise: ground_truth_every > 0 writes
     /swarm/ground_truth every that many frames, azimuth_bias_rad turns every bearing, false_every
     adds a box on no robot every that many frames, visible_only leaves out robots hidden behind
-    nearer ones (the set fit-noise labels)."""
+    nearer ones (the set fit-noise labels), odometry=False leaves the odometry out."""
     sim = SimParams()
     sim.scenario.name = "two_groups"
     swarm = make_swarm(sim.validate(), 1, np.random.default_rng(0))
@@ -65,8 +65,9 @@ def write_detection_bag(path, seconds=4.0, bad_every=25, ground_truth_every=0, a
                 bag.write_msg("/swarm/ground_truth", t_ns,
                               swarm_state_msg(t_ns, np.arange(swarm.n_agents), pos, yaw, swarm.vel[0],
                                               np.zeros(swarm.n_agents), swarm.group[0], None))
-            bag.write_msg(f"/robot_{OBSERVER}/odom", t_ns,
-                          odometry_msg(t_ns, f"robot_{OBSERVER}/base_link", pos[OBSERVER], yaw[OBSERVER], cmd))
+            if odometry:
+                bag.write_msg(f"/robot_{OBSERVER}/odom", t_ns,
+                              odometry_msg(t_ns, f"robot_{OBSERVER}/base_link", pos[OBSERVER], yaw[OBSERVER], cmd))
             bag.write_msg(f"/robot_{OBSERVER}/selected", t_ns,
                           detection_array_msg(t_ns, f"robot_{OBSERVER}/base_link", np.zeros((len(thetas), 4)),
                                               np.ones(len(thetas)), bearings, thetas, np.ones(len(thetas))))
@@ -204,3 +205,40 @@ def test_fit_noise_names_what_a_bag_lacks_and_writes_nothing(tmp_path):
     assert bad_gate.returncode == 2 and "--gate-widths" in bad_gate.stderr
     assert not (tmp_path / "results" / "noise_fit" / "noise_fit.json").exists()
     assert not list((tmp_path / "results").glob("**/*.yaml"))
+
+
+def parameters_file(path, **values):
+    path.write_text("/**:\n  ros__parameters:\n" + "".join(f"    {k}: {v!r}\n" for k, v in values.items()))
+    return path
+
+
+def test_replay_scores_each_parameters_file_on_a_bag(tmp_path):
+    """The bag's detections at the PLKF's own noise model (the paper's R), replayed with that R
+    and with one 100 times larger: the first's position NEES holds its 3 degrees of freedom
+    roughly, the second's falls far below (a covariance too large), both track within 5 cm."""
+    write_detection_bag(tmp_path / "bag", seconds=8.0, ground_truth_every=1, visible_only=True)
+    own = parameters_file(tmp_path / "own.yaml", sigma_mu2=1e-6, sigma_omega2=1e-4)
+    loose = parameters_file(tmp_path / "loose.yaml", sigma_mu2=1e-4, sigma_omega2=1e-2)
+    proc = subprocess.run(["cbc", "plkf", "replay", "--bag", str(tmp_path / "bag"), "--topic", "selected",
+                           "--filter", f"own={own}", "--filter", f"loose={own},{loose}",
+                           "--results", str(tmp_path / "results")], capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    figures = json.loads((tmp_path / "results" / "plkf_replay" / "plkf_replay.json").read_text())["figures"]
+    nees = {name: figures[f"filter_{name}"]["nees"]["position (3-D)"]["average"] for name in ("own", "loose")}
+    assert 2.0 < nees["own"] < 4.5, nees
+    assert nees["loose"] < nees["own"] / 5, nees
+    for name in ("own", "loose"):
+        assert figures[f"filter_{name}_converged"]["pos_median_m"] < 0.05
+    assert figures["filters"]["loose"]["files"] == [str(own), str(loose)]
+    assert figures["counts"]["observers"] == [OBSERVER]
+
+
+def test_replay_needs_the_observers_odometry(tmp_path):
+    write_detection_bag(tmp_path / "bag", seconds=1.0, ground_truth_every=1, odometry=False)
+    proc = subprocess.run(["cbc", "plkf", "replay", "--bag", str(tmp_path / "bag"), "--topic", "selected",
+                           "--results", str(tmp_path / "results")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and f"/robot_{OBSERVER}/odom" in proc.stderr, proc.stderr
+    bad = subprocess.run(["cbc", "plkf", "replay", "--bag", str(tmp_path / "bag"), "--filter", "nameless"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "NAME=FILE" in bad.stderr
+    assert not (tmp_path / "results").exists()

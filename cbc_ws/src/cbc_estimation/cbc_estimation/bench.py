@@ -231,13 +231,16 @@ def pair_group(group: np.ndarray, i: int, j: int) -> str:
 
 
 def run_filters(steps: list, params: PLKFParams, detection_range_m: float, baselines: bool = True,
-                episode: int = 0, imm: IMMParams | None = None) -> dict:
+                episode: int = 0, imm: IMMParams | None = None, tracker_options: dict | None = None,
+                center_dz_m: float = CENTER_DZ_M) -> dict:
     """Every filter over one recorded episode; errors against the truth of the robot each
     detection comes from, for neighbours within the detection range.  imm: the tracker's
-    IMM modes (None: one PLKF per track)."""
+    IMM modes (None: one PLKF per track); tracker_options: Tracker's other settings (default
+    a 1-s timeout, the rest Tracker's defaults); center_dz_m: the robots' centre above the
+    camera, m."""
     n = len(steps[0].pos)
     dt = steps[1].t_s - steps[0].t_s if len(steps) > 1 else SimParams().dt_s
-    trackers = [Tracker(params, timeout_s=1.0, imm=imm) for _ in range(n)]
+    trackers = [Tracker(params, imm=imm, **{"timeout_s": 1.0, **(tracker_options or {})}) for _ in range(n)]
     bearing_only = [dict() for _ in range(n)]          # source -> (filter, born_s)
     raw_prev = [dict() for _ in range(n)]              # source -> z
     out = defaultdict(list)
@@ -247,7 +250,7 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
         for i in range(n):
             obs = step.observations[i]
             labels = [j for _, _, j in obs.detections]
-            truths = {j: relative_truth(pos, yaw, vel, i, j, CENTER_DZ_M) for j in set(labels) if j >= 0}
+            truths = {j: relative_truth(pos, yaw, vel, i, j, center_dz_m) for j in set(labels) if j >= 0}
             tr = trackers[i]
             tr.set_odometry(step.odom_cmd[i], float(step.yaw_rate[i]))
             tr.step(t, [Detection(g, th) for g, th, _ in obs.detections])
@@ -503,6 +506,15 @@ def consistency_rows(name: str, merged: dict, parts: tuple = NEES_PARTS) -> list
     return rows
 
 
+# the columns of source_figures' three tables
+ERROR_TABLE_COLUMNS = ["measurements", "method", "samples"] + ERROR_COLUMNS + ["tracks started", "gate misses"]
+CONSISTENCY_TABLE_COLUMNS = ["measurements", "filter", "part", "average", "average (converged)", "median",
+                             "95% band low", "95% band high", "dof", "average in band", "track CI low",
+                             "track CI high", "dof in track CI", "episode CI low", "episode CI high",
+                             "dof in episode CI"]
+AXIS_TABLE_COLUMNS = ["measurements", "filter"] + [f"{label} ({dof} dof)" for _, dof, label in AXIS_NEES_PARTS]
+
+
 def source_figures(label: str, merged_by_filter: list, figures: dict) -> tuple[list, list, list]:
     """Error, NEES and per-axis NEES rows of one measurement source; its figures go into `figures`."""
     rows, consistency, axes = [], [], []
@@ -709,14 +721,10 @@ def run(args) -> int:
                   f"chi^2(m dof) / m: a consistent filter has about 95% of these cells in band (cells seen in fewer "
                   f"than 90% of the runs left out); by pairs: both robots in group I (flocking), both in group II "
                   f"(random walkers), or one of each.")
-    tables = [("Errors within 3 m", ["measurements", "method", "samples"] + ERROR_COLUMNS
-               + ["tracks started", "gate misses"], rows),
-              ("PLKF consistency (NEES)", ["measurements", "filter", "part", "average", "average (converged)",
-                                           "median", "95% band low", "95% band high", "dof", "average in band",
-                                           "track CI low", "track CI high", "dof in track CI",
-                                           "episode CI low", "episode CI high", "dof in episode CI"], consistency),
-              ("PLKF consistency along single axes: average NEES [track-clustered 95% interval]",
-               ["measurements", "filter"] + [f"{label} ({dof} dof)" for _, dof, label in AXIS_NEES_PARTS], axis_rows)]
+    tables = [("Errors within 3 m", ERROR_TABLE_COLUMNS, rows),
+              ("PLKF consistency (NEES)", CONSISTENCY_TABLE_COLUMNS, consistency),
+              ("PLKF consistency along single axes: average NEES [track-clustered 95% interval]", AXIS_TABLE_COLUMNS,
+               axis_rows)]
     if monte_carlo:
         tables.append(("PLKF consistency, Monte Carlo over independent episodes (synthetic; Bar-Shalom's test)",
                        ["filter", "part", "pairs", "dof", "runs", "cells", "average", "95% band low", "95% band high",

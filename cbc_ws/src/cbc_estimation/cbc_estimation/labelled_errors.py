@@ -76,19 +76,22 @@ def match_to_truth(bearings: np.ndarray, rel_true: np.ndarray, diameter_m: float
 
 @dataclass
 class TruthSeries:
-    """Ground truth as arrays: stamp_ns [T] (increasing), ids [N], pos [T, N, 2] m, yaw [T, N] rad."""
+    """Ground truth as arrays: stamp_ns [T] (increasing), ids [N], pos [T, N, 2] m, yaw [T, N] rad,
+    vel [T, N, 2] m/s (world frame), group [N]."""
     stamp_ns: np.ndarray
     ids: np.ndarray
     pos: np.ndarray
     yaw: np.ndarray
+    vel: np.ndarray
+    group: np.ndarray
 
-    def at(self, t_ns: int, max_gap_s: float) -> tuple[np.ndarray, np.ndarray] | None:
-        """(pos [N, 2], yaw [N]) at t_ns, linear between the two messages around it (yaw along
-        the shorter turn); None when t_ns lies outside the series or the messages around it
-        are more than max_gap_s apart."""
+    def at(self, t_ns: int, max_gap_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(pos [N, 2], yaw [N], vel [N, 2]) at t_ns, linear between the two messages around it
+        (yaw along the shorter turn); None when t_ns lies outside the series or the messages
+        around it are more than max_gap_s apart."""
         k = int(np.searchsorted(self.stamp_ns, t_ns))
         if k < len(self.stamp_ns) and self.stamp_ns[k] == t_ns:
-            return self.pos[k], self.yaw[k]
+            return self.pos[k], self.yaw[k], self.vel[k]
         if k == 0 or k == len(self.stamp_ns):
             return None
         t0, t1 = self.stamp_ns[k - 1], self.stamp_ns[k]
@@ -96,8 +99,27 @@ class TruthSeries:
             return None
         w = (t_ns - t0) / (t1 - t0)
         pos = (1 - w) * self.pos[k - 1] + w * self.pos[k]
+        vel = (1 - w) * self.vel[k - 1] + w * self.vel[k]
         yaw = wrap_angle(self.yaw[k - 1] + w * wrap_angle(self.yaw[k] - self.yaw[k - 1]))
-        return pos, yaw
+        return pos, yaw, vel
+
+
+@dataclass
+class LabelledFrame:
+    """One observer's detection frame beside the truth at its stamp.  Robots are indices into the
+    truth's ids; detections are (unit bearing [3], field angle rad, robot or -1 for a box on no
+    robot in sight), the bad measurements left out; rel_true {robot: its position in the
+    observer's body frame, camera to centre [3] m} of the robots in sight; visible: the robots in
+    sight within range_m."""
+    observer: int
+    frame: int
+    t_ns: int
+    pos: np.ndarray
+    yaw: np.ndarray
+    vel: np.ndarray
+    detections: list
+    rel_true: dict
+    visible: np.ndarray
 
 
 @dataclass
@@ -165,10 +187,10 @@ def read_truth(reader, path: Path) -> TruthSeries:
         if not np.array_equal(rows[t]["ids"], ids):
             raise InputError(path, GROUND_TRUTH, f"robot ids change at stamp {t} ns ({rows[t]['ids'].tolist()} "
                              f"after {ids.tolist()}): expected the same robots in every message")
-        if not (np.isfinite(rows[t]["pos"]).all() and np.isfinite(rows[t]["yaw"]).all()):
-            raise InputError(path, GROUND_TRUTH, f"NaN or inf pose at stamp {t} ns")
-    return TruthSeries(np.array(stamps, np.int64), ids, np.array([rows[t]["pos"] for t in stamps]),
-                       np.array([rows[t]["yaw"] for t in stamps]))
+        if not all(np.isfinite(rows[t][k]).all() for k in ("pos", "yaw", "vel")):
+            raise InputError(path, GROUND_TRUTH, f"NaN or inf pose or velocity at stamp {t} ns")
+    return TruthSeries(np.array(stamps, np.int64), ids, *(np.array([rows[t][k] for t in stamps]) for k in
+                                                          ("pos", "yaw", "vel")), rows[stamps[0]]["group"])
 
 
 def detection_topics(reader, topic: str) -> dict:
@@ -181,16 +203,16 @@ def detection_topics(reader, topic: str) -> dict:
     return dict(sorted(out.items()))
 
 
-def bag_errors(path: Path | str, topic: str = "detections", diameter_m: float = 0.3, center_dz_m: float = -0.075,
-               range_m: float = 3.0, gate_widths: float = 1.0, max_truth_gap_s: float = 0.05,
-               episode: int = 0, into: LabelledErrors | None = None) -> LabelledErrors:
-    """Label every /robot_<i>/<topic> (cbc_msgs/DetectionArray) frame of a bag against its
-    /swarm/ground_truth; the errors go into `into` (a new LabelledErrors by default) under
-    `episode`.  center_dz_m: the robots' centre height above the camera, m (negative: below)."""
+def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: float, range_m: float,
+               gate_widths: float, max_truth_gap_s: float, counts: LabelledErrors):
+    """Every /robot_<i>/<topic> (cbc_msgs/DetectionArray) frame of a bag labelled against its
+    /swarm/ground_truth, as LabelledFrame in time order (frames without truth around their stamp
+    are counted and skipped).  Yields (truth, frame): the TruthSeries first with frame None, then
+    one LabelledFrame per frame; what labelling finds is added to `counts`.  center_dz_m: the
+    robots' centre height above the camera, m (negative: below)."""
     from cbc_sim.bag import open_bag, read_messages
     from cbc_sim.ros_convert import detection_array_arrays, stamp_to_ns
     path = Path(path)
-    out = into if into is not None else LabelledErrors()
     reader = open_bag(path)
     try:
         truth = read_truth(reader, path)
@@ -204,6 +226,8 @@ def bag_errors(path: Path | str, topic: str = "detections", diameter_m: float = 
         if unknown:
             raise InputError(path, GROUND_TRUTH, f"no ground truth of observer robot(s) {unknown}: its robot ids "
                              f"are {truth.ids.tolist()}")
+        counts.observers = sorted(set(counts.observers) | set(topics))
+        yield truth, None
         mask = np.ones((1, len(truth.ids)), bool)
         frame_of = {rid: 0 for rid in topics}
         last_stamp = {}
@@ -211,35 +235,57 @@ def bag_errors(path: Path | str, topic: str = "detections", diameter_m: float = 
             rid = int(tp.strip("/").split("/")[0][6:])
             frame = frame_of[rid]
             frame_of[rid] += 1
-            out.frames += 1
+            counts.frames += 1
             t_ns = stamp_to_ns(msg.header.stamp)
             if rid in last_stamp:
-                out.frame_periods_s.append((t_ns - last_stamp[rid]) * 1e-9)
+                counts.frame_periods_s.append((t_ns - last_stamp[rid]) * 1e-9)
             last_stamp[rid] = t_ns
             state = truth.at(t_ns, max_truth_gap_s)
             if state is None:
-                out.frames_without_truth += 1
+                counts.frames_without_truth += 1
                 continue
-            pos, yaw = state
+            pos, yaw, vel = state
             dets = detection_array_arrays(msg)
-            good = [(g, th) for g, th in zip(dets["bearings"], dets["field_angles"]) if usable(g, th)]
-            out.detections += len(dets["field_angles"])
-            out.rejected += len(dets["field_angles"]) - len(good)
+            good = [(g / np.linalg.norm(g), float(th)) for g, th in zip(dets["bearings"], dets["field_angles"])
+                    if usable(g, th)]
+            counts.detections += len(dets["field_angles"])
+            counts.rejected += len(dets["field_angles"]) - len(good)
             i = index[rid]
             # every robot in sight is a candidate, so that a box on a robot beyond range_m is
             # counted as such, not as a false box
             seen = np.nonzero(vision_graph(pos[None], mask, np.inf, diameter_m)[0][i])[0]
             rel = np.array([np.r_[rotate(pos[j] - pos[i], -yaw[i]), center_dz_m] for j in seen]).reshape(-1, 3)
             near = np.linalg.norm(rel[:, :2], axis=1) <= range_m
-            out.visible += int(near.sum())
+            counts.visible += int(near.sum())
             matches = match_to_truth(np.array([g for g, _ in good]), rel, diameter_m, gate_widths)
-            out.unmatched += len(good) - len(matches)
-            out.beyond_range += sum(not near[m] for _, m, _ in matches)
-            for k, m, angle in ((k, m, a) for k, m, a in matches if near[m]):
-                key = (episode, rid, int(truth.ids[seen[m]]), frame)
-                out.errors[key] = angle_errors(good[k][0], good[k][1], rel[m], diameter_m)
-                out.bearing_angles_rad.append(angle)
-        out.observers = sorted(set(out.observers) | set(topics))
+            counts.unmatched += len(good) - len(matches)
+            counts.beyond_range += sum(not near[m] for _, m, _ in matches)
+            robot_of = {k: int(seen[m]) for k, m, _ in matches}
+            for k, m, angle in matches:
+                if near[m]:
+                    counts.bearing_angles_rad.append(angle)
+            yield truth, LabelledFrame(i, frame, t_ns, pos, yaw, vel,
+                                       [(g, th, robot_of.get(k, -1)) for k, (g, th) in enumerate(good)],
+                                       {int(j): rel[m] for m, j in enumerate(seen)}, seen[near])
     finally:
         reader.close()
+
+
+def bag_errors(path: Path | str, topic: str = "detections", diameter_m: float = 0.3, center_dz_m: float = -0.075,
+               range_m: float = 3.0, gate_widths: float = 1.0, max_truth_gap_s: float = 0.05,
+               episode: int = 0, into: LabelledErrors | None = None) -> LabelledErrors:
+    """The labelled errors of every frame of bag_frames (robots within range_m only) in `into` (a
+    new LabelledErrors by default) under `episode`, keyed by robot id."""
+    out = into if into is not None else LabelledErrors()
+    ids = None
+    for truth, frame in bag_frames(path, topic, diameter_m, center_dz_m, range_m, gate_widths, max_truth_gap_s,
+                                   out):
+        if frame is None:
+            ids = truth.ids
+            continue
+        visible = set(frame.visible.tolist())
+        for g, th, j in frame.detections:
+            if j in visible:
+                key = (episode, int(ids[frame.observer]), int(ids[j]), frame.frame)
+                out.errors[key] = angle_errors(g, th, frame.rel_true[j], diameter_m)
     return out

@@ -1,16 +1,20 @@
-"""`cbc plkf fit-noise`: the PLKF's measurement model fitted to a robot's own recorded detections.
+"""`cbc plkf`: the estimator on a robot's own recorded detections, against ground truth.
 
-    cbc launch --mode cloned --duration 60 --record run_bag \\
-        --record-topics '/swarm/ground_truth,/robot_*/detections'
+    cbc launch --mode cloned --duration 60 --record run_bag \
+        --record-topics '/swarm/ground_truth,/robot_*/detections,/robot_*/odom'
     cbc plkf fit-noise --bag run_bag
-    ros2 run cbc_estimation estimator_node --ros-args --params-file config/launch/estimator.yaml \\
+    cbc plkf replay --bag other_run_bag --filter config=config/launch/estimator.yaml \
+        --filter fitted=config/launch/estimator.yaml,results/noise_fit/estimator_bias_considered.yaml
+    ros2 run cbc_estimation estimator_node --ros-args --params-file config/launch/estimator.yaml \
         --params-file results/noise_fit/estimator_bias_considered.yaml
 
-The bag needs /swarm/ground_truth (cbc_msgs/SwarmState: the simulator's, or a motion-capture
+Both read /swarm/ground_truth (cbc_msgs/SwarmState: the simulator's, or a motion-capture
 system's) and one or more robots' /robot_<i>/<topic> (cbc_msgs/DetectionArray; `detections`,
-the detector's every box, by default).  Each detection is labelled with the robot it lies on
-(cbc_estimation.labelled_errors) and its azimuth, elevation and field-angle errors are fitted
-by cbc_estimation.noise_fit, as `cbc bench plkf` fits the detector on rendered frames:
+the detector's every box, by default); each detection is labelled with the robot it lies on
+(cbc_estimation.labelled_errors).
+
+fit-noise fits the azimuth, elevation and field-angle errors by cbc_estimation.noise_fit, as
+`cbc bench plkf` fits the detector on rendered frames:
   white              R's two levels from the errors' spread (the paper's model, fitted)
   frame_correlated   R from the errors' long-run variance (their frame-to-frame correlation)
   bias_considered    bias states for the errors' slowly varying part, as consider states
@@ -18,28 +22,38 @@ by cbc_estimation.noise_fit, as `cbc bench plkf` fits the detector on rendered f
                      most consistent rows
 Each set is written as a ROS 2 parameters file holding only the measurement-model parameters,
 to be given after the estimator's own file, beside noise_fit.md / noise_fit.json (every
-figure, the counts, the machine).  Not done here: the bench's last rows also scale every
-variance and tune the IMM's switch rate by running the filters against the truth; those
-stay `cbc bench plkf`'s.
+figure, the counts, the machine).  It does not scale the variances or tune the IMM's switch
+rate as the bench's last rows do.
+
+replay runs each --filter (estimator_node parameters files, later ones winning) over the
+bags' frames with the observers' odometry (/robot_<i>/odom) and scores it against the truth
+(cbc_estimation.replay): position and velocity errors, NEES with its band and track- and
+bag-clustered intervals, per axis, beside the bearing-only KF and raw triangulation, into
+results/plkf_replay/.  Replay a fitted file on other bags than it was fitted on: on its own
+bag it is scored in-sample.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from cbc_sim import cli_util
-from cbc_sim.errors import InputError, require_range
+from cbc_sim.errors import ConfigError, InputError, require_range
 from cbc_sim.params import SimParams
 from cbc_sim.results import results_dir, write_results
 
+from .bench import AXIS_TABLE_COLUMNS, CONSISTENCY_TABLE_COLUMNS, ERROR_TABLE_COLUMNS, source_figures
 from .labelled_errors import LabelledErrors, bag_errors
 from .noise_fit import (ANGLES, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r, has_bias_fit,
                         white_r)
 from .plkf import PLKFParams
+from .replay import bag_steps, estimator_settings, read_parameter_files, replay
 
+DEFAULT_ESTIMATOR_FILE = Path(os.environ.get("CBC_ROOT", ".")) / "config" / "launch" / "estimator.yaml"
 MIN_LABELLED = 30               # detections below which no fit is made
 MEASUREMENT_PARAMETERS = ("sigma_mu2", "sigma_el2", "sigma_omega2", "bias_sigma_mu2", "bias_sigma_el2",
                           "bias_sigma_omega2", "bias_time_s", "bias_consider")
@@ -70,14 +84,27 @@ def params_yaml(params: PLKFParams, comment: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_fit(args) -> int:
+def labelling_center_dz(args) -> float:
+    """The labelling options checked; the robots' centre height above the camera, m."""
     require_range("--range", args.range, 0.0, lo_open=True)
     require_range("--gate-widths", args.gate_widths, 0.0, lo_open=True)
     require_range("--max-truth-gap", args.max_truth_gap, 0.0, lo_open=True)
     require_range("--diameter", args.diameter, 0.0, lo_open=True)
     from cbc_sim.camera import load_rig
-    rig = load_rig(args.camera_file, args.profile)
-    center_dz = args.robot_height / 2 - rig.camera_height_m
+    return args.robot_height / 2 - load_rig(args.camera_file, args.profile).camera_height_m
+
+
+def labelling_table(counts: dict, range_m: float) -> tuple:
+    return ("Detections labelled against the ground truth",
+            ["frames", "without truth", "detections", "rejected (bad fields)", f"on a robot within {range_m:g} m",
+             "on a robot beyond", "false (on none)", "recall of the robots in sight within range", "frame period (s)"],
+            [[counts["frames"], counts["frames_without_truth"], counts["detections"], counts["rejected"],
+              counts["labelled"], counts["beyond_range"], counts["unmatched"], round(counts["recall"], 3),
+              round(counts["frame_period_s"], 4)]])
+
+
+def run_fit(args) -> int:
+    center_dz = labelling_center_dz(args)
     labelled = LabelledErrors()
     for episode, bag in enumerate(args.bag):
         bag_errors(bag, args.topic, args.diameter, center_dz, args.range, args.gate_widths, args.max_truth_gap,
@@ -95,12 +122,7 @@ def run_fit(args) -> int:
                "counts": counts, "errors": fit,
                "models": {name: {k: getattr(p, k) for k in MEASUREMENT_PARAMETERS} for name, p in models.items()}}
     sections = [
-        ("Detections labelled against the ground truth",
-         ["frames", "without truth", "detections", "rejected (bad fields)", f"on a robot within {args.range:g} m",
-          "on a robot beyond", "false (on none)", "recall of the robots in sight within range", "frame period (s)"],
-         [[counts["frames"], counts["frames_without_truth"], counts["detections"], counts["rejected"],
-           counts["labelled"], counts["beyond_range"], counts["unmatched"], round(counts["recall"], 3),
-           round(counts["frame_period_s"], 4)]]),
+        labelling_table(counts, args.range),
         ("Measurement errors (measured - true)",
          ["angle", "mean (mrad)", "std (mrad)", "lag-1 autocorrelation", f"{LONG_RUN_WINDOW_S:g}-s long-run std (mrad)",
           "slow bias std (mrad)", "bias time (s)"],
@@ -125,28 +147,80 @@ def run_fit(args) -> int:
     return 0
 
 
+def run_replay(args) -> int:
+    center_dz = labelling_center_dz(args)
+    specs = args.filter or [f"config={DEFAULT_ESTIMATOR_FILE}"]
+    filters = []
+    for spec in specs:
+        name, sep, files = spec.partition("=")
+        if not sep or not name or not files:
+            raise ConfigError("--filter", spec, "NAME=FILE[,FILE...] (ROS 2 parameters files, later ones winning)")
+        paths = [Path(f) for f in files.split(",")]
+        filters.append((name, paths, estimator_settings(read_parameter_files(paths), files)))
+    counts = LabelledErrors()
+    step_lists = [bag_steps(bag, args.topic, args.diameter, center_dz, args.range, args.gate_widths,
+                            args.max_truth_gap, counts) for bag in args.bag]
+    if not any(step_lists):
+        raise InputError(", ".join(args.bag), f"/robot_<i>/{args.topic}", "no observer has 2 frames with ground "
+                         "truth to replay")
+    runs = [(name, f"filter_{name}", st.params, st.imm, replay(step_lists, st, args.range, center_dz))
+            for name, _, st in filters]
+    if not runs[0][4].get("plkf_pos"):
+        raise InputError(", ".join(args.bag), f"/robot_<i>/{args.topic}", "no estimate of a robot within "
+                         f"{args.range:g} m to score")
+    figures = {"bags": [str(Path(b)) for b in args.bag], "topic": args.topic, "range_m": args.range,
+               "counts": counts.counts(),
+               "filters": {name: {"files": [str(p) for p in paths], "ignored_parameters": st.ignored,
+                                  "tracker": st.tracker_options} for name, paths, st in filters}}
+    rows, consistency, axes = source_figures("bag", runs, figures)
+    notes = ("Every filter: " + "; ".join(f"{name} = {', '.join(map(str, paths))}"
+                                          + (f" (not used: {', '.join(st.ignored)})" if st.ignored else "")
+                                          for name, paths, st in filters)
+             + f". Each observer's frames replayed through the tracker with its own odometry from the bag and "
+               f"scored against the ground truth for robots within {args.range:g} m, every track (also those the "
+               "node would not publish yet); the bearing-only KF and raw triangulation with the first filter's "
+               "settings, associated by the truth. With one bag the episode interval is undefined (nan).")
+    write_results("plkf_replay", "PLKF on a recorded bag's detections, scored against its ground truth",
+                  [labelling_table(counts.counts(), args.range),
+                   (f"Errors within {args.range:g} m", ERROR_TABLE_COLUMNS, rows),
+                   ("PLKF consistency (NEES)", CONSISTENCY_TABLE_COLUMNS, consistency),
+                   ("PLKF consistency along single axes: average NEES [track-clustered 95% interval]",
+                    AXIS_TABLE_COLUMNS, axes)], figures, args.results, notes)
+    return 0
+
+
+def add_labelling_options(p) -> None:
+    p.add_argument("--bag", action="append", required=True,
+                   help="bag with /swarm/ground_truth and /robot_<i>/<topic>; repeat for more bags")
+    p.add_argument("--topic", default="detections", help="DetectionArray topic under each robot_<i> namespace "
+                   "(selected: after attention)")
+    p.add_argument("--range", type=float, default=3.0, help="neighbours farther than this are not scored, m")
+    p.add_argument("--gate-widths", dest="gate_widths", type=float, default=1.0,
+                   help="a detection belongs to a robot only within this many of its angular half-widths")
+    p.add_argument("--max-truth-gap", dest="max_truth_gap", type=float, default=0.05,
+                   help="ground-truth messages further apart than this around a frame: frame skipped, s "
+                        "(between them the truth is interpolated: motion capture at 100 Hz and more)")
+    p.add_argument("--diameter", type=float, default=PLKFParams.diameter_m, help="the robots' diameter, m")
+    p.add_argument("--robot-height", dest="robot_height", type=float, default=SimParams().robot.height_m,
+                   help="the robots' height, m (the bearing points at mid-height)")
+    p.add_argument("--camera-file", dest="camera_file", default=None,
+                   help="camera YAML for the camera height (default: the simulator's rig)")
+    p.add_argument("--profile", default="cpu", help="camera profile in the camera YAML")
+    p.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
+
+
 def main(argv=None) -> int:
     p = cli_util.parser("cbc plkf", __doc__)
     sub = cli_util.subparsers(p)
     f = cli_util.add_command(sub, "fit-noise", run_fit, "fit the PLKF's measurement noise to a bag's detections "
                              "against its ground truth")
-    f.add_argument("--bag", action="append", required=True,
-                   help="bag with /swarm/ground_truth and /robot_<i>/<topic>; repeat for more bags")
-    f.add_argument("--topic", default="detections", help="DetectionArray topic under each robot_<i> namespace "
-                   "(selected: after attention)")
-    f.add_argument("--range", type=float, default=3.0, help="neighbours farther than this are not labelled, m")
-    f.add_argument("--gate-widths", dest="gate_widths", type=float, default=1.0,
-                   help="a detection belongs to a robot only within this many of its angular half-widths")
-    f.add_argument("--max-truth-gap", dest="max_truth_gap", type=float, default=0.05,
-                   help="ground-truth messages further apart than this around a frame: frame skipped, s "
-                        "(between them the truth is interpolated: motion capture at 100 Hz and more)")
-    f.add_argument("--diameter", type=float, default=PLKFParams.diameter_m, help="the robots' diameter, m")
-    f.add_argument("--robot-height", dest="robot_height", type=float, default=SimParams().robot.height_m,
-                   help="the robots' height, m (the bearing points at mid-height)")
-    f.add_argument("--camera-file", dest="camera_file", default=None,
-                   help="camera YAML for the camera height (default: the simulator's rig)")
-    f.add_argument("--profile", default="cpu", help="camera profile in the camera YAML")
-    f.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
+    add_labelling_options(f)
+    r = cli_util.add_command(sub, "replay", run_replay, "replay a bag's detections through the estimator with "
+                             "the settings of parameters files; errors and NEES against the ground truth")
+    add_labelling_options(r)
+    r.add_argument("--filter", action="append", metavar="NAME=FILE[,FILE...]",
+                   help="a filter to replay: estimator_node parameters files, later ones winning; repeat to "
+                        f"compare (default: config={DEFAULT_ESTIMATOR_FILE})")
     return cli_util.run(p, argv)
 
 

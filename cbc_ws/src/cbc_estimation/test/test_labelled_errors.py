@@ -63,11 +63,11 @@ def test_truth_series_interpolates_between_messages_and_refuses_gaps():
     stamps = np.array([0, 100_000_000, 400_000_000], np.int64)
     pos = np.array([[[0.0, 0.0]], [[1.0, 2.0]], [[2.0, 2.0]]])
     yaw = np.array([[3.1], [-3.1], [-3.0]])            # the turn from 3.1 to -3.1 crosses the seam
-    truth = TruthSeries(stamps, np.array([0]), pos, yaw)
-    p, y = truth.at(50_000_000, max_gap_s=0.15)
-    assert p[0] == pytest.approx([0.5, 1.0])
+    truth = TruthSeries(stamps, np.array([0]), pos, yaw, pos * 0.1, np.array([1]))
+    p, y, v = truth.at(50_000_000, max_gap_s=0.15)
+    assert p[0] == pytest.approx([0.5, 1.0]) and v[0] == pytest.approx([0.05, 0.1])
     assert abs(y[0]) == pytest.approx(np.pi, abs=1e-9)       # not 0: the shorter turn
-    p, _ = truth.at(100_000_000, max_gap_s=0.15)
+    p, _, _ = truth.at(100_000_000, max_gap_s=0.15)
     assert p[0] == pytest.approx([1.0, 2.0])                   # a stamp of its own, any gap
     assert truth.at(250_000_000, max_gap_s=0.15) is None      # the messages around it are 0.3 s apart
     assert truth.at(250_000_000, max_gap_s=0.5) is not None
