@@ -230,7 +230,7 @@ def test_replay_scores_each_parameters_file_on_a_bag(tmp_path):
     for name in ("own", "loose"):
         assert figures[f"filter_{name}_converged"]["pos_median_m"] < 0.05
     assert figures["filters"]["loose"]["files"] == [str(own), str(loose)]
-    assert figures["counts"]["observers"] == [OBSERVER]
+    assert figures["counts"]["observers"] == [OBSERVER] and figures["counts"]["recall"] > 0.95
 
 
 def test_replay_needs_the_observers_odometry(tmp_path):

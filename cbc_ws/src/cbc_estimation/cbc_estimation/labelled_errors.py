@@ -133,13 +133,10 @@ class LabelledErrors:
     detections: int = 0                             # in the frames with truth
     rejected: int = 0                               # of them, bad measurements (plkf.check_measurement)
     visible: int = 0                                # robots the observers could see within range_m then
+    labelled: int = 0                               # good detections on a robot in sight within range_m
     unmatched: int = 0                              # good detections on no robot in sight (false boxes)
     beyond_range: int = 0                           # good detections on a robot farther than range_m
     observers: list = field(default_factory=list)   # robot ids whose detections were read
-
-    @property
-    def labelled(self) -> int:
-        return len(self.errors)
 
     @property
     def bearing_error_rms_rad(self) -> float:
@@ -263,6 +260,7 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
             robot_of = {k: int(seen[m]) for k, m, _ in matches}
             for k, m, angle in matches:
                 if near[m]:
+                    counts.labelled += 1
                     counts.bearing_angles_rad.append(angle)
             yield truth, LabelledFrame(i, frame, t_ns, pos, yaw, vel,
                                        [(g, th, robot_of.get(k, -1)) for k, (g, th) in enumerate(good)],

@@ -20,9 +20,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from cbc_sim.errors import ConfigError, InputError
+from cbc_sim.errors import ConfigError, InputError, read_yaml
 
 from .bench import Observation, Step, run_filters
 from .imm import DEFAULT_MODES, IMMParams
@@ -40,12 +39,7 @@ def read_parameter_files(paths: list) -> dict:
     """The merged ros__parameters of every node-name key of the YAML files, in order."""
     values = {}
     for path in map(Path, paths):
-        try:
-            doc = yaml.safe_load(path.read_text())
-        except OSError as exc:
-            raise InputError(path, None, f"cannot read the parameters file ({exc.strerror})") from None
-        except yaml.YAMLError as exc:
-            raise InputError(path, None, f"not YAML ({exc})") from None
+        doc = read_yaml(path, "parameters file")
         if not isinstance(doc, dict) or not doc:
             raise InputError(path, None, "expected a ROS 2 parameters file: {node name: {ros__parameters: {...}}}")
         for node, body in doc.items():

@@ -46,7 +46,7 @@ def test_later_files_win_and_any_node_name_counts(tmp_path):
     ("/**:\n  ros__parameters:\n    sigma_mu2: -1.0\n", "sigma_mu2"),
     ("/**:\n  sigma_mu2: 1.0e-6\n", "/**.ros__parameters"),
     ("[1, 2]\n", "expected a ROS 2 parameters file"),
-    ("/**: {ros__parameters: [\n", "not YAML"),
+    ("/**: {ros__parameters: [\n", "not valid YAML"),
 ])
 def test_bad_parameters_files_are_refused_by_name(tmp_path, text, expected):
     path = write(tmp_path / "bad.yaml", text)

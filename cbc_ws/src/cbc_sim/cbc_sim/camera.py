@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .errors import InputError
+from .errors import InputError, read_yaml
 
 DEFAULT_RIG_FILE = Path(__file__).resolve().parent.parent / "config" / "cameras.yaml"
 
@@ -162,12 +162,7 @@ def _num(path: Path, where: str, value, positive: bool = True) -> float:
 def load_rig(path: Path | str | None = None, profile: str = "cpu") -> CameraRig:
     """Read the camera YAML for one profile; every problem names the file and the field."""
     path = Path(path) if path else default_rig_file()
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise InputError(path, None, f"cannot read camera file ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise InputError(path, None, f"not valid YAML ({exc})") from None
+    doc = read_yaml(path, "camera file")
     if not isinstance(doc, dict):
         raise InputError(path, None, "expected a mapping with 'profiles' and 'cameras'")
     profiles = doc.get("profiles") or {}

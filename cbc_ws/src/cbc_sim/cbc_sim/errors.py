@@ -52,3 +52,15 @@ def require_range(name: str, value: float, lo: float | None = None, hi: float | 
 def require_choice(name: str, value: str, choices: tuple[str, ...] | list[str]) -> None:
     if value not in choices:
         raise ConfigError(name, value, "one of " + ", ".join(choices))
+
+
+def read_yaml(path, what: str):
+    """The YAML document of a file; InputError naming the file when it cannot be read or parsed.
+    what: what the file is, for the message ("camera file", "parameters file")."""
+    import yaml
+    try:
+        return yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise InputError(path, None, f"cannot read {what} ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise InputError(path, None, f"not valid YAML ({exc})") from None
