@@ -23,6 +23,8 @@ def launch(tmp_path, *extra):
     (["--scenario", "flocking", "--robots", "1"], "--robots=1 is invalid: expected 2-64 for flocking"),
     (["--detector", "/nonexistent/detector.onnx"], "make it with: cbc detector train"),
     (["--profile", "paper"], "models/detector_paper.onnx (make it with: cbc detector train"),
+    (["--params", "brain=x.yaml"], "--params='brain=x.yaml' is invalid: expected NODE=FILE with NODE one of sim, "),
+    (["--params", "estimator=/nonexistent/fitted.yaml"], "/nonexistent/fitted.yaml: cannot read parameters file"),
 ])
 def test_bad_input_is_refused_before_anything_starts(tmp_path, extra, expected):
     proc = launch(tmp_path, *extra)
@@ -43,7 +45,11 @@ def test_a_model_made_for_another_profile_is_refused(tmp_path):
 def test_robot_mode_starts_one_robots_five_nodes_and_stops_cleanly(tmp_path):
     import signal
     import time
-    proc = subprocess.Popen(["cbc", "launch", "--robot-id", "1", "--run-dir", str(tmp_path / "runs")],
+    # with a fitted noise model on top of the estimator's configuration (cbc plkf fit-noise writes such files)
+    fitted = tmp_path / "fitted.yaml"
+    fitted.write_text("/**:\n  ros__parameters:\n    sigma_mu2: 3.3e-06\n    sigma_omega2: 4.4e-05\n")
+    proc = subprocess.Popen(["cbc", "launch", "--robot-id", "1", "--run-dir", str(tmp_path / "runs"),
+                             "--params", f"estimator={fitted}"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     time.sleep(8.0)
     proc.send_signal(signal.SIGINT)
@@ -56,6 +62,8 @@ def test_robot_mode_starts_one_robots_five_nodes_and_stops_cleanly(tmp_path):
     assert "5 of 5 processes stopped on SIGINT within" in out, out
     logs = sorted(p.name for p in (tmp_path / "runs").glob("launch_*/logs/*.log"))
     assert logs == [f"robot_1_{n}.log" for n in ("attention", "controller", "detector", "estimator", "stitcher")]
+    estimator_log = next((tmp_path / "runs").glob("launch_*/logs/robot_1_estimator.log")).read_text()
+    assert "sigma_mu2 3.3e-06," in estimator_log and "sigma_omega2 4.4e-05 rad^2" in estimator_log
     assert not any(p.name == "sim.log" for p in (tmp_path / "runs").rglob("*.log"))
     # Every process has exited: no process of this run is left.
     left = running_nodes()

@@ -25,6 +25,10 @@ def policy_eval(tmp_path, *extra, timeout=300):
     (["--policy", f"gvae={POLICY}"], "--attention=None is invalid: expected gvae=ATTENTION.onnx"),
     (["--policy", f"knn={POLICY}", "--detector", "/nonexistent.onnx"], "--detector='/nonexistent.onnx' is invalid"),
     (["--policy", f"knn={POLICY}", "--mode", "dream"], "--mode='dream' is invalid: expected oracle or perception"),
+    (["--policy", f"knn={POLICY}", "--params", "estimator=/nonexistent/fitted.yaml"],
+     "/nonexistent/fitted.yaml: cannot read parameters file"),
+    (["--policy", f"knn={POLICY}", "--mode", "oracle", "--params", "estimator=fitted.yaml"],
+     "expected --mode perception"),
 ])
 def test_bad_perception_eval_input_is_refused_before_anything_starts(tmp_path, extra, expected):
     proc = policy_eval(tmp_path, *extra, timeout=60)

@@ -6,7 +6,8 @@
 Each node is its own OS process by default, started from the colcon install tree
 (`install/<pkg>/lib/<pkg>/<exe>`, what `ros2 run` starts) under namespace robot_<i>
 with parameters from config/launch/<node>.yaml (plus common.yaml: `/**` values such as
-use_sim_time) and a few per-run overrides.  --single-process runs one process per
+use_sim_time), the files of `--params NODE=FILE` on top (a fitted estimator noise model from
+`cbc plkf fit-noise`, say) and a few per-run overrides.  --single-process runs one process per
 robot with all five nodes in one executor (robot_stack).  Logs go to a new run folder,
 one file per process.  SIGINT/SIGTERM stop everything: SIGINT to every process group,
 SIGKILL to what is left after 5 s (named on stdout, its Python stacks first dumped into
@@ -30,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cbc_sim import cli_util
-from cbc_sim.errors import ConfigError
+from cbc_sim.errors import ConfigError, InputError, read_yaml
 
 from .cloning import SELECTIONS
 
@@ -95,15 +96,35 @@ class LaunchPlan:
     run_dir: Path = Path(".")
 
 
-def params_args(node_key: str, overrides: dict) -> list:
+def params_args(node_key: str, overrides: dict, extra_files: list = ()) -> list:
+    """--ros-args of a node: common.yaml, its own config/launch/<node_key>.yaml, extra_files
+    (--params) in order, then the per-run overrides."""
     args = ["--ros-args", "--params-file", str(CONFIG / "common.yaml")]
     own = CONFIG / f"{node_key}.yaml"
     if own.exists():
         args += ["--params-file", str(own)]
+    for path in extra_files:
+        args += ["--params-file", str(path)]
     for k, v in overrides.items():
         v = ("true" if v else "false") if isinstance(v, bool) else v
         args += ["-p", f"{k}:={v}"]
     return args
+
+
+def extra_params_files(specs: list) -> dict:
+    """{node key: [parameters file, ...]} of --params NODE=FILE, each file checked to be one."""
+    nodes = ("sim",) + tuple(key for _, _, key in ROBOT_NODES)
+    out = {}
+    for spec in specs:
+        node, sep, file = spec.partition("=")
+        if not sep or node not in nodes or not file:
+            raise ConfigError("--params", spec, f"NODE=FILE with NODE one of {', '.join(nodes)}")
+        path = Path(file).resolve()
+        doc = read_yaml(path, "parameters file")
+        if not isinstance(doc, dict) or not all(isinstance(v, dict) and "ros__parameters" in v for v in doc.values()):
+            raise InputError(path, None, "expected a ROS 2 parameters file: {node name: {ros__parameters: {...}}}")
+        out.setdefault(node, []).append(path)
+    return out
 
 
 def new_run_dir(base: Path | None) -> Path:
@@ -216,6 +237,7 @@ def plan(args) -> LaunchPlan:
             raise ConfigError("ROS_DOMAIN_ID", domain, f"a ROS domain no other simulation runs on (sim_node pid "
                               f"{others[0]} runs on {domain}, and two simulations on one domain mix their /clock, "
                               "ground truth and robot topics): export ROS_DOMAIN_ID=N with another N in 0-101")
+    extra = extra_params_files(args.params)
     run_dir = new_run_dir(args.run_dir)
     (run_dir / "logs").mkdir()
     lp = LaunchPlan(run_dir=run_dir)
@@ -226,7 +248,8 @@ def plan(args) -> LaunchPlan:
         sim_over = {"scenario": args.scenario, "robots": args.robots, "seed": args.seed, "duration_s": args.duration,
                     "mode": "closed_loop" if args.mode == "cloned" else "expert", "lockstep": args.lockstep,
                     "use_sim_time": False, "render": args.mode == "cloned" or args.record is not None, **camera}
-        lp.procs.append(Proc("sim", [str(executable("cbc_sim", "sim_node"))] + params_args("sim", sim_over),
+        lp.procs.append(Proc("sim", [str(executable("cbc_sim", "sim_node"))] + params_args("sim", sim_over,
+                                                                                          extra.get("sim", [])),
                              run_dir / "logs" / "sim.log"))
         if args.record:
             rec_over = {"out": str(Path(args.record).resolve()), "use_sim_time": True}
@@ -248,11 +271,15 @@ def plan(args) -> LaunchPlan:
             cmd = [str(executable("cbc_policy", "robot_stack")), "--ros-args", "--params-file", str(CONFIG / "common.yaml")]
             for _, _, key in ROBOT_NODES:
                 cmd += ["--params-file", str(CONFIG / f"{key}.yaml")]
+            for _, _, key in ROBOT_NODES:
+                for path in extra.get(key, []):
+                    cmd += ["--params-file", str(path)]
             cmd += ["--params-file", str(write_node_params(run_dir / f"robot_{i}_params.yaml", i, per_node))]
             lp.procs.append(Proc(f"robot_{i}", cmd + ns, run_dir / "logs" / f"robot_{i}.log"))
         else:
             for pkg, exe, key in ROBOT_NODES:
-                lp.procs.append(Proc(f"robot_{i}_{key}", [str(executable(pkg, exe))] + params_args(key, per_node[key]) + ns,
+                lp.procs.append(Proc(f"robot_{i}_{key}", [str(executable(pkg, exe))]
+                                     + params_args(key, per_node[key], extra.get(key, [])) + ns,
                                      run_dir / "logs" / f"robot_{i}_{key}.log"))
     return lp
 
@@ -389,6 +416,10 @@ def build_parser():
     p.add_argument("--detector", default=None, help="detector.onnx (default models/detector_<profile>.onnx)")
     p.add_argument("--attention", default=None, help="attention.onnx (default models/attention_<profile>.onnx)")
     p.add_argument("--policy", default=None, help="policy .npz (default models/policy_cpu.npz, for every profile)")
+    p.add_argument("--params", action="append", default=[], metavar="NODE=FILE",
+                   help="one more ROS 2 parameters file for a node (sim, stitcher, detector, attention, estimator, "
+                        "controller), after its config/launch/NODE.yaml, e.g. "
+                        "estimator=results/noise_fit/estimator_bias_considered.yaml; repeat")
     p.add_argument("--max-restarts", dest="max_restarts", type=int, default=2, help="restarts per crashed node")
     p.add_argument("--run-dir", dest="run_dir", default=None, help="folder for run folders (default runs/)")
     return p

@@ -209,8 +209,9 @@ def evaluate_perception(policy_path: Path, selection: str, episodes: int, durati
                 "--duration", str(duration_s), "--seed", str(seed + e), "--selection", selection,
                 "--policy", str(policy_path), "--record", str(bag), "--record-topics", RECORD_TOPICS,
                 "--run-dir", str(out / "launch")]
-        for key, path in (models or {}).items():
-            argv += [f"--{key}", str(path)]
+        for key, value in (models or {}).items():
+            for v in value if isinstance(value, list) else [value]:       # params: NODE=FILE, repeated
+                argv += [f"--{key}", str(v)]
         code = launch(argv)
         if code == STOPPED_EXIT:
             raise CbcError(f"stopped by a signal during episode {e} of {selection} (its bag {bag} is incomplete); "

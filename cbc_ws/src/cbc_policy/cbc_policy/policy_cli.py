@@ -190,12 +190,19 @@ def perception_models(args, selections) -> dict:
         for key, path in models[sel].items():
             if not path.is_file():
                 raise ConfigError(f"--{key}", str(path), "an existing .onnx file")
+        if args.params:
+            models[sel]["params"] = list(args.params)
+    if args.params:
+        from .launcher import extra_params_files
+        extra_params_files(args.params)          # refused here, before the first episode
     return models
 
 
 def check_mode(args) -> None:
     if args.mode not in ("oracle", "perception"):
         raise ConfigError("--mode", args.mode, "oracle or perception")
+    if args.params and args.mode != "perception":
+        raise ConfigError("--params", args.params, "--mode perception (oracle mode runs no nodes)")
     if args.mode == "perception" and args.scenario != "two_groups":
         raise ConfigError("--scenario", args.scenario, "two_groups for --mode perception (the launcher's scenario "
                           "with cameras)")
@@ -255,6 +262,9 @@ def build_parser():
                         "labels; default models/attention_cpu.onnx, trained on the true graph's)")
     e.add_argument("--detector", default=None, help="perception mode: detector.onnx (default models/detector_cpu.onnx)")
     e.add_argument("--robots", type=int, default=5, help="perception mode: robots (two_groups: 3-5)")
+    e.add_argument("--params", action="append", default=[], metavar="NODE=FILE",
+                   help="perception mode: cbc launch --params for every episode (one more parameters file for a "
+                        "node, e.g. estimator=results/noise_fit/estimator_bias_considered.yaml); repeat")
     e.add_argument("--scenario", default="two_groups", choices=["two_groups", "flocking"], help="scenario")
     e.add_argument("--episodes", type=int, default=10, help="seeded episodes")
     e.add_argument("--duration", type=float, default=60.0, help="episode length, s")
