@@ -152,7 +152,7 @@ def test_fit_noise_recovers_the_measurement_model_of_a_bag(ros_processes, tmp_pa
     55 mrad (std) from one step to the next, which no interpolation between steps recovers."""
     write_detection_bag(tmp_path / "bag", seconds=8.0, ground_truth_every=1, azimuth_bias_rad=3e-3,
                         false_every=10, visible_only=True)
-    proc = fit_noise(tmp_path, "--bag", str(tmp_path / "bag"), "--topic", "selected")
+    proc = fit_noise(tmp_path, "--bag", str(tmp_path / "bag"), "--topic", "selected", "--tune-switch-rate")
     assert proc.returncode == 0, proc.stderr
     out = tmp_path / "results" / "noise_fit"
     figures = json.loads((out / "noise_fit.json").read_text())["figures"]
@@ -170,13 +170,22 @@ def test_fit_noise_recovers_the_measurement_model_of_a_bag(ros_processes, tmp_pa
     white = figures["models"]["white"]
     assert white["sigma_omega2"] == pytest.approx(1e-4, rel=0.3)
     assert white["sigma_mu2"] == pytest.approx((1e-6 + 9e-6 + 1e-6) / 2, rel=0.3)   # the bias counts
-    assert {p.name for p in out.glob("estimator_*.yaml")} >= {"estimator_white.yaml", "estimator_frame_correlated.yaml"}
+    assert {p.name for p in out.glob("estimator_*.yaml")} == {f"estimator_{name}.yaml" for name in (
+        "white", "frame_correlated", "bias_considered", "bias_considered_imm")}
+    # the switch rate bisected on the bag's replay (7 steps in [0.05, 2] Hz), written with the IMM
+    tuning = figures["switch_rate_tuning"]
+    assert len(tuning["tried"]) == 7 and 0.05 < tuning["rate_hz"] < 2.0
     est = ros_processes("cbc_estimation", "estimator_node",
                         ros_args=["--params-file", str(REPO / "config" / "launch" / "estimator.yaml"),
                                   "--params-file", str(out / "estimator_white.yaml")])
     est.wait_for_output("measurement model:", timeout_s=60)
     assert f"sigma_mu2 {white['sigma_mu2']:.4g}," in est.output()
     assert f"sigma_omega2 {white['sigma_omega2']:.4g} rad^2; no bias states" in est.output()
+    imm = ros_processes("cbc_estimation", "estimator_node",
+                        ros_args=["--params-file", str(REPO / "config" / "launch" / "estimator.yaml"),
+                                  "--params-file", str(out / "estimator_bias_considered_imm.yaml")])
+    imm.wait_for_output("measurement model:", timeout_s=60)
+    assert "motion model imm" in imm.output() and "(considered)" in imm.output()
 
 
 def test_fit_noise_names_what_a_bag_lacks_and_writes_nothing(tmp_path):
@@ -203,6 +212,9 @@ def test_fit_noise_names_what_a_bag_lacks_and_writes_nothing(tmp_path):
     assert not_a_bag.returncode == 2 and "nothing_here" in not_a_bag.stderr and "bag not found" in not_a_bag.stderr
     bad_gate = fit_noise(tmp_path, "--bag", str(tmp_path / "short"), "--gate-widths", "0")
     assert bad_gate.returncode == 2 and "--gate-widths" in bad_gate.stderr
+    write_detection_bag(tmp_path / "no_odom", seconds=3.0, ground_truth_every=1, odometry=False)
+    no_odom = fit_noise(tmp_path, "--bag", str(tmp_path / "no_odom"), "--topic", "selected", "--tune-switch-rate")
+    assert no_odom.returncode == 2 and f"/robot_{OBSERVER}/odom" in no_odom.stderr, no_odom.stderr
     assert not (tmp_path / "results" / "noise_fit" / "noise_fit.json").exists()
     assert not list((tmp_path / "results").glob("**/*.yaml"))
 

@@ -398,11 +398,12 @@ def stats(values, mask=None) -> tuple[float, float, int]:
 
 
 def simulate(params: PLKFParams, records: dict, range_m: float, baselines: bool = True,
-             imm: IMMParams | None = None) -> dict:
-    """Every filter over recorded episodes {seed: steps}, the figures pooled."""
+             imm: IMMParams | None = None, **run_options) -> dict:
+    """Every filter over recorded episodes {seed: steps}, the figures pooled; run_options:
+    run_filters' tracker_options and center_dz_m."""
     merged = defaultdict(list)
     for seed, steps in records.items():
-        for key, val in run_filters(steps, params, range_m, baselines, seed, imm).items():
+        for key, val in run_filters(steps, params, range_m, baselines, seed, imm, **run_options).items():
             merged[key] += val
     return merged
 
@@ -426,13 +427,13 @@ def tune_q_scale(params: PLKFParams, records: dict, range_m: float, iterations: 
 
 
 def tune_switch_rate(params: PLKFParams, imm: IMMParams, records: dict, range_m: float,
-                     iterations: int = 7) -> tuple[float, list]:
+                     iterations: int = 7, **run_options) -> tuple[float, list]:
     """The IMM's switch rate (Hz) at which the average planar NEES is 4: bisection on its
     log10 in [log10 0.05, log10 2] (a mode left more often makes the mixture more cautious).
-    Returns (rate, [(rate, anees), ...])."""
+    Returns (rate, [(rate, anees), ...]).  run_options: simulate's."""
     def planar(rate: float) -> float:
         return np.mean(simulate(params, records, range_m, baselines=False,
-                                imm=replace(imm, switch_rate_hz=rate))["plkf_nees_planar"])
+                                imm=replace(imm, switch_rate_hz=rate), **run_options)["plkf_nees_planar"])
     return bisect_nees(planar, 4, np.log10(0.05), np.log10(2.0), iterations)
 
 

@@ -2,11 +2,11 @@
 
     cbc launch --mode cloned --duration 60 --record run_bag \
         --record-topics '/swarm/ground_truth,/robot_*/detections,/robot_*/odom'
-    cbc plkf fit-noise --bag run_bag
+    cbc plkf fit-noise --bag run_bag --tune-switch-rate
     cbc plkf replay --bag other_run_bag --filter config=config/launch/estimator.yaml \
-        --filter fitted=config/launch/estimator.yaml,results/noise_fit/estimator_bias_considered.yaml
+        --filter fitted=config/launch/estimator.yaml,results/noise_fit/estimator_bias_considered_imm.yaml
     ros2 run cbc_estimation estimator_node --ros-args --params-file config/launch/estimator.yaml \
-        --params-file results/noise_fit/estimator_bias_considered.yaml
+        --params-file results/noise_fit/estimator_bias_considered_imm.yaml
 
 Both read /swarm/ground_truth (cbc_msgs/SwarmState: the simulator's, or a motion-capture
 system's) and one or more robots' /robot_<i>/<topic> (cbc_msgs/DetectionArray; `detections`,
@@ -22,8 +22,10 @@ fit-noise fits the azimuth, elevation and field-angle errors by cbc_estimation.n
                      most consistent rows
 Each set is written as a ROS 2 parameters file holding only the measurement-model parameters,
 to be given after the estimator's own file, beside noise_fit.md / noise_fit.json (every
-figure, the counts, the machine).  It does not scale the variances or tune the IMM's switch
-rate as the bench's last rows do.
+figure, the counts, the machine).  --tune-switch-rate adds bias_considered_imm: that model in
+the IMM (cbc_estimation.imm) with its switch rate bisected for a planar NEES of 4 by
+replaying the bags (the bench's tune_switch_rate; the bags need /robot_<i>/odom), starting
+from --estimator-params.  The bench's variance-scale step is not done here.
 
 replay runs each --filter (estimator_node parameters files, later ones winning) over the
 bags' frames with the observers' odometry (/robot_<i>/odom) and scores it against the truth
@@ -50,6 +52,7 @@ from .bench import AXIS_TABLE_COLUMNS, CONSISTENCY_TABLE_COLUMNS, ERROR_TABLE_CO
 from .labelled_errors import LabelledErrors, bag_errors
 from .noise_fit import (ANGLES, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r, has_bias_fit,
                         white_r)
+from .imm import IMMParams
 from .plkf import PLKFParams
 from .replay import bag_steps, estimator_settings, read_parameter_files, replay
 
@@ -74,14 +77,33 @@ def fit_measurement_model(labelled: LabelledErrors, base: PLKFParams) -> tuple[d
     return fit, models
 
 
-def params_yaml(params: PLKFParams, comment: str) -> str:
-    """A ROS 2 parameters file (any node name) with the measurement-model parameters of params."""
+def params_yaml(params: PLKFParams, comment: str, motion: dict | None = None) -> str:
+    """A ROS 2 parameters file (any node name) with the measurement-model parameters of params,
+    and motion's ({"motion_model": "imm", "imm_switch_rate_hz": rate}) when given."""
     lines = [f"# {line}" if line else "#" for line in comment.splitlines()]
     lines += ["/**:", "  ros__parameters:"]
-    for name in MEASUREMENT_PARAMETERS:
-        value = getattr(params, name)
-        lines.append(f"    {name}: {str(value).lower() if isinstance(value, bool) else repr(float(value))}")
+    values = {name: getattr(params, name) for name in MEASUREMENT_PARAMETERS} | (motion or {})
+    for name, value in values.items():
+        text = (str(value).lower() if isinstance(value, bool) else value if isinstance(value, str)
+                else repr(float(value)))
+        lines.append(f"    {name}: {text}")
     return "\n".join(lines) + "\n"
+
+
+def tune_imm_switch_rate(args, center_dz: float, measurement: PLKFParams) -> tuple[float, list]:
+    """The IMM switch rate (Hz) at which the bags' replayed planar NEES is 4 (the bench's
+    tune_switch_rate), with the estimator's configuration (args.estimator_params) and the fitted
+    measurement model on top: (rate, [(rate, planar NEES), ...])."""
+    from .bench import tune_switch_rate
+    base = estimator_settings(read_parameter_files([args.estimator_params]), str(args.estimator_params))
+    params = replace(base.params, **{k: getattr(measurement, k) for k in MEASUREMENT_PARAMETERS}).validate()
+    records = {}
+    for bag in args.bag:
+        for steps in bag_steps(bag, args.topic, args.diameter, center_dz, args.range, args.gate_widths,
+                               args.max_truth_gap, LabelledErrors()):
+            records[len(records)] = steps
+    return tune_switch_rate(params, base.imm or IMMParams(), records, args.range,
+                            tracker_options=base.tracker_options, center_dz_m=center_dz)
 
 
 def labelling_center_dz(args) -> float:
@@ -136,14 +158,26 @@ def run_fit(args) -> int:
     if "bias_considered" not in models:
         sections[-1][2].append(["bias_considered", "not fitted: no pair kept in view long enough for the bias fit"]
                                + [""] * (len(MEASUREMENT_PARAMETERS) - 1))
+    files = {name: (p, None) for name, p in models.items()}
+    if args.tune_switch_rate:
+        if "bias_considered" not in models:
+            raise InputError(where, f"/robot_<i>/{args.topic}", "--tune-switch-rate tunes the bias_considered "
+                             "model, which these detections are too short to fit")
+        rate, tried = tune_imm_switch_rate(args, center_dz, models["bias_considered"])
+        figures["switch_rate_tuning"] = {"estimator_params": str(args.estimator_params), "rate_hz": rate,
+                                         "tried": [{"rate_hz": r, "planar_anees": a} for r, a in tried]}
+        sections.append(("IMM switch rate bisected for a planar NEES of 4 (bias_considered, the bags replayed)",
+                         ["switch rate (Hz)", "planar NEES"], [[r, a] for r, a in tried] + [[rate, "chosen"]]))
+        files["bias_considered_imm"] = (models["bias_considered"], {"motion_model": "imm",
+                                                                    "imm_switch_rate_hz": rate})
     out = results_dir("noise_fit", args.results)
-    for name, p in models.items():
+    for name, (p, motion) in files.items():
         comment = (f"cbc plkf fit-noise: measurement model '{name}' fitted to {counts['labelled']} detections\n"
                    f"of {args.topic} in {where} (noise_fit.md beside this file).\n"
                    "Give it after the estimator's own parameters file; it sets only these parameters.")
-        (out / f"estimator_{name}.yaml").write_text(params_yaml(p, comment))
+        (out / f"estimator_{name}.yaml").write_text(params_yaml(p, comment, motion))
     write_results("noise_fit", "PLKF measurement model fitted to recorded detections", sections, figures,
-                  base=args.results, notes="Parameters files: " + ", ".join(f"estimator_{n}.yaml" for n in models))
+                  base=args.results, notes="Parameters files: " + ", ".join(f"estimator_{n}.yaml" for n in files))
     return 0
 
 
@@ -215,6 +249,12 @@ def main(argv=None) -> int:
     f = cli_util.add_command(sub, "fit-noise", run_fit, "fit the PLKF's measurement noise to a bag's detections "
                              "against its ground truth")
     add_labelling_options(f)
+    f.add_argument("--tune-switch-rate", dest="tune_switch_rate", action="store_true",
+                   help="also bisect the IMM's switch rate for a planar NEES of 4 by replaying the bags (they need "
+                        "/robot_<i>/odom) with --estimator-params and the bias_considered model: writes "
+                        "estimator_bias_considered_imm.yaml")
+    f.add_argument("--estimator-params", dest="estimator_params", type=Path, default=DEFAULT_ESTIMATOR_FILE,
+                   help="the estimator's parameters file the switch-rate tuning starts from")
     r = cli_util.add_command(sub, "replay", run_replay, "replay a bag's detections through the estimator with "
                              "the settings of parameters files; errors and NEES against the ground truth")
     add_labelling_options(r)
