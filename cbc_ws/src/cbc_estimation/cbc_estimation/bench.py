@@ -397,12 +397,13 @@ def stats(values, mask=None) -> tuple[float, float, int]:
     return (float(a.mean()), float(a.std()), int(a.size)) if a.size else (float("nan"), float("nan"), 0)
 
 
-def simulate(params: PLKFParams, records: dict, range_m: float, baselines: bool = True,
+def simulate(params: PLKFParams, records: dict | list, range_m: float, baselines: bool = True,
              imm: IMMParams | None = None, **run_options) -> dict:
-    """Every filter over recorded episodes {seed: steps}, the figures pooled; run_options:
-    run_filters' tracker_options and center_dz_m."""
+    """Every filter over recorded episodes {seed: steps} (or (episode, steps) pairs, where one
+    episode may hold several step lists), the figures pooled; run_options: run_filters'
+    tracker_options and center_dz_m."""
     merged = defaultdict(list)
-    for seed, steps in records.items():
+    for seed, steps in (records.items() if isinstance(records, dict) else records):
         for key, val in run_filters(steps, params, range_m, baselines, seed, imm, **run_options).items():
             merged[key] += val
     return merged
@@ -426,7 +427,7 @@ def tune_q_scale(params: PLKFParams, records: dict, range_m: float, iterations: 
                        4, -4.0, 0.0, iterations)
 
 
-def tune_switch_rate(params: PLKFParams, imm: IMMParams, records: dict, range_m: float,
+def tune_switch_rate(params: PLKFParams, imm: IMMParams, records: dict | list, range_m: float,
                      iterations: int = 7, **run_options) -> tuple[float, list]:
     """The IMM's switch rate (Hz) at which the average planar NEES is 4: bisection on its
     log10 in [log10 0.05, log10 2] (a mode left more often makes the mixture more cautious).

@@ -201,12 +201,12 @@ def detection_topics(reader, topic: str) -> dict:
 
 
 def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: float, range_m: float,
-               gate_widths: float, max_truth_gap_s: float, counts: LabelledErrors):
-    """Every /robot_<i>/<topic> (cbc_msgs/DetectionArray) frame of a bag labelled against its
-    /swarm/ground_truth, as LabelledFrame in time order (frames without truth around their stamp
-    are counted and skipped).  Yields (truth, frame): the TruthSeries first with frame None, then
-    one LabelledFrame per frame; what labelling finds is added to `counts`.  center_dz_m: the
-    robots' centre height above the camera, m (negative: below)."""
+               gate_widths: float, max_truth_gap_s: float,
+               counts: LabelledErrors) -> tuple[TruthSeries, list[LabelledFrame]]:
+    """(truth, frames): the bag's /swarm/ground_truth and every /robot_<i>/<topic>
+    (cbc_msgs/DetectionArray) frame labelled against it, as LabelledFrame in time order (frames
+    without truth around their stamp are counted and skipped); what labelling finds is added to
+    `counts`.  center_dz_m: the robots' centre height above the camera, m (negative: below)."""
     from cbc_sim.bag import open_bag, read_messages
     from cbc_sim.ros_convert import detection_array_arrays, stamp_to_ns
     path = Path(path)
@@ -224,7 +224,7 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
             raise InputError(path, GROUND_TRUTH, f"no ground truth of observer robot(s) {unknown}: its robot ids "
                              f"are {truth.ids.tolist()}")
         counts.observers = sorted(set(counts.observers) | set(topics))
-        yield truth, None
+        frames = []
         mask = np.ones((1, len(truth.ids)), bool)
         frame_of = {rid: 0 for rid in topics}
         last_stamp = {}
@@ -262,11 +262,12 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
                 if near[m]:
                     counts.labelled += 1
                     counts.bearing_angles_rad.append(angle)
-            yield truth, LabelledFrame(i, frame, t_ns, pos, yaw, vel,
-                                       [(g, th, robot_of.get(k, -1)) for k, (g, th) in enumerate(good)],
-                                       {int(j): rel[m] for m, j in enumerate(seen)}, seen[near])
+            frames.append(LabelledFrame(i, frame, t_ns, pos, yaw, vel,
+                                        [(g, th, robot_of.get(k, -1)) for k, (g, th) in enumerate(good)],
+                                        {int(j): rel[m] for m, j in enumerate(seen)}, seen[near]))
     finally:
         reader.close()
+    return truth, frames
 
 
 def bag_errors(path: Path | str, topic: str = "detections", diameter_m: float = 0.3, center_dz_m: float = -0.075,
@@ -275,12 +276,9 @@ def bag_errors(path: Path | str, topic: str = "detections", diameter_m: float = 
     """The labelled errors of every frame of bag_frames (robots within range_m only) in `into` (a
     new LabelledErrors by default) under `episode`, keyed by robot id."""
     out = into if into is not None else LabelledErrors()
-    ids = None
-    for truth, frame in bag_frames(path, topic, diameter_m, center_dz_m, range_m, gate_widths, max_truth_gap_s,
-                                   out):
-        if frame is None:
-            ids = truth.ids
-            continue
+    truth, frames = bag_frames(path, topic, diameter_m, center_dz_m, range_m, gate_widths, max_truth_gap_s, out)
+    ids = truth.ids
+    for frame in frames:
         visible = set(frame.visible.tolist())
         for g, th, j in frame.detections:
             if j in visible:

@@ -54,7 +54,7 @@ from .noise_fit import (ANGLES, LONG_RUN_WINDOW_S, bias_model_r, error_figures, 
                         white_r)
 from .imm import IMMParams
 from .plkf import PLKFParams
-from .replay import bag_steps, estimator_settings, read_parameter_files, replay
+from .replay import bag_episodes, bag_steps, estimator_settings, read_parameter_files, replay
 
 DEFAULT_ESTIMATOR_FILE = Path(os.environ.get("CBC_ROOT", ".")) / "config" / "launch" / "estimator.yaml"
 MIN_LABELLED = 30               # detections below which no fit is made
@@ -97,12 +97,9 @@ def tune_imm_switch_rate(args, center_dz: float, measurement: PLKFParams) -> tup
     from .bench import tune_switch_rate
     base = estimator_settings(read_parameter_files([args.estimator_params]), str(args.estimator_params))
     params = replace(base.params, **{k: getattr(measurement, k) for k in MEASUREMENT_PARAMETERS}).validate()
-    records = {}
-    for bag in args.bag:
-        for steps in bag_steps(bag, args.topic, args.diameter, center_dz, args.range, args.gate_widths,
-                               args.max_truth_gap, LabelledErrors()):
-            records[len(records)] = steps
-    return tune_switch_rate(params, base.imm or IMMParams(), records, args.range,
+    step_lists = [bag_steps(bag, args.topic, args.diameter, center_dz, args.range, args.gate_widths,
+                            args.max_truth_gap, LabelledErrors()) for bag in args.bag]
+    return tune_switch_rate(params, base.imm or IMMParams(), bag_episodes(step_lists), args.range,
                             tracker_options=base.tracker_options, center_dz_m=center_dz)
 
 
@@ -197,8 +194,9 @@ def run_replay(args) -> int:
     if not any(step_lists):
         raise InputError(", ".join(args.bag), f"/robot_<i>/{args.topic}", "no observer has 2 frames with ground "
                          "truth to replay")
-    runs = [(name, f"filter_{name}", st.params, st.imm, replay(step_lists, st, args.range, center_dz))
-            for name, _, st in filters]
+    # source_figures tables the baselines of the first filter's run only
+    runs = [(name, f"filter_{name}", st.params, st.imm, replay(step_lists, st, args.range, center_dz, k == 0))
+            for k, (name, _, st) in enumerate(filters)]
     if not runs[0][4].get("plkf_pos"):
         raise InputError(", ".join(args.bag), f"/robot_<i>/{args.topic}", "no estimate of a robot within "
                          f"{args.range:g} m to score")

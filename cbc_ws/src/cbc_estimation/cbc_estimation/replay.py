@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cbc_sim.errors import ConfigError, InputError, read_yaml
+from cbc_sim.errors import ConfigError, read_parameters_file
 
-from .bench import Observation, Step, run_filters
+from .bench import Observation, Step, simulate
 from .imm import DEFAULT_MODES, IMMParams
 from .labelled_errors import LabelledErrors, bag_frames
 from .plkf import PLKFParams
@@ -39,13 +39,8 @@ def read_parameter_files(paths: list) -> dict:
     """The merged ros__parameters of every node-name key of the YAML files, in order."""
     values = {}
     for path in map(Path, paths):
-        doc = read_yaml(path, "parameters file")
-        if not isinstance(doc, dict) or not doc:
-            raise InputError(path, None, "expected a ROS 2 parameters file: {node name: {ros__parameters: {...}}}")
-        for node, body in doc.items():
-            if not isinstance(body, dict) or not isinstance(body.get("ros__parameters"), dict):
-                raise InputError(path, f"{node}.ros__parameters", "missing or not a mapping of parameters")
-            values.update(body["ros__parameters"])
+        for parameters in read_parameters_file(path).values():
+            values.update(parameters)
     return values
 
 
@@ -143,13 +138,7 @@ def bag_steps(path: Path | str, topic: str, diameter_m: float, center_dz_m: floa
     robot, its own labelled detections and odometry (the latest message at or before the frame;
     none yet: standing still), every other robot observing nothing."""
     path = Path(path)
-    frames, truth = [], None
-    for series, frame in bag_frames(path, topic, diameter_m, center_dz_m, range_m, gate_widths, max_truth_gap_s,
-                                    counts):
-        if frame is None:
-            truth = series
-        else:
-            frames.append(frame)
+    truth, frames = bag_frames(path, topic, diameter_m, center_dz_m, range_m, gate_widths, max_truth_gap_s, counts)
     observers = sorted({f.observer for f in frames})
     odometry = read_odometry(path, [int(truth.ids[i]) for i in observers])
     n = len(truth.ids)
@@ -167,14 +156,15 @@ def bag_steps(path: Path | str, topic: str, diameter_m: float, center_dz_m: floa
     return [s for s in steps.values() if len(s) >= 2]
 
 
-def replay(step_lists_by_bag: list, settings: EstimatorSettings, range_m: float, center_dz_m: float) -> dict:
-    """run_filters' figures of every observer's steps of every bag (the bag's index is the
-    episode, so that the episode-clustered interval treats each bag as one), pooled."""
-    merged = {}
-    for episode, step_lists in enumerate(step_lists_by_bag):
-        for steps in step_lists:
-            out = run_filters(steps, settings.params, range_m, True, episode, settings.imm,
-                              settings.tracker_options, center_dz_m)
-            for key, values in out.items():
-                merged.setdefault(key, []).extend(values)
-    return merged
+def bag_episodes(step_lists_by_bag: list) -> list:
+    """(episode, steps) pairs for bench.simulate: the bag's index is the episode of each of its
+    observers' step lists, so that the episode-clustered interval treats each bag as one."""
+    return [(episode, steps) for episode, step_lists in enumerate(step_lists_by_bag) for steps in step_lists]
+
+
+def replay(step_lists_by_bag: list, settings: EstimatorSettings, range_m: float, center_dz_m: float,
+           baselines: bool = True) -> dict:
+    """bench.simulate's figures of every observer's steps of every bag (bag_episodes), pooled;
+    baselines: also the bearing-only KF and raw triangulation."""
+    return simulate(settings.params, bag_episodes(step_lists_by_bag), range_m, baselines, settings.imm,
+                    tracker_options=settings.tracker_options, center_dz_m=center_dz_m)

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cbc_sim import cli_util
-from cbc_sim.errors import ConfigError, InputError, read_yaml
+from cbc_sim.errors import ConfigError, read_parameters_file
 
 from .cloning import SELECTIONS
 
@@ -120,9 +120,7 @@ def extra_params_files(specs: list) -> dict:
         if not sep or node not in nodes or not file:
             raise ConfigError("--params", spec, f"NODE=FILE with NODE one of {', '.join(nodes)}")
         path = Path(file).resolve()
-        doc = read_yaml(path, "parameters file")
-        if not isinstance(doc, dict) or not all(isinstance(v, dict) and "ros__parameters" in v for v in doc.values()):
-            raise InputError(path, None, "expected a ROS 2 parameters file: {node name: {ros__parameters: {...}}}")
+        read_parameters_file(path)
         out.setdefault(node, []).append(path)
     return out
 

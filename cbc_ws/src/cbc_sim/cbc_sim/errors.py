@@ -64,3 +64,15 @@ def read_yaml(path, what: str):
         raise InputError(path, None, f"cannot read {what} ({exc.strerror})") from None
     except yaml.YAMLError as exc:
         raise InputError(path, None, f"not valid YAML ({exc})") from None
+
+
+def read_parameters_file(path) -> dict:
+    """{node name: its ros__parameters} of a ROS 2 parameters file; InputError naming the file
+    (and the node) when it is not one."""
+    doc = read_yaml(path, "parameters file")
+    if not isinstance(doc, dict) or not doc:
+        raise InputError(path, None, "expected a ROS 2 parameters file: {node name: {ros__parameters: {...}}}")
+    for node, body in doc.items():
+        if not isinstance(body, dict) or not isinstance(body.get("ros__parameters"), dict):
+            raise InputError(path, f"{node}.ros__parameters", "missing or not a mapping of parameters")
+    return {node: body["ros__parameters"] for node, body in doc.items()}
