@@ -22,7 +22,7 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "estimator_node = cbc_estimation.estimator_node:main",
+            "estimator_node = cbc_estimation.console_scripts:estimator_node",
         ],
     },
 )

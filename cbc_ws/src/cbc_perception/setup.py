@@ -22,9 +22,9 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "stitcher_node = cbc_perception.stitcher_node:main",
-            "detector_node = cbc_perception.detector_node:main",
-            "attention_node = cbc_perception.attention_node:main",
+            "stitcher_node = cbc_perception.console_scripts:stitcher_node",
+            "detector_node = cbc_perception.console_scripts:detector_node",
+            "attention_node = cbc_perception.console_scripts:attention_node",
         ],
     },
 )

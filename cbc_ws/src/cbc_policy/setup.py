@@ -22,8 +22,8 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "controller_node = cbc_policy.controller_node:main",
-            "robot_stack = cbc_policy.robot_stack:main",
+            "controller_node = cbc_policy.console_scripts:controller_node",
+            "robot_stack = cbc_policy.console_scripts:robot_stack",
         ],
     },
 )

@@ -22,9 +22,9 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "sim_node = cbc_sim.sim_node:main",
-            "recorder_node = cbc_sim.recorder_node:main",
-            "player_node = cbc_sim.player_node:main",
+            "sim_node = cbc_sim.console_scripts:sim_node",
+            "recorder_node = cbc_sim.console_scripts:recorder_node",
+            "player_node = cbc_sim.console_scripts:player_node",
         ],
     },
 )

@@ -10,16 +10,17 @@ attention node both call their model file `model`.
 
 from __future__ import annotations
 
+from cbc_estimation.estimator_node import EstimatorNode
+from cbc_perception.attention_node import AttentionNode
+from cbc_perception.detector_node import DetectorNode
+from cbc_perception.stitcher_node import StitcherNode
+
 from cbc_sim.node_runtime import run_nodes
+
+from .controller_node import ControllerNode
 
 
 def main(args=None) -> int:
-    from cbc_estimation.estimator_node import EstimatorNode
-    from cbc_perception.attention_node import AttentionNode
-    from cbc_perception.detector_node import DetectorNode
-    from cbc_perception.stitcher_node import StitcherNode
-
-    from .controller_node import ControllerNode
     return run_nodes([StitcherNode, DetectorNode, AttentionNode, EstimatorNode, ControllerNode], args)
 
 
