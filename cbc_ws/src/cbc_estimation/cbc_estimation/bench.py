@@ -232,12 +232,13 @@ def pair_group(group: np.ndarray, i: int, j: int) -> str:
 
 def run_filters(steps: list, params: PLKFParams, detection_range_m: float, baselines: bool = True,
                 episode: int = 0, imm: IMMParams | None = None, tracker_options: dict | None = None,
-                center_dz_m: float = CENTER_DZ_M) -> dict:
+                center_dz_m: float = CENTER_DZ_M, min_hits: int = 1) -> dict:
     """Every filter over one recorded episode; errors against the truth of the robot each
     detection comes from, for neighbours within the detection range.  imm: the tracker's
     IMM modes (None: one PLKF per track); tracker_options: Tracker's other settings (default
     a 1-s timeout, the rest Tracker's defaults); center_dz_m: the robots' centre above the
-    camera, m."""
+    camera, m; min_hits: PLKF tracks with fewer measurements are not scored (estimator_node
+    does not publish them; 1: every track, the bench's own figures)."""
     n = len(steps[0].pos)
     dt = steps[1].t_s - steps[0].t_s if len(steps) > 1 else SimParams().dt_s
     trackers = [Tracker(params, imm=imm, **{"timeout_s": 1.0, **(tracker_options or {})}) for _ in range(n)]
@@ -255,8 +256,8 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
             tr.set_odometry(step.odom_cmd[i], float(step.yaw_rate[i]))
             tr.step(t, [Detection(g, th) for g, th, _ in obs.detections])
             for track in tr.tracks:
-                if track.detection_index < 0 or labels[track.detection_index] < 0:
-                    continue                                   # coasting, or measured by a false box
+                if track.detection_index < 0 or labels[track.detection_index] < 0 or track.hits < min_hits:
+                    continue                     # coasting, measured by a false box, or not published yet
                 p_true, v_true = truths[labels[track.detection_index]]
                 if np.linalg.norm(p_true[:2]) > detection_range_m:
                     continue
@@ -401,7 +402,7 @@ def simulate(params: PLKFParams, records: dict | list, range_m: float, baselines
              imm: IMMParams | None = None, **run_options) -> dict:
     """Every filter over recorded episodes {seed: steps} (or (episode, steps) pairs, where one
     episode may hold several step lists), the figures pooled; run_options: run_filters'
-    tracker_options and center_dz_m."""
+    tracker_options, center_dz_m and min_hits."""
     merged = defaultdict(list)
     for seed, steps in (records.items() if isinstance(records, dict) else records):
         for key, val in run_filters(steps, params, range_m, baselines, seed, imm, **run_options).items():
@@ -431,7 +432,7 @@ def tune_switch_rate(params: PLKFParams, imm: IMMParams, records: dict | list, r
                      iterations: int = 7, **run_options) -> tuple[float, list]:
     """The IMM's switch rate (Hz) at which the average planar NEES is 4: bisection on its
     log10 in [log10 0.05, log10 2] (a mode left more often makes the mixture more cautious).
-    Returns (rate, [(rate, anees), ...]).  run_options: simulate's."""
+    Returns (rate, [(rate, anees), ...]).  run_options: run_filters' (through simulate)."""
     def planar(rate: float) -> float:
         return np.mean(simulate(params, records, range_m, baselines=False,
                                 imm=replace(imm, switch_rate_hz=rate), **run_options)["plkf_nees_planar"])

@@ -22,64 +22,22 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from cbc_sim.errors import ConfigError
 from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
 from cbc_sim.ros_convert import stamp_to_ns
 
-from .imm import DEFAULT_MODES, IMMParams
-from .plkf import PLKFParams
-from .tracks import DEFAULT_GATE_PROBABILITY, Detection, Tracker
-
-
-MOTION_MODELS = ("plkf", "imm")
+from .estimator_parameters import ESTIMATOR_PARAMETERS, estimator_settings
+from .tracks import Detection, Tracker
 
 
 class EstimatorNode(Node):
     def __init__(self) -> None:
         super().__init__("estimator")
-        d = PLKFParams()
-        params = PLKFParams(
-            sigma_p2=declare(self, "sigma_p2", d.sigma_p2, "position process noise density, m^2/s", 0.0),
-            sigma_v2=declare(self, "sigma_v2", d.sigma_v2, "velocity process noise density, m^2/s^3", 0.0),
-            sigma_mu2=declare(self, "sigma_mu2", d.sigma_mu2, "bearing noise variance, rad^2", 0.0),
-            sigma_omega2=declare(self, "sigma_omega2", d.sigma_omega2, "field-angle noise variance, rad^2", 0.0),
-            diameter_m=declare(self, "diameter_m", d.diameter_m, "physical diameter of a neighbour, m", 0.0),
-            sigma_v0=declare(self, "sigma_v0", d.sigma_v0, "initial velocity std of a new track, m/s", 0.0),
-            sigma_yaw2=declare(self, "sigma_yaw2", d.sigma_yaw2, "odometry yaw-rate error density, rad^2/s "
-                               "(0: exact; the IMM needs it when odometry can arrive a frame late)", 0.0),
-            sigma_el2=declare(self, "sigma_el2", d.sigma_el2, "vertical (elevation) bearing noise variance, rad^2 "
-                              "(0: sigma_mu2, the paper's isotropic R)", 0.0),
-            bias_sigma_mu2=declare(self, "bias_sigma_mu2", d.bias_sigma_mu2, "variance of the bearing errors' "
-                                   "slowly varying part, rad^2 (all bias_sigma_* 0: no bias states, the paper's "
-                                   "filter; cbc_estimation.plkf)", 0.0),
-            bias_sigma_el2=declare(self, "bias_sigma_el2", d.bias_sigma_el2, "the same for the elevation, rad^2 "
-                                   "(0: bias_sigma_mu2)", 0.0),
-            bias_sigma_omega2=declare(self, "bias_sigma_omega2", d.bias_sigma_omega2, "the same for the field "
-                                      "angle, rad^2", 0.0),
-            bias_time_s=declare(self, "bias_time_s", d.bias_time_s, "correlation time of the measurement bias "
-                                "(Gauss-Markov), s", 0.0),
-            bias_consider=declare(self, "bias_consider", d.bias_consider, "true: the bias states are consider "
-                                  "states (Schmidt-Kalman: their covariance is carried, their estimate stays 0)"))
-        timeout = declare(self, "track_timeout_s", 1.0, "delete a track not measured for this long, s", 0.0)
-        gate = declare(self, "gate_probability", DEFAULT_GATE_PROBABILITY, "chi-square(3) gate of the association",
-                       0.5, 0.99999)
-        self.min_hits = declare(self, "min_hits", 3, "publish a track once it has this many measurements "
-                                "(a false detection seldom repeats)", 1, 1000)
-        merge = declare(self, "merge_distance_m", params.diameter_m, "tracks closer than this follow one "
-                        "robot and are merged, m (default: diameter_m; 0 = never)", 0.0, 5.0)
-        self.frame_id = declare(self, "frame_id", "", "frame of the output; empty = the detections' frame")
-        model = declare(self, "motion_model", "plkf", "plkf: one PLKF per track with sigma_p2, sigma_v2 (the "
-                        "paper's); imm: an IMM of PLKFs, one per (imm_sigma_p2, imm_sigma_v2) motion mode")
-        imm_p2 = declare(self, "imm_sigma_p2", [m.sigma_p2 for m in DEFAULT_MODES],
-                         "imm: position process noise density of each motion mode, m^2/s")
-        imm_v2 = declare(self, "imm_sigma_v2", [m.sigma_v2 for m in DEFAULT_MODES],
-                         "imm: velocity process noise density of each motion mode, m^2/s^3")
-        imm_rate = declare(self, "imm_switch_rate_hz", IMMParams().switch_rate_hz,
-                           "imm: rate at which a neighbour leaves its motion mode, 1/s", 0.0)
-        if model not in MOTION_MODELS:
-            raise ConfigError("motion_model", model, " | ".join(MOTION_MODELS))
-        imm = IMMParams.from_lists(imm_p2, imm_v2, imm_rate) if model == "imm" else None
-        self.tracker = Tracker(params, timeout_s=timeout, gate_probability=gate, merge_distance_m=merge, imm=imm)
+        values = {}
+        for p in ESTIMATOR_PARAMETERS:
+            values[p.name] = declare(self, p.name, p.default_given(values), p.description, p.lo, p.hi)
+        settings = estimator_settings(values)
+        params, self.min_hits, self.frame_id = settings.params, settings.min_hits, settings.frame_id
+        self.tracker = Tracker(params, imm=settings.imm, **settings.tracker_options)
         self.pub = self.create_publisher(NeighborArray, "neighbors", QoSProfile(depth=10))
         self.create_subscription(DetectionArray, "selected", self.on_detections, QoSProfile(depth=10))
         self.create_subscription(Odometry, "odom", self.on_odom, QoSProfile(depth=10))
@@ -89,8 +47,9 @@ class EstimatorNode(Node):
         self.gate_miss_throttle = Throttle(5.0)
         self.stats = ComputeStats()
         add_stats_reporting(self, self.stats)
-        self.get_logger().info(f"motion model {model}, track timeout {timeout} s, gate probability {gate}, "
-                               f"min_hits {self.min_hits}")
+        options = settings.tracker_options
+        self.get_logger().info(f"motion model {settings.motion_model}, track timeout {options['timeout_s']} s, "
+                               f"gate probability {options['gate_probability']}, min_hits {self.min_hits}")
         # the measurement model, so that a fitted parameters file (cbc plkf fit-noise) shows in the log
         bias = (f"bias states {params.bias_sigma_mu2:.4g} / {params.bias_sigma_el2:.4g} / "
                 f"{params.bias_sigma_omega2:.4g} rad^2, {params.bias_time_s:.4g} s"

@@ -277,11 +277,18 @@ def bag_errors(path: Path | str, topic: str = "detections", diameter_m: float = 
     new LabelledErrors by default) under `episode`, keyed by robot id."""
     out = into if into is not None else LabelledErrors()
     truth, frames = bag_frames(path, topic, diameter_m, center_dz_m, range_m, gate_widths, max_truth_gap_s, out)
+    return frame_errors(truth, frames, diameter_m, episode, out)
+
+
+def frame_errors(truth: TruthSeries, frames: list[LabelledFrame], diameter_m: float, episode: int,
+                 into: LabelledErrors) -> LabelledErrors:
+    """The angle errors of bag_frames' labelled detections of robots within range, added to
+    `into`.errors under (episode, observer id, robot id, frame); returns `into`."""
     ids = truth.ids
     for frame in frames:
         visible = set(frame.visible.tolist())
         for g, th, j in frame.detections:
             if j in visible:
                 key = (episode, int(ids[frame.observer]), int(ids[j]), frame.frame)
-                out.errors[key] = angle_errors(g, th, frame.rel_true[j], diameter_m)
-    return out
+                into.errors[key] = angle_errors(g, th, frame.rel_true[j], diameter_m)
+    return into

@@ -49,12 +49,13 @@ from cbc_sim.params import SimParams
 from cbc_sim.results import results_dir, write_results
 
 from .bench import AXIS_TABLE_COLUMNS, CONSISTENCY_TABLE_COLUMNS, ERROR_TABLE_COLUMNS, source_figures
-from .labelled_errors import LabelledErrors, bag_errors
+from .estimator_parameters import estimator_settings
+from .labelled_errors import LabelledErrors, bag_frames, frame_errors
 from .noise_fit import (ANGLES, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r, has_bias_fit,
                         white_r)
 from .imm import IMMParams
 from .plkf import PLKFParams
-from .replay import bag_episodes, bag_steps, estimator_settings, read_parameter_files, replay
+from .replay import bag_episodes, bag_steps, frame_steps, read_parameter_files, replay, replay_options
 
 DEFAULT_ESTIMATOR_FILE = Path(os.environ.get("CBC_ROOT", ".")) / "config" / "launch" / "estimator.yaml"
 MIN_LABELLED = 30               # detections below which no fit is made
@@ -90,17 +91,17 @@ def params_yaml(params: PLKFParams, comment: str, motion: dict | None = None) ->
     return "\n".join(lines) + "\n"
 
 
-def tune_imm_switch_rate(args, center_dz: float, measurement: PLKFParams) -> tuple[float, list]:
+def tune_imm_switch_rate(args, labelled_bags: list, center_dz: float, measurement: PLKFParams) -> tuple[float, list]:
     """The IMM switch rate (Hz) at which the bags' replayed planar NEES is 4 (the bench's
     tune_switch_rate), with the estimator's configuration (args.estimator_params) and the fitted
-    measurement model on top: (rate, [(rate, planar NEES), ...])."""
+    measurement model on top; labelled_bags: (path, truth, frames) of each bag (bag_frames).
+    Returns (rate, [(rate, planar NEES), ...])."""
     from .bench import tune_switch_rate
     base = estimator_settings(read_parameter_files([args.estimator_params]), str(args.estimator_params))
     params = replace(base.params, **{k: getattr(measurement, k) for k in MEASUREMENT_PARAMETERS}).validate()
-    step_lists = [bag_steps(bag, args.topic, args.diameter, center_dz, args.range, args.gate_widths,
-                            args.max_truth_gap, LabelledErrors()) for bag in args.bag]
+    step_lists = [frame_steps(path, truth, frames) for path, truth, frames in labelled_bags]
     return tune_switch_rate(params, base.imm or IMMParams(), bag_episodes(step_lists), args.range,
-                            tracker_options=base.tracker_options, center_dz_m=center_dz)
+                            **replay_options(base, center_dz))
 
 
 def labelling_center_dz(args) -> float:
@@ -124,10 +125,13 @@ def labelling_table(counts: dict, range_m: float) -> tuple:
 
 def run_fit(args) -> int:
     center_dz = labelling_center_dz(args)
-    labelled = LabelledErrors()
+    labelled, labelled_bags = LabelledErrors(), []
     for episode, bag in enumerate(args.bag):
-        bag_errors(bag, args.topic, args.diameter, center_dz, args.range, args.gate_widths, args.max_truth_gap,
-                   episode, into=labelled)
+        truth, frames = bag_frames(bag, args.topic, args.diameter, center_dz, args.range, args.gate_widths,
+                                   args.max_truth_gap, labelled)
+        frame_errors(truth, frames, args.diameter, episode, labelled)
+        if args.tune_switch_rate:      # labelled once, replayed at every bisection step
+            labelled_bags.append((bag, truth, frames))
     where = ", ".join(args.bag)
     if labelled.labelled < MIN_LABELLED:
         raise InputError(where, f"/robot_<i>/{args.topic}", f"{labelled.labelled} detections lie on a robot in sight "
@@ -160,7 +164,7 @@ def run_fit(args) -> int:
         if "bias_considered" not in models:
             raise InputError(where, f"/robot_<i>/{args.topic}", "--tune-switch-rate tunes the bias_considered "
                              "model, which these detections are too short to fit")
-        rate, tried = tune_imm_switch_rate(args, center_dz, models["bias_considered"])
+        rate, tried = tune_imm_switch_rate(args, labelled_bags, center_dz, models["bias_considered"])
         figures["switch_rate_tuning"] = {"estimator_params": str(args.estimator_params), "rate_hz": rate,
                                          "tried": [{"rate_hz": r, "planar_anees": a} for r, a in tried]}
         sections.append(("IMM switch rate bisected for a planar NEES of 4 (bias_considered, the bags replayed)",
@@ -203,14 +207,15 @@ def run_replay(args) -> int:
     figures = {"bags": [str(Path(b)) for b in args.bag], "topic": args.topic, "range_m": args.range,
                "counts": counts.counts(),
                "filters": {name: {"files": [str(p) for p in paths], "ignored_parameters": st.ignored,
-                                  "tracker": st.tracker_options} for name, paths, st in filters}}
+                                  "tracker": st.tracker_options, "min_hits": st.min_hits}
+                           for name, paths, st in filters}}
     rows, consistency, axes = source_figures("bag", runs, figures)
     notes = ("Every filter: " + "; ".join(f"{name} = {', '.join(map(str, paths))}"
                                           + (f" (not used: {', '.join(st.ignored)})" if st.ignored else "")
                                           for name, paths, st in filters)
              + f". Each observer's frames replayed through the tracker with its own odometry from the bag and "
-               f"scored against the ground truth for robots within {args.range:g} m, every track (also those the "
-               "node would not publish yet); the bearing-only KF and raw triangulation with the first filter's "
+               f"scored against the ground truth for robots within {args.range:g} m, the tracks the node publishes "
+               "(min_hits measurements or more); the bearing-only KF and raw triangulation with the first filter's "
                "settings, associated by the truth. With one bag the episode interval is undefined (nan).")
     write_results("plkf_replay", "PLKF on a recorded bag's detections, scored against its ground truth",
                   [labelling_table(counts.counts(), args.range),

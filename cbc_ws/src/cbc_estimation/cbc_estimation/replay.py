@@ -6,8 +6,9 @@ parameters file such as config/launch/estimator.yaml, or that file and a fitted 
 `cbc plkf fit-noise` on top.  Each observer's frames (labelled_errors.bag_frames) become the
 episode steps of `cbc bench plkf`, with the observer's own odometry from the bag, and run
 through its run_filters: the same tracker, the same error and NEES figures, the bearing-only
-KF and raw triangulation beside it.  Every track is scored, also the tentative ones that the
-node does not publish yet (min_hits).
+KF and raw triangulation beside it.  The tracks scored are those the node publishes: with at
+least min_hits measurements.  The settings come from cbc_estimation.estimator_parameters,
+the node's own table.
 
 Parameters files are read as ROS 2 reads them for one node: the `ros__parameters` of every
 node-name key (`/**`, `estimator`, `/robot_1/estimator`, ...) in file order, later values
@@ -16,23 +17,16 @@ winning.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
-from cbc_sim.errors import ConfigError, read_parameters_file
+from cbc_sim.errors import read_parameters_file
 
 from .bench import Observation, Step, simulate
-from .imm import DEFAULT_MODES, IMMParams
-from .labelled_errors import LabelledErrors, bag_frames
-from .plkf import PLKFParams
-from .tracks import DEFAULT_GATE_PROBABILITY
+from .estimator_parameters import EstimatorSettings
+from .labelled_errors import LabelledErrors, LabelledFrame, TruthSeries, bag_frames
 
-PLKF_FIELDS = {f.name: f.type for f in fields(PLKFParams)}
-TRACKER_PARAMETERS = ("track_timeout_s", "gate_probability", "merge_distance_m")
-IMM_PARAMETERS = ("motion_model", "imm_sigma_p2", "imm_sigma_v2", "imm_switch_rate_hz")
-OUTPUT_ONLY = ("min_hits", "frame_id", "use_sim_time", "stats_period_s")   # no effect on the estimates
 
 
 def read_parameter_files(paths: list) -> dict:
@@ -42,70 +36,6 @@ def read_parameter_files(paths: list) -> dict:
         for parameters in read_parameters_file(path).values():
             values.update(parameters)
     return values
-
-
-@dataclass
-class EstimatorSettings:
-    """What estimator_node would run with: the PLKF, its IMM modes (None: one PLKF per track),
-    the tracker's settings, and the parameters that were not used."""
-    params: PLKFParams
-    imm: IMMParams | None
-    tracker_options: dict
-    ignored: list
-
-
-def number(name: str, value, where: str) -> float:
-    """value as a float.  A string that reads as one counts: YAML 1.1 (PyYAML) reads an unquoted
-    1e-06 as a string, ROS 2's parameter parser as a double."""
-    if isinstance(value, str):
-        try:
-            return float(value)
-        except ValueError:
-            pass
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where}: {name}", value, "a number")
-    return float(value)
-
-
-def estimator_settings(values: dict, where: str = "parameters") -> EstimatorSettings:
-    """EstimatorSettings from estimator_node parameter values (the node's names and defaults);
-    where names their source in errors (ConfigError, its parameter "WHERE: NAME")."""
-    try:
-        return _settings(values, where)
-    except ConfigError as exc:
-        if exc.parameter.startswith(f"{where}: "):
-            raise
-        raise ConfigError(f"{where}: {exc.parameter}", exc.value, exc.expected) from None
-
-
-def _settings(values: dict, where: str) -> EstimatorSettings:
-    plkf = {}
-    for name, value in values.items():
-        if name not in PLKF_FIELDS:
-            continue
-        if PLKF_FIELDS[name] in (bool, "bool"):
-            if not isinstance(value, bool):
-                raise ConfigError(f"{where}: {name}", value, "true or false")
-            plkf[name] = value
-        else:
-            plkf[name] = number(name, value, where)
-    params = PLKFParams(**plkf).validate()
-    model = values.get("motion_model", "plkf")
-    if model not in ("plkf", "imm"):
-        raise ConfigError(f"{where}: motion_model", model, "plkf | imm")
-    imm = None
-    if model == "imm":
-        imm = IMMParams.from_lists(values.get("imm_sigma_p2", [m.sigma_p2 for m in DEFAULT_MODES]),
-                                   values.get("imm_sigma_v2", [m.sigma_v2 for m in DEFAULT_MODES]),
-                                   number("imm_switch_rate_hz",
-                                          values.get("imm_switch_rate_hz", IMMParams().switch_rate_hz), where))
-    tracker = {"timeout_s": number("track_timeout_s", values.get("track_timeout_s", 1.0), where),
-               "gate_probability": number("gate_probability",
-                                          values.get("gate_probability", DEFAULT_GATE_PROBABILITY), where),
-               "merge_distance_m": number("merge_distance_m", values.get("merge_distance_m", params.diameter_m),
-                                          where)}
-    used = set(PLKF_FIELDS) | set(TRACKER_PARAMETERS) | set(IMM_PARAMETERS) | set(OUTPUT_ONLY)
-    return EstimatorSettings(params, imm, tracker, sorted(set(values) - used))
 
 
 def read_odometry(path: Path, observers: list) -> dict:
@@ -134,13 +64,17 @@ def read_odometry(path: Path, observers: list) -> dict:
 
 def bag_steps(path: Path | str, topic: str, diameter_m: float, center_dz_m: float, range_m: float,
               gate_widths: float, max_truth_gap_s: float, counts: LabelledErrors) -> list:
-    """One list of bench Steps per observer of the bag: at each of its frames the truth of every
-    robot, its own labelled detections and odometry (the latest message at or before the frame;
-    none yet: standing still), every other robot observing nothing."""
-    path = Path(path)
+    """frame_steps of the bag's labelled frames (labelled_errors.bag_frames)."""
     truth, frames = bag_frames(path, topic, diameter_m, center_dz_m, range_m, gate_widths, max_truth_gap_s, counts)
+    return frame_steps(path, truth, frames)
+
+
+def frame_steps(path: Path | str, truth: TruthSeries, frames: list[LabelledFrame]) -> list:
+    """One list of bench Steps per observer of the bag at `path`: at each of its labelled frames
+    the truth of every robot, its own labelled detections and odometry (the latest message at
+    or before the frame; none yet: standing still), every other robot observing nothing."""
     observers = sorted({f.observer for f in frames})
-    odometry = read_odometry(path, [int(truth.ids[i]) for i in observers])
+    odometry = read_odometry(Path(path), [int(truth.ids[i]) for i in observers])
     n = len(truth.ids)
     nobody = Observation([], np.zeros(0, int))
     steps = {i: [] for i in observers}
@@ -167,4 +101,9 @@ def replay(step_lists_by_bag: list, settings: EstimatorSettings, range_m: float,
     """bench.simulate's figures of every observer's steps of every bag (bag_episodes), pooled;
     baselines: also the bearing-only KF and raw triangulation."""
     return simulate(settings.params, bag_episodes(step_lists_by_bag), range_m, baselines, settings.imm,
-                    tracker_options=settings.tracker_options, center_dz_m=center_dz_m)
+                    **replay_options(settings, center_dz_m))
+
+
+def replay_options(settings: EstimatorSettings, center_dz_m: float) -> dict:
+    """bench.run_filters' options that make it run and score as estimator_node would."""
+    return {"tracker_options": settings.tracker_options, "min_hits": settings.min_hits, "center_dz_m": center_dz_m}

@@ -6,7 +6,8 @@ from pathlib import Path
 import pytest
 
 from cbc_estimation.imm import DEFAULT_MODES
-from cbc_estimation.replay import estimator_settings, read_parameter_files
+from cbc_estimation.estimator_parameters import estimator_settings
+from cbc_estimation.replay import read_parameter_files
 from cbc_sim.errors import CbcError
 
 CONFIG = Path(__file__).resolve().parents[4] / "config" / "launch" / "estimator.yaml"
@@ -55,3 +56,39 @@ def test_bad_parameters_files_are_refused_by_name(tmp_path, text, expected):
     assert expected in str(err.value) and str(path) in str(err.value)
     with pytest.raises(CbcError, match="cannot read"):
         read_parameter_files([tmp_path / "missing.yaml"])
+
+
+def test_no_values_give_the_nodes_defaults_and_merge_follows_the_diameter():
+    # estimator_node declares these very defaults (estimator_parameters.ESTIMATOR_PARAMETERS)
+    settings = estimator_settings({})
+    assert settings.min_hits == 3 and settings.motion_model == "plkf" and settings.imm is None
+    assert settings.tracker_options["merge_distance_m"] == settings.params.diameter_m
+    wider = estimator_settings({"diameter_m": 0.5})
+    assert wider.tracker_options["merge_distance_m"] == 0.5
+    assert estimator_settings({"diameter_m": 0.5, "merge_distance_m": 0.0}).tracker_options["merge_distance_m"] == 0
+
+
+@pytest.mark.parametrize("values,expected", [
+    ({"min_hits": 0}, "min_hits"),
+    ({"min_hits": 2.5}, "a whole number"),
+    ({"gate_probability": 1.5}, "[0.5, 0.99999]"),
+    ({"merge_distance_m": "far"}, "merge_distance_m"),
+])
+def test_values_outside_the_nodes_ranges_are_refused_by_name(values, expected):
+    with pytest.raises(CbcError) as err:
+        estimator_settings(values, "run.yaml")
+    assert expected in str(err.value) and "run.yaml" in str(err.value)
+
+
+def test_replay_scores_only_the_tracks_the_node_publishes():
+    # One episode of the bench's synthetic detections: with min_hits 3 the first two
+    # measurements of every track are not scored, as estimator_node does not publish them.
+    from cbc_estimation.bench import SyntheticCamera, record_episode, run_filters
+    from cbc_estimation.plkf import PLKFParams
+    steps = record_episode(7, 4.0, SyntheticCamera(PLKFParams()), 3.0)
+    every = run_filters(steps, PLKFParams(), 3.0, baselines=False)
+    published = run_filters(steps, PLKFParams(), 3.0, baselines=False, min_hits=3)
+    tracks = set(every["plkf_track"])
+    assert tracks and set(published["plkf_track"]) <= tracks
+    dropped = len(every["plkf_pos"]) - len(published["plkf_pos"])
+    assert 0 < dropped <= 2 * len(tracks)   # fewer where a track's first measurements were out of range
