@@ -31,7 +31,8 @@ def test_sigint_stops_a_node_at_any_moment_of_its_start_up(ros_processes, delay_
 
 def test_sigusr1_dumps_the_stacks_into_the_log_and_the_node_runs_on(ros_processes):
     node = ros_processes(*ESTIMATOR, ros_args=NAMESPACE)
-    # SIGUSR1 before the handler exists would kill it: wait for the start-up line first
+    # SIGUSR1 before cbc_sim.node_start registers the dump (in Python's own start-up) would
+    # kill it: wait for the start-up line, then check that the spinning node dumps and runs on
     node.wait_for_output("motion model", timeout_s=30)
     os.kill(node.pid, signal.SIGUSR1)
     time.sleep(1.0)

@@ -7,12 +7,16 @@ KeyboardInterrupt inside the extension's initialisation, which pybind11 turns in
 start-up would look like one that crashed.  Held (blocked) signals stay pending: they are
 delivered the moment the imports are done, stop the node with exit code 0 before it
 starts, or, if none came, `main` installs its own handlers (cbc_sim.node_runtime.run_nodes).
+SIGUSR1 writes every thread's Python stack to stderr from here on, imports included (`cbc
+launch` sends it to a node that does not stop, before killing it: a node stuck in an import
+shows where, instead of dying on SIGUSR1's default action).
 
 ROS-free and small on purpose: importing this module is the only work done before the hold.
 """
 
 from __future__ import annotations
 
+import faulthandler
 import importlib
 import signal
 from contextlib import contextmanager
@@ -36,6 +40,7 @@ def node_main(module_name: str) -> Callable[[], int]:
     """The console-script function for the node module `module_name` (which has `main()`)."""
 
     def main() -> int:
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
         try:
             with signals_held():
                 module = importlib.import_module(module_name)

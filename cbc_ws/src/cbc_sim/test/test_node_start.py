@@ -20,6 +20,8 @@ NODE_MODULE = textwrap.dedent("""
 
     if os.environ.get("SEND_SIGINT") == "1":
         os.kill(os.getpid(), signal.SIGINT)
+    if os.environ.get("SEND_SIGUSR1") == "1":
+        os.kill(os.getpid(), signal.SIGUSR1)
     total = sum(range(100_000))  # plenty of bytecodes at which Python would raise KeyboardInterrupt
     Path("imported").write_text(str(total))
 
@@ -30,13 +32,15 @@ NODE_MODULE = textwrap.dedent("""
 """)
 
 
-def run_entry(tmp_path: Path, *, send_sigint: bool, held: bool) -> subprocess.CompletedProcess:
+def run_entry(tmp_path: Path, *, send_sigint: bool, held: bool,
+              send_sigusr1: bool = False) -> subprocess.CompletedProcess:
     (tmp_path / "fake_node.py").write_text(NODE_MODULE)
     if held:
         program = "import sys; from cbc_sim.node_start import node_main; sys.exit(node_main('fake_node')())"
     else:
         program = "import sys, fake_node; sys.exit(fake_node.main())"
-    env = {"PYTHONPATH": f"{tmp_path}:{':'.join(sys.path)}", "SEND_SIGINT": "1" if send_sigint else "0"}
+    env = {"PYTHONPATH": f"{tmp_path}:{':'.join(sys.path)}", "SEND_SIGINT": "1" if send_sigint else "0",
+           "SEND_SIGUSR1": "1" if send_sigusr1 else "0"}
     return subprocess.run([sys.executable, "-c", program], cwd=tmp_path, env=env, capture_output=True,
                           text=True, timeout=60)
 
@@ -60,6 +64,13 @@ def test_with_no_signal_main_runs_and_its_exit_code_is_the_process_s(tmp_path):
     result = run_entry(tmp_path, send_sigint=False, held=True)
     assert result.returncode == 7, result.stderr
     assert (tmp_path / "main_ran").read_text() == "yes"
+
+
+def test_sigusr1_during_the_import_dumps_the_stacks_and_the_node_starts(tmp_path):
+    result = run_entry(tmp_path, send_sigint=False, held=True, send_sigusr1=True)
+    assert result.returncode == 7, result.stderr            # not killed by SIGUSR1's default action
+    assert "fake_node.py" in result.stderr and "import_module" in result.stderr, result.stderr
+    assert (tmp_path / "main_ran").exists()
 
 
 @pytest.mark.parametrize("package", ["cbc_sim", "cbc_perception", "cbc_estimation", "cbc_policy"])
