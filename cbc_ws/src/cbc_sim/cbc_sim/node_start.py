@@ -9,7 +9,8 @@ delivered the moment the imports are done, stop the node with exit code 0 before
 starts, or, if none came, `main` installs its own handlers (cbc_sim.node_runtime.run_nodes).
 SIGUSR1 writes every thread's Python stack to stderr from here on, imports included (`cbc
 launch` sends it to a node that does not stop, before killing it: a node stuck in an import
-shows where, instead of dying on SIGUSR1's default action).
+shows where, instead of dying on SIGUSR1's default action).  The price of the hold: an import
+that hangs does not stop on Ctrl-C; SIGUSR1 shows where it hangs, SIGKILL stops it.
 
 ROS-free and small on purpose: importing this module is the only work done before the hold.
 """
