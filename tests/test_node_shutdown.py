@@ -15,8 +15,9 @@ ESTIMATOR = ("cbc_estimation", "estimator_node")
 NAMESPACE = ["-r", "__ns:=/robot_1"]
 
 
-# From inside the imports (Python's own KeyboardInterrupt) to the node spinning.
-@pytest.mark.parametrize("delay_s", [0.3, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0])
+# From inside the imports (Python's own KeyboardInterrupt; from 0.3 s on about, rclpy's C
+# extension, where cbc_sim.node_start holds the signal) to the node spinning.
+@pytest.mark.parametrize("delay_s", [0.3, 0.4, 0.5, 0.7, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0])
 def test_sigint_stops_a_node_at_any_moment_of_its_start_up(ros_processes, delay_s):
     node = ros_processes(*ESTIMATOR, ros_args=NAMESPACE)
     time.sleep(delay_s)
