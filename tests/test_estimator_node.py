@@ -26,13 +26,14 @@ OBSERVER = 1
 
 
 def write_detection_bag(path, seconds=4.0, bad_every=25, ground_truth_every=0, azimuth_bias_rad=0.0,
-                        false_every=0, visible_only=False, odometry=True):
+                        false_every=0, visible_only=False, odometry=True, repeat_every=0):
     """Robot OBSERVER's odometry and `selected` detections of its neighbours within 3 m at the
     PLKF's noise model (every bad_every-th frame one bad field angle), 30 Hz; returns {stamp:
     true relative positions}.  For cbc plkf fit-noise: ground_truth_every > 0 writes
     /swarm/ground_truth every that many frames, azimuth_bias_rad turns every bearing, false_every
     adds a box on no robot every that many frames, visible_only leaves out robots hidden behind
-    nearer ones (the set fit-noise labels), odometry=False leaves the odometry out."""
+    nearer ones (the set fit-noise labels), odometry=False leaves the odometry out, repeat_every
+    writes every that many frames' detections twice (as sim_node's lockstep re-sends a frame)."""
     sim = SimParams()
     sim.scenario.name = "two_groups"
     swarm = make_swarm(sim.validate(), 1, np.random.default_rng(0))
@@ -68,9 +69,10 @@ def write_detection_bag(path, seconds=4.0, bad_every=25, ground_truth_every=0, a
             if odometry:
                 bag.write_msg(f"/robot_{OBSERVER}/odom", t_ns,
                               odometry_msg(t_ns, f"robot_{OBSERVER}/base_link", pos[OBSERVER], yaw[OBSERVER], cmd))
-            bag.write_msg(f"/robot_{OBSERVER}/selected", t_ns,
-                          detection_array_msg(t_ns, f"robot_{OBSERVER}/base_link", np.zeros((len(thetas), 4)),
-                                              np.ones(len(thetas)), bearings, thetas, np.ones(len(thetas))))
+            for _ in range(2 if repeat_every and k % repeat_every == repeat_every - 1 else 1):
+                bag.write_msg(f"/robot_{OBSERVER}/selected", t_ns,
+                              detection_array_msg(t_ns, f"robot_{OBSERVER}/base_link", np.zeros((len(thetas), 4)),
+                                                  np.ones(len(thetas)), bearings, thetas, np.ones(len(thetas))))
             c, _ = swarm.expert_command()
             swarm.step(c)
             # odometry as sim_node publishes it: the commanded velocity, the yaw rate measured (disturbance included)
@@ -124,6 +126,33 @@ def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path, mo
     assert errors and np.median(errors) < 0.08
     ids = {n.track_id for m in msgs[-30:] for n in m.neighbors}
     assert len(ids) <= 4        # stable ids: the observer sees at most 4 robots
+
+
+def test_a_repeated_frame_gets_the_same_neighbours_and_no_second_update(ros_processes, tmp_path):
+    write_detection_bag(tmp_path / "detections", seconds=2.0, repeat_every=10)
+    out = tmp_path / "neighbors"
+    rec = ros_processes("cbc_sim", "recorder_node", {"out": str(out), "topics": [f"/robot_{OBSERVER}/neighbors"]})
+    est = ros_processes("cbc_estimation", "estimator_node", {"use_sim_time": True},
+                        ros_args=["-r", f"__ns:=/robot_{OBSERVER}"])
+    rec.wait_for_output(f"publisher(s) on /robot_{OBSERVER}/neighbors", timeout_s=60)
+    player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "detections"), "startup_wait_s": 3.0,
+                                                "wait_for_subscribers": True, "rate": 0.5})
+    assert player.wait(timeout=60) == 0, player.output()
+    time.sleep(1.0)
+    for p in (est, rec):
+        p.interrupt()
+        assert p.wait(timeout=10) == 0, p.output()
+    assert "repeated frame(s) answered with their neighbours again" in est.output(), est.output()[-2000:]
+    by_stamp = {}
+    for _, _, m in read_messages(open_bag(out), [f"/robot_{OBSERVER}/neighbors"]):
+        by_stamp.setdefault(stamp_to_ns(m.header.stamp), []).append(m)
+    repeated = [ms for ms in by_stamp.values() if len(ms) == 2]
+    assert len(repeated) >= 3, {k: len(v) for k, v in by_stamp.items()}
+    for first, again in repeated:
+        # a second update with the same detections would shrink the covariance
+        assert [(n.track_id, list(n.covariance), n.position.x) for n in first.neighbors] == \
+               [(n.track_id, list(n.covariance), n.position.x) for n in again.neighbors]
+    assert any(first.neighbors for first, _ in repeated)
 
 
 def test_estimator_node_refuses_bad_motion_parameters(ros_processes):

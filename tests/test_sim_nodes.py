@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from conftest import REPO
 
@@ -70,3 +71,33 @@ def test_sample_bag_reads_with_anyreader():
             break
         gt = topics["/swarm/ground_truth"]
         assert gt.msgcount == 601
+
+
+@pytest.mark.parametrize("resend_s", [0.0, 0.4])
+def test_lockstep_sends_a_silent_robots_frames_again(ros_processes, tmp_path, resend_s):
+    # No controller answers: the sim waits lockstep_timeout_s per step, and every resend_s of
+    # that wait publishes the step's frames again to the silent robots (a frame lost on the
+    # way would otherwise stall the step for the whole timeout).
+    bag = tmp_path / "frames"
+    topic = "/robot_1/camera_0/image_raw"
+    rec = ros_processes("cbc_sim", "recorder_node", {"out": str(bag), "topics": [topic]})
+    sim = ros_processes("cbc_sim", "sim_node", {
+        "scenario": "two_groups", "mode": "closed_loop", "lockstep": True, "lockstep_ready_timeout_s": 0.5,
+        "lockstep_timeout_s": 2.0, "lockstep_resend_s": resend_s, "duration_s": 0.05, "startup_wait_s": 6.0})
+    rec.wait_for_output(f"publisher(s) on {topic}", timeout_s=60)
+    assert sim.wait(timeout=90) == 0, sim.output()
+    time.sleep(0.5)
+    rec.interrupt()
+    assert rec.wait(timeout=10) == 0, rec.output()
+    from cbc_sim.bag import open_bag, read_messages
+    from cbc_sim.ros_convert import stamp_to_ns
+    copies = {}
+    for _, _, msg in read_messages(open_bag(bag), [topic]):
+        copies[stamp_to_ns(msg.header.stamp)] = copies.get(stamp_to_ns(msg.header.stamp), 0) + 1
+    assert len(copies) >= 2, copies
+    if resend_s:
+        waited = [copies[s] for s in sorted(copies)[:-1]]  # the last step ends the run: no wait
+        assert min(waited) >= 3, copies                    # 2 s of waiting, a re-send every 0.4 s
+        assert "sent again to robot_1" in sim.output(), sim.output()[-2000:]
+    else:
+        assert set(copies.values()) == {1}, copies

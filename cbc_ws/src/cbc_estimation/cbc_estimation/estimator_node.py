@@ -8,6 +8,9 @@ detection frame, stamped with the frame's stamp, with the tracks that have at le
 Bad measurements (see cbc_estimation.plkf.check_measurement: NaN/inf, theta outside
 (0, pi), a zero or near-vertical bearing) and frames older than the previous one are
 rejected, counted and logged at most once a second; no filter state is touched by them.
+A frame with the previous one's stamp (sim_node's lockstep sends a lost frame again, and
+the chain may repeat one it had answered) gets the previous neighbours again: measuring
+the same detections twice would shrink the covariances for nothing.
 `motion_model:=imm` tracks each neighbour with an IMM of PLKFs (cbc_estimation.imm) instead
 of the paper's single PLKF.
 
@@ -47,6 +50,9 @@ class EstimatorNode(Node):
         self.gate_miss_throttle = Throttle(5.0)
         self.stats = ComputeStats()
         add_stats_reporting(self, self.stats)
+        self.last_out: NeighborArray | None = None
+        self.repeats = 0
+        self.repeat_log = Throttle(5.0)
         options = settings.tracker_options
         self.get_logger().info(f"motion model {settings.motion_model}, track timeout {options['timeout_s']} s, "
                                f"gate probability {options['gate_probability']}, min_hits {self.min_hits}")
@@ -62,6 +68,12 @@ class EstimatorNode(Node):
         self.tracker.set_odometry(np.array([t.linear.x, t.linear.y, t.linear.z]), t.angular.z)
 
     def on_detections(self, msg: DetectionArray) -> None:
+        if self.last_out is not None and msg.header.stamp == self.last_out.header.stamp:
+            self.repeats += 1
+            self.pub.publish(self.last_out)
+            if self.repeat_log():
+                self.get_logger().info(f"{self.repeats} repeated frame(s) answered with their neighbours again")
+            return
         with Timed(self.stats):
             dets = [Detection(np.array([d.bearing.x, d.bearing.y, d.bearing.z]), float(d.field_angle_rad),
                               float(d.attention) if d.attention >= 0 else 1.0) for d in msg.detections]
@@ -82,6 +94,7 @@ class EstimatorNode(Node):
                 n.time_since_update_s = float(t_ns * 1e-9 - tr.last_update_s)
                 out.neighbors.append(n)
             self.pub.publish(out)
+            self.last_out = out
         rej = self.tracker.rejections
         if rej.total > self.reported_rejections and self.log_throttle():
             self.get_logger().warning(f"rejected {rej.total - self.reported_rejections} measurement(s) "

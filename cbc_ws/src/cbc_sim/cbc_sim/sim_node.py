@@ -7,7 +7,11 @@ expert; mode:=closed_loop moves the followers with their robot_<i>/cmd_vel
 publishing step k, for one new command from every driven robot before stepping,
 so a closed-loop result does not depend on CPU speed; before the first step it
 waits until every `lockstep_ready_topics` topic of every driven robot has a
-publisher and a subscriber (the launcher lists the whole perception chain).
+publisher and a subscriber (the launcher lists the whole perception chain).  Camera frames
+go best-effort (sensor-data QoS), so one can be lost on a loaded machine, and then that
+robot's chain has nothing to answer: every `lockstep_resend_s` of waiting the step's frames
+are published again to the robots still silent (a lost frame cost a 10-s stall before:
+72 of them in a 40-s flocking run with 4 chains on 2 cores, 2026-12-18).
 
     ros2 run cbc_sim sim_node --ros-args -p scenario:=two_groups -p mode:=closed_loop -p lockstep:=true
 """
@@ -58,6 +62,9 @@ class SimNode(Node):
             "publisher and a subscriber for every driven robot before the first step") if t]
         self.ready_timeout_s = declare(self, "lockstep_ready_timeout_s", 60.0, "longest wait for those "
                                        "topics before starting anyway, s", 0.0)
+        self.resend_s = declare(self, "lockstep_resend_s", 1.0, "lockstep: publish the step's camera frames again "
+                                "to the robots still silent after this much waiting, s (a lost frame); 0 = never",
+                                0.0)
         render = declare(self, "render", True, "render and publish camera frames")
         profile = declare(self, "camera_profile", "cpu", "profile of the camera YAML (cpu | paper)")
         camera_file = declare(self, "camera_file", "", "camera YAML; empty = cbc_sim's config/cameras.yaml")
@@ -95,6 +102,10 @@ class SimNode(Node):
         self.t_start = time.monotonic() + self.startup_wait_s
         self.wait_started = None
         self.clock_sent = 0.0
+        self.step_images = []           # (topic, msg) of the current step's frames, for re-sending
+        self.frames_resent = 0
+        self.resent_at = 0.0
+        self.resend_log = Throttle(5.0)
         self.published_step = -1
         period = 0.001 if (self.lockstep or self.real_time_factor == 0) else params.dt_s / self.real_time_factor
         self.timer = self.create_timer(period, self.tick, clock=self.wall)
@@ -118,9 +129,23 @@ class SimNode(Node):
                 self._publisher(topic, msg, QoSProfile(depth=10)).publish(msg)
             for topic, msg in out.images:
                 self._publisher(topic, msg, qos_profile_sensor_data).publish(msg)
+        self.step_images = out.images
         self.published_step = self.world.step_index
         self.fresh[:] = False
-        self.wait_started = time.monotonic()
+        self.wait_started = self.resent_at = time.monotonic()
+
+    def resend_frames(self, silent: np.ndarray) -> None:
+        """Publish the current step's frames again to the robots in `silent` (lockstep)."""
+        prefixes = tuple(f"/{robot_ns(int(i))}/" for i in np.nonzero(silent)[0])
+        for topic, msg in self.step_images:
+            if topic.startswith(prefixes):
+                self.pubs[topic].publish(msg)
+        self.frames_resent += 1
+        self.resent_at = time.monotonic()
+        if self.resend_log():
+            names = ", ".join(p.strip("/") for p in prefixes)
+            self.get_logger().info(f"lockstep: step {self.world.step_index}'s frames sent again to {names} "
+                                   f"({self.frames_resent} re-sends so far; a frame lost on the way)")
 
     def publish_clock(self) -> None:
         self.clock_pub.publish(ClockMsg(clock=rc.ns_to_stamp(self.world.stamp_ns)))
@@ -170,6 +195,8 @@ class SimNode(Node):
                     # stall the controllers, so repeat the current time while waiting.
                     if now - self.clock_sent > CLOCK_REPEAT_S:
                         self.publish_clock()
+                    if self.resend_s > 0 and self.step_images and now - self.resent_at >= self.resend_s:
+                        self.resend_frames(waiting)
                     return
                 silent = ", ".join(f"robot_{i}" for i in np.nonzero(waiting)[0])
                 self.get_logger().warning(f"lockstep: no cmd_vel from {silent} for step {self.world.step_index} "
