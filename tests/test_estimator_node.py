@@ -90,15 +90,12 @@ BIAS_STATES = {"bias_sigma_mu2": 1.6e-6, "bias_sigma_el2": 1.4e-6, "bias_sigma_o
                "bias_consider": True}
 
 
-@pytest.mark.parametrize("motion_model,filter_params", [("plkf", {"sigma_yaw2": 0.0}), ("imm", {"sigma_yaw2": 0.18}),
-                                                         ("imm", {"sigma_yaw2": 0.18, **BIAS_STATES})],
-                         ids=["plkf", "imm", "imm-bias-states"])
-def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path, motion_model, filter_params):
-    truth = write_detection_bag(tmp_path / "detections")
+def play_through_estimator(ros_processes, tmp_path, params: dict) -> tuple:
+    """Play tmp_path/detections (write_detection_bag) into a real estimator_node with `params`;
+    (the stopped estimator process, its recorded NeighborArray messages in order)."""
     out = tmp_path / "neighbors"
     rec = ros_processes("cbc_sim", "recorder_node", {"out": str(out), "topics": [f"/robot_{OBSERVER}/neighbors"]})
-    est = ros_processes("cbc_estimation", "estimator_node", {"use_sim_time": True, "motion_model": motion_model,
-                                                            **filter_params},
+    est = ros_processes("cbc_estimation", "estimator_node", {"use_sim_time": True, **params},
                         ros_args=["-r", f"__ns:=/robot_{OBSERVER}"])
     # The player waits for the estimator's subscription, not for the recorder to see the
     # estimator's publisher: without this wait the first frames' neighbours can go unrecorded
@@ -111,8 +108,16 @@ def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path, mo
     for p in (est, rec):
         p.interrupt()
         assert p.wait(timeout=10) == 0, p.output()
+    return est, [m for _, _, m in read_messages(open_bag(out), [f"/robot_{OBSERVER}/neighbors"])]
+
+
+@pytest.mark.parametrize("motion_model,filter_params", [("plkf", {"sigma_yaw2": 0.0}), ("imm", {"sigma_yaw2": 0.18}),
+                                                         ("imm", {"sigma_yaw2": 0.18, **BIAS_STATES})],
+                         ids=["plkf", "imm", "imm-bias-states"])
+def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path, motion_model, filter_params):
+    truth = write_detection_bag(tmp_path / "detections")
+    est, msgs = play_through_estimator(ros_processes, tmp_path, {"motion_model": motion_model, **filter_params})
     assert "rejected" in est.output() and "field angle -0.1 rad is not positive" in est.output()
-    msgs = [m for _, _, m in read_messages(open_bag(out), [f"/robot_{OBSERVER}/neighbors"])]
     assert len(msgs) >= 0.9 * len(truth)
     errors = []
     for m in msgs:
@@ -130,21 +135,10 @@ def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path, mo
 
 def test_a_repeated_frame_gets_the_same_neighbours_and_no_second_update(ros_processes, tmp_path):
     write_detection_bag(tmp_path / "detections", seconds=2.0, repeat_every=10)
-    out = tmp_path / "neighbors"
-    rec = ros_processes("cbc_sim", "recorder_node", {"out": str(out), "topics": [f"/robot_{OBSERVER}/neighbors"]})
-    est = ros_processes("cbc_estimation", "estimator_node", {"use_sim_time": True},
-                        ros_args=["-r", f"__ns:=/robot_{OBSERVER}"])
-    rec.wait_for_output(f"publisher(s) on /robot_{OBSERVER}/neighbors", timeout_s=60)
-    player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "detections"), "startup_wait_s": 3.0,
-                                                "wait_for_subscribers": True, "rate": 0.5})
-    assert player.wait(timeout=60) == 0, player.output()
-    time.sleep(1.0)
-    for p in (est, rec):
-        p.interrupt()
-        assert p.wait(timeout=10) == 0, p.output()
+    est, msgs = play_through_estimator(ros_processes, tmp_path, {})
     assert "repeated frame(s) answered with their neighbours again" in est.output(), est.output()[-2000:]
     by_stamp = {}
-    for _, _, m in read_messages(open_bag(out), [f"/robot_{OBSERVER}/neighbors"]):
+    for m in msgs:
         by_stamp.setdefault(stamp_to_ns(m.header.stamp), []).append(m)
     repeated = [ms for ms in by_stamp.values() if len(ms) == 2]
     assert len(repeated) >= 3, {k: len(v) for k, v in by_stamp.items()}
