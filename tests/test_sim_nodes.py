@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -91,9 +92,7 @@ def test_lockstep_sends_a_silent_robots_frames_again(ros_processes, tmp_path, re
     assert rec.wait(timeout=10) == 0, rec.output()
     from cbc_sim.bag import open_bag, read_messages
     from cbc_sim.ros_convert import stamp_to_ns
-    copies = {}
-    for _, _, msg in read_messages(open_bag(bag), [topic]):
-        copies[stamp_to_ns(msg.header.stamp)] = copies.get(stamp_to_ns(msg.header.stamp), 0) + 1
+    copies = Counter(stamp_to_ns(msg.header.stamp) for _, _, msg in read_messages(open_bag(bag), [topic]))
     assert len(copies) >= 2, copies
     if resend_s:
         waited = [copies[s] for s in sorted(copies)[:-1]]  # the last step ends the run: no wait

@@ -9,7 +9,8 @@ a parameters file.  One table serves both, so that a replayed run uses what the 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from cbc_sim.errors import ConfigError
+
+from cbc_sim.errors import ConfigError, require_range
 
 from .imm import DEFAULT_MODES, IMMParams
 from .plkf import PLKFParams
@@ -137,11 +138,11 @@ def _settings(given: dict, where: str | None) -> EstimatorSettings:
     params = PLKFParams(**plkf).validate()
     for name in ("track_timeout_s", "gate_probability", "merge_distance_m", "imm_switch_rate_hz"):
         values[name] = number(name, values[name], where)
-        _in_range(_BY_NAME[name], values[name], where)
+        _require_in_range(_BY_NAME[name], values[name], where)
     min_hits = values["min_hits"]
     if isinstance(min_hits, bool) or not isinstance(min_hits, int):
         raise ConfigError(_named("min_hits", where), min_hits, "a whole number of measurements")
-    _in_range(_BY_NAME["min_hits"], min_hits, where)
+    _require_in_range(_BY_NAME["min_hits"], min_hits, where)
     model = values["motion_model"]
     if model not in MOTION_MODELS:
         raise ConfigError(_named("motion_model", where), model, " | ".join(MOTION_MODELS))
@@ -153,8 +154,5 @@ def _settings(given: dict, where: str | None) -> EstimatorSettings:
     return EstimatorSettings(params, imm, tracker, min_hits, str(values["frame_id"]), model, ignored)
 
 
-def _in_range(p: Parameter, value: float, where: str | None) -> None:
-    if (p.lo is not None and value < p.lo) or (p.hi is not None and value > p.hi):
-        lo = "-inf" if p.lo is None else p.lo
-        hi = "inf" if p.hi is None else p.hi
-        raise ConfigError(_named(p.name, where), value, f"a value in [{lo}, {hi}]")
+def _require_in_range(p: Parameter, value: float, where: str | None) -> None:
+    require_range(_named(p.name, where), value, p.lo, p.hi)

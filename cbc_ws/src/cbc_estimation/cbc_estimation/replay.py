@@ -28,7 +28,6 @@ from .estimator_parameters import EstimatorSettings
 from .labelled_errors import LabelledErrors, LabelledFrame, TruthSeries, bag_frames
 
 
-
 def read_parameter_files(paths: list) -> dict:
     """The merged ros__parameters of every node-name key of the YAML files, in order."""
     values = {}
