@@ -137,3 +137,30 @@ def test_ctrl_c_while_the_launcher_still_imports_exits_130_without_a_traceback(t
     assert proc.returncode == 130, out
     assert "Traceback" not in out, out
     assert running_nodes() == [], "orphan processes"
+
+
+def test_the_simulator_alone_gets_a_shared_memory_segment_that_holds_its_frames(tmp_path):
+    # Its camera frames of a step leave at once; Fast DDS's 512 KiB segment lost the oldest of
+    # them (tests/test_dds_shared_memory.py). The robots' nodes keep the project's profile.
+    import os
+    import xml.etree.ElementTree as ET
+    from cbc_policy.launcher import build_parser, plan
+    from cbc_sim.camera import load_rig
+    from cbc_sim.dds_profile import PROFILE_ENV_VARS, step_frames_bytes
+    lp = plan(build_parser().parse_args(["--scenario", "flocking", "--robots", "9", "--mode", "cloned",
+                                         "--run-dir", str(tmp_path / "runs")]))
+    sim = next(p for p in lp.procs if p.name == "sim")
+    profile = lp.run_dir / "fastdds_sim.xml"
+    assert sim.env == {v: str(profile) for v in PROFILE_ENV_VARS}
+    assert [p.name for p in lp.procs if p.env] == ["sim"]
+    ns = "{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}"
+    root = ET.parse(profile).getroot()
+    shm = [d for d in root.iter(f"{ns}transport_descriptor") if d.findtext(f"{ns}type") == "SHM"]
+    assert len(shm) == 1 and int(shm[0].findtext(f"{ns}segment_size")) >= 2 * step_frames_bytes(load_rig(), 9)
+    # the rest of the profile is the one the environment selected: loopback only
+    source = ET.parse(os.environ["FASTDDS_DEFAULT_PROFILES_FILE"]).getroot()
+    assert [a.text for a in root.iter(f"{ns}address")] == [a.text for a in source.iter(f"{ns}address")] == \
+        ["127.0.0.1", "127.0.0.1"]
+    # no frames, no segment of its own
+    lp = plan(build_parser().parse_args(["--mode", "expert", "--run-dir", str(tmp_path / "runs")]))
+    assert all(p.env == {} for p in lp.procs)

@@ -75,12 +75,16 @@ class Proc:
     popen: subprocess.Popen | None = None
     required: bool = True
     ended_ok: bool = False
+    env: dict = field(default_factory=dict)     # this process's own environment variables, over the launcher's
 
     def start(self, env: dict) -> None:
         fh = open(self.log, "a")
         fh.write(f"\n===== start: {' '.join(self.cmd)}\n")
+        for key, value in self.env.items():
+            fh.write(f"===== env: {key}={value}\n")
         fh.flush()
-        self.popen = subprocess.Popen(self.cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        self.popen = subprocess.Popen(self.cmd, stdout=fh, stderr=subprocess.STDOUT, env={**env, **self.env},
+                                      start_new_session=True)
         fh.close()
 
     def tail(self, lines: int = 15) -> str:
@@ -236,6 +240,9 @@ def plan(args) -> LaunchPlan:
                               f"{others[0]} runs on {domain}, and two simulations on one domain mix their /clock, "
                               "ground truth and robot topics): export ROS_DOMAIN_ID=N with another N in 0-101")
     extra = extra_params_files(args.params)
+    if not robot_mode:
+        from cbc_sim.camera import load_rig
+        sim_rig = load_rig(args.camera_file or None, args.profile)      # a bad file stops here, before any folder
     run_dir = new_run_dir(args.run_dir)
     (run_dir / "logs").mkdir()
     lp = LaunchPlan(run_dir=run_dir)
@@ -246,9 +253,12 @@ def plan(args) -> LaunchPlan:
         sim_over = {"scenario": args.scenario, "robots": args.robots, "seed": args.seed, "duration_s": args.duration,
                     "mode": "closed_loop" if args.mode == "cloned" else "expert", "lockstep": args.lockstep,
                     "use_sim_time": False, "render": args.mode == "cloned" or args.record is not None, **camera}
+        # Its frames of a step leave at once: a shared-memory segment of its own holds them (dds_profile).
+        from cbc_sim.dds_profile import sim_profile_env
+        sim_env = sim_profile_env(sim_rig, args.robots, run_dir, os.environ) if sim_over["render"] else {}
         lp.procs.append(Proc("sim", [str(executable("cbc_sim", "sim_node"))] + params_args("sim", sim_over,
                                                                                           extra.get("sim", [])),
-                             run_dir / "logs" / "sim.log"))
+                             run_dir / "logs" / "sim.log", env=sim_env))
         if args.record:
             rec_over = {"out": str(Path(args.record).resolve()), "use_sim_time": True}
             record_topics = "[" + ",".join(f"'{t.strip()}'" for t in args.record_topics.split(",") if t.strip()) + "]"

@@ -11,7 +11,10 @@ publisher and a subscriber (the launcher lists the whole perception chain).  Cam
 go best-effort (sensor-data QoS), so one can be lost on a loaded machine, and then that
 robot's chain has nothing to answer: every `lockstep_resend_s` of waiting the step's frames
 are published again to the robots still silent (a lost frame cost a 10-s stall before:
-72 of them in a 40-s flocking run with 4 chains on 2 cores, 2026-12-18).
+72 of them in a 40-s flocking run with 4 chains on 2 cores, 2026-12-18).  Most such losses
+came from Fast DDS's 512 KiB shared-memory segment, which a step's frames overflow: `cbc
+launch` gives this process a segment that holds them (cbc_sim/dds_profile.py); started by
+hand with many robots' cameras subscribed, pass it such a profile too.
 
     ros2 run cbc_sim sim_node --ros-args -p scenario:=two_groups -p mode:=closed_loop -p lockstep:=true
 """
