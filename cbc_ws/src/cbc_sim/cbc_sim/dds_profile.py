@@ -19,6 +19,7 @@ be 80 MiB of shared memory, more than a Docker container's default /dev/shm (64 
 from __future__ import annotations
 
 import math
+import os
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from pathlib import Path
@@ -80,7 +81,9 @@ def with_shm_segment(source: Path, segment_bytes: int, out: Path) -> Path | None
     ET.indent(tree)
     ET.register_namespace("", PROFILES_XMLNS)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tree.write(out, encoding="UTF-8", xml_declaration=True)
+    tmp = out.with_name(out.name + ".tmp")
+    tree.write(tmp, encoding="UTF-8", xml_declaration=True)
+    os.replace(tmp, out)
     return out
 
 
