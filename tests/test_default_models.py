@@ -63,3 +63,15 @@ def test_manifest_for_an_unknown_model_is_refused_before_anything_is_written(tmp
     with pytest.raises(ConfigError, match="models.*detector_cpu.onnx"):
         dm.write_manifest(out, only=["nope.onnx"])
     assert out.read_text() == before
+
+
+def test_tiny_recipes_run_with_their_numerics_pinned_unless_the_environment_says_otherwise(tmp_path, monkeypatch):
+    # oneDNN's AVX-512 kernels moved the tiny detector's mAP by 0.17 (dm.TINY_NUMERICS_ENV)
+    import sys
+    show = f"{sys.executable} -c \"import os; print('isa=' + os.environ.get('ONEDNN_MAX_CPU_ISA', 'unset'))\""
+    monkeypatch.delenv("ONEDNN_MAX_CPU_ISA", raising=False)
+    dm.run_commands([show], tmp_path, tmp_path / "pinned.log", dm.TINY_NUMERICS_ENV)
+    assert "isa=AVX2" in (tmp_path / "pinned.log").read_text()
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX512_CORE")
+    dm.run_commands([show], tmp_path, tmp_path / "own.log", dm.TINY_NUMERICS_ENV)
+    assert "isa=AVX512_CORE" in (tmp_path / "own.log").read_text()

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shlex
 import subprocess
 import tempfile
@@ -183,13 +184,25 @@ def model_signature(path: Path) -> dict:
     raise ValueError(f"no signature for {path}")
 
 
-def run_commands(commands: list[str], tmp: Path, log: Path) -> None:
+# The tiny recipes are far from converged, so their quality follows every rounding: the detector's
+# tiny mAP@0.5 was 0.556 with oneDNN's AVX2 convolutions and 0.722 with its AVX-512 ones (seed 0;
+# seeds 1 and 2 gave 0.385 and 0.701 with AVX-512; 2026-12-20). oneDNN picks its kernels by the
+# CPU, so the tiny runs (and the manifest's tiny values, made by the same function) cap it at AVX2:
+# x86-64 machines with and without AVX-512 then agree.  A value set in the environment wins.
+TINY_NUMERICS_ENV = {"ONEDNN_MAX_CPU_ISA": "AVX2"}
+
+
+def run_commands(commands: list[str], tmp: Path, log: Path, env: dict | None = None) -> None:
+    """Run each command (with {tmp} filled in) from the repository root, output into log;
+    env: environment variables set for them where the environment has none."""
+    child_env = {**(env or {}), **os.environ}
     with open(log, "a") as fh:
         for c in commands:
             line = c.format(tmp=tmp)
             fh.write(f"$ {line}\n")
             fh.flush()
-            rc = subprocess.run(shlex.split(line), cwd=REPO, stdout=fh, stderr=subprocess.STDOUT).returncode
+            rc = subprocess.run(shlex.split(line), cwd=REPO, stdout=fh, stderr=subprocess.STDOUT,
+                                env=child_env).returncode
             if rc != 0:
                 tail = "\n".join(log.read_text(errors="replace").splitlines()[-15:])
                 raise RuntimeError(f"`{line}` failed with exit {rc}:\n{tail}")
@@ -198,7 +211,7 @@ def run_commands(commands: list[str], tmp: Path, log: Path) -> None:
 def run_tiny(recipe: Recipe, tmp: Path) -> tuple[float, dict, float]:
     """Run the tiny recipe in tmp: (quality, model signature, seconds)."""
     t0 = time.monotonic()
-    run_commands(recipe.tiny_commands, tmp, tmp / "commands.log")
+    run_commands(recipe.tiny_commands, tmp, tmp / "commands.log", TINY_NUMERICS_ENV)
     value = recipe.tiny_metric.read(tmp)
     return value, model_signature(Path(recipe.tiny_artifact.format(tmp=tmp))), time.monotonic() - t0
 
