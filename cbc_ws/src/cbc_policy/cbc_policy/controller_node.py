@@ -13,7 +13,7 @@ neighbour the attention selected.
 The policy's neighbour velocity is the estimated relative velocity plus the robot's
 own velocity from `odom` (see cbc_policy.policy).
 
-lockstep:=true (with sim_node's lockstep): ticks follow the ROS clock exactly (see
+lockstep:=true (with sim_node's lockstep): ticks follow the /clock messages exactly (see
 cbc_policy.tick_schedule) and a tick's command waits until the
 neighbours of that tick's camera frame have arrived (at most `lockstep_timeout_s` of
 wall time), so that closed-loop runs do not depend on CPU speed.
@@ -33,6 +33,7 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rosgraph_msgs.msg import Clock as ClockMsg
 
 from cbc_sim.errors import ConfigError
 from cbc_sim.kinematics import clip_command
@@ -41,6 +42,8 @@ from cbc_sim.ros_convert import stamp_to_ns, twist_msg
 
 from .policy import NEIGHBOR_RULES, SelectionRule, load_policy
 from .tick_schedule import TickSchedule
+
+LOCKSTEP_TIMEOUT_CHECK_S = 0.05    # wall time between checks of a lockstep wait's timeout
 
 
 class ControllerNode(Node):
@@ -79,9 +82,13 @@ class ControllerNode(Node):
         self.stats = ComputeStats()
         add_stats_reporting(self, self.stats)
         if self.lockstep:
-            # Poll the ROS clock instead of a ROS timer: see cbc_policy.tick_schedule.
+            # Ticks from the /clock messages themselves instead of a ROS timer (see
+            # cbc_policy.tick_schedule); a slow wall-time timer only ends a wait that timed out.
+            # (A 2 ms poll of the clock did the same at 18% of a core per controller.)
             self.schedule = TickSchedule(self.rate_hz)
-            self.create_timer(0.002, self.on_poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.create_subscription(ClockMsg, "/clock", self.on_clock, QoSProfile(depth=10))
+            self.create_timer(LOCKSTEP_TIMEOUT_CHECK_S, self.try_publish,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         else:
             self.create_timer(1.0 / self.rate_hz, self.on_tick)          # ROS time: follows /clock
         self.get_logger().info(f"policy {path} (N_max {self.policy.n_max}), {self.rate_hz:g} Hz, "
@@ -109,10 +116,10 @@ class ControllerNode(Node):
         self.pending_wall = time.monotonic()
         self.try_publish()
 
-    def on_poll(self) -> None:
+    def on_clock(self, msg: ClockMsg) -> None:
         if not self.odom_seen:
-            return       # before the sim's first step ROS time reads 0 without meaning it
-        tick_ns = self.schedule.due(self.get_clock().now().nanoseconds)
+            return       # before the sim's first step the clock reads 0 without meaning it
+        tick_ns = self.schedule.due(stamp_to_ns(msg.clock))
         if tick_ns is not None:
             if self.pending_ns is not None:
                 self.try_publish(force=True)       # the clock moved on: act on what we have
