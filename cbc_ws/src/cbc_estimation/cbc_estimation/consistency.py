@@ -105,3 +105,14 @@ def bisect_nees(nees, dof: int, lo: float, hi: float, iterations: int) -> tuple[
         tried.append((10 ** mid, anees))
         lo, hi = (lo, mid) if anees < dof else (mid, hi)
     return 10 ** (0.5 * (lo + hi)), tried
+
+
+def bisection_end(tried: list, dof: int) -> str | None:
+    """Whether bisect_nees never bracketed its dof: "upper" when every setting tried left the NEES
+    at or above dof (the result is the search's upper end, still overconfident), "lower" when every
+    one left it below (its lower end, still cautious), None when the dof was bracketed."""
+    if all(anees >= dof for _, anees in tried):
+        return "upper"
+    if all(anees < dof for _, anees in tried):
+        return "lower"
+    return None

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy.stats import t as student_t
 
-from cbc_estimation.consistency import average_band, axis_nees, bisect_nees, clustered_mean_ci, monte_carlo_cells
+from cbc_estimation.consistency import (average_band, axis_nees, bisect_nees, bisection_end, clustered_mean_ci,
+                                       monte_carlo_cells)
 
 
 def test_bisect_nees_finds_the_setting_of_a_nees_at_its_dof():
@@ -66,3 +67,15 @@ def test_axis_nees_splits_the_error_along_the_line_of_sight():
     assert left["plkf_nees_radial"] == pytest.approx(1.0) and left["plkf_nees_tangential"] == pytest.approx(0.25)
     from cbc_estimation.bench import AXIS_NEES_PARTS
     assert set(ahead) == {key for key, _, _ in AXIS_NEES_PARTS}      # the bench's per-axis table
+
+
+@pytest.mark.parametrize("nees, end", [(lambda x: 6.0 / x, None), (lambda x: 100.0 / x, "upper"),
+                                       (lambda x: 0.1 / x, "lower")])
+def test_a_bisection_that_never_brackets_its_dof_says_which_end_it_stopped_at(nees, end):
+    # in [0.1, 10]: 6 / x crosses 3 at 2; 100 / x stays above 3 (at 10: 10); 0.1 / x stays below
+    setting, tried = bisect_nees(nees, 3, -1.0, 1.0, 7)
+    assert bisection_end(tried, 3) == end
+    if end == "upper":
+        assert setting > 9.0
+    if end == "lower":
+        assert setting < 0.11
