@@ -80,12 +80,13 @@ def _default_sigint() -> None:
 
 
 class NodeProcess:
-    def __init__(self, cmd: list, log_path: Path, env: dict, cwd: Path) -> None:
+    def __init__(self, cmd: list, log_path: Path, env: dict, cwd: Path, stdin=None) -> None:
+        """stdin: as Popen's (subprocess.PIPE to write commands to the process)."""
         self.cmd = cmd
         self.log_path = log_path
         self._log = open(log_path, "w")
-        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env, cwd=cwd,
-                                     start_new_session=True, preexec_fn=_default_sigint)
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env, cwd=cwd, stdin=stdin,
+                                     text=stdin is not None, start_new_session=True, preexec_fn=_default_sigint)
 
     @property
     def pid(self) -> int:

@@ -16,86 +16,66 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
-
 from cbc_sim.camera import load_rig
 from cbc_sim.dds_profile import FASTDDS_DEFAULT_SEGMENT_BYTES, PROFILE_ENV_VARS, sim_profile_env, step_frames_bytes
+from conftest import NodeProcess
 
 BURST = Path(__file__).resolve().parent / "nodes" / "frame_burst.py"
 ROBOTS = 5
 
 
-class Lines:
-    """A child process's stdout, read line by line without blocking the test forever."""
-
-    def __init__(self, proc: subprocess.Popen) -> None:
-        self.proc, self.lines = proc, []
-        os.set_blocking(proc.stdout.fileno(), False)
-
-    def read(self) -> list:
-        while True:
-            line = self.proc.stdout.readline()
-            if not line:
-                return self.lines
-            self.lines.append(line.strip())
-
-    def wait_for(self, done, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not done(self.read()):
-            if time.monotonic() > deadline or self.proc.poll() is not None:
-                pytest.fail(f"{what} within {timeout_s} s; output: {self.lines[-20:]}")
-            time.sleep(0.05)
-
-
-def frames_received_after_a_stall(env: dict) -> tuple[set, int]:
+def frames_received_after_a_stall(tmp_path: Path, env: dict) -> tuple[set, int]:
     """(topics of the burst's frames the stalled subscriber got, topics published)."""
     rig = load_rig(None, "cpu")
     cam = rig.cameras[0]
     n = ROBOTS * len(rig.cameras)
-    sub = subprocess.Popen([sys.executable, str(BURST), "subscribe", str(n)], stdout=subprocess.PIPE, text=True,
-                           start_new_session=True)
-    pub = subprocess.Popen([sys.executable, str(BURST), "publish", str(n), str(cam.width_px), str(cam.height_px)],
-                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, start_new_session=True)
-    sub_out, pub_out = Lines(sub), Lines(pub)
+    sub = NodeProcess([sys.executable, str(BURST), "subscribe", str(n)], tmp_path / "subscriber.log",
+                      dict(os.environ), tmp_path)
+    pub = NodeProcess([sys.executable, str(BURST), "publish", str(n), str(cam.width_px), str(cam.height_px)],
+                      tmp_path / "publisher.log", env, tmp_path, stdin=subprocess.PIPE)
+
+    def command(line: str) -> None:
+        pub.proc.stdin.write(line + "\n")
+        pub.proc.stdin.flush()
+
+    def got(number: int) -> set:
+        return {int(line.split()[1]) for line in sub.output().splitlines()
+                if line.startswith("got ") and line.endswith(f" {number}")}
+
     try:
-        pub_out.wait_for(lambda lines: "READY" in lines, 60, "the publisher saw no subscriber on every topic")
-
-        def got(number: int, lines: list) -> set:
-            return {int(line.split()[1]) for line in lines if line.startswith("got ") and line.endswith(f" {number}")}
-
+        pub.wait_for_output("READY", 60)         # every topic has its subscriber
         # Frame 1 on every topic, slowly: every path works before the test starts.
         deadline = time.monotonic() + 30
-        while len(got(1, sub_out.read())) < n and time.monotonic() < deadline:
-            pub.stdin.write("warm\n")
-            pub.stdin.flush()
+        while len(got(1)) < n and time.monotonic() < deadline:
+            command("warm")
             time.sleep(1.0)
-        assert len(got(1, sub_out.read())) == n, f"warm-up frames missing: {sorted(set(range(n)) - got(1, sub_out.lines))}"
+        assert len(got(1)) == n, f"warm-up frames missing: {sorted(set(range(n)) - got(1))}"
         os.kill(sub.pid, signal.SIGSTOP)
         try:
-            pub.stdin.write("burst\n")
-            pub.stdin.flush()
-            pub_out.wait_for(lambda lines: "DONE burst" in lines, 30, "the publisher did not finish its burst")
+            command("burst")
+            pub.wait_for_output("DONE burst", 30)
             time.sleep(0.3)
         finally:
             os.kill(sub.pid, signal.SIGCONT)
         time.sleep(2.0)
-        return got(2, sub_out.read()), n
+        return got(2), n
     finally:
         for proc in (pub, sub):
-            proc.send_signal(signal.SIGINT)
-        pub.stdin.close()
+            proc.interrupt()
+        pub.proc.stdin.close()
         for proc in (pub, sub):
             try:
                 proc.wait(10)
             except subprocess.TimeoutExpired:
-                proc.kill()
+                pass
+            proc.kill_group()
 
 
-def test_the_default_segment_loses_the_oldest_frames_of_a_burst():
+def test_the_default_segment_loses_the_oldest_frames_of_a_burst(tmp_path):
     """Why the simulator gets a segment of its own: the project's loopback profile leaves Fast DDS's
     512 KiB, and a 5-robot step (1.1 MB) then loses the frames published first."""
     assert step_frames_bytes(load_rig(None, "cpu"), ROBOTS) > FASTDDS_DEFAULT_SEGMENT_BYTES
-    received, n = frames_received_after_a_stall(dict(os.environ))
+    received, n = frames_received_after_a_stall(tmp_path, dict(os.environ))
     lost = sorted(set(range(n)) - received)
     assert lost, "every frame arrived with the default segment: is the sim's own profile still needed?"
     assert lost == list(range(len(lost))), f"lost frames {lost} are not the first ones published"
@@ -104,5 +84,5 @@ def test_the_default_segment_loses_the_oldest_frames_of_a_burst():
 def test_the_simulators_profile_delivers_every_frame_of_a_burst(tmp_path):
     overrides = sim_profile_env(load_rig(None, "cpu"), ROBOTS, tmp_path, os.environ)
     assert set(overrides) == set(PROFILE_ENV_VARS), "the test environment selects no Fast DDS profile"
-    received, n = frames_received_after_a_stall({**os.environ, **overrides})
+    received, n = frames_received_after_a_stall(tmp_path, {**os.environ, **overrides})
     assert received == set(range(n)), f"lost frames {sorted(set(range(n)) - received)}"
