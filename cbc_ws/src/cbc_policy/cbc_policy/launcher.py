@@ -240,7 +240,8 @@ def plan(args) -> LaunchPlan:
                               f"{others[0]} runs on {domain}, and two simulations on one domain mix their /clock, "
                               "ground truth and robot topics): export ROS_DOMAIN_ID=N with another N in 0-101")
     extra = extra_params_files(args.params)
-    if not robot_mode:
+    render = args.mode == "cloned" or args.record is not None
+    if not robot_mode and render:
         from cbc_sim.camera import load_rig
         sim_rig = load_rig(args.camera_file or None, args.profile)      # a bad file stops here, before any folder
     run_dir = new_run_dir(args.run_dir)
@@ -252,10 +253,10 @@ def plan(args) -> LaunchPlan:
     if not robot_mode:
         sim_over = {"scenario": args.scenario, "robots": args.robots, "seed": args.seed, "duration_s": args.duration,
                     "mode": "closed_loop" if args.mode == "cloned" else "expert", "lockstep": args.lockstep,
-                    "use_sim_time": False, "render": args.mode == "cloned" or args.record is not None, **camera}
+                    "use_sim_time": False, "render": render, **camera}
         # Its frames of a step leave at once: a shared-memory segment of its own holds them (dds_profile).
         from cbc_sim.dds_profile import sim_profile_env
-        sim_env = sim_profile_env(sim_rig, args.robots, run_dir, os.environ) if sim_over["render"] else {}
+        sim_env = sim_profile_env(sim_rig, args.robots, run_dir, os.environ) if render else {}
         lp.procs.append(Proc("sim", [str(executable("cbc_sim", "sim_node"))] + params_args("sim", sim_over,
                                                                                           extra.get("sim", [])),
                              run_dir / "logs" / "sim.log", env=sim_env))
