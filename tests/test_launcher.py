@@ -99,7 +99,9 @@ def test_a_process_that_ignores_sigint_is_named_and_killed(tmp_path, capsys):
     import sys
     import time
     from cbc_policy.launcher import LaunchPlan, Launcher, Proc
-    ignores = Proc("stubborn", [sys.executable, "-c", "import signal, time; signal.signal(signal.SIGINT, "
+    # like a CBC node, it writes its stacks on SIGUSR1 (cbc_sim.node_start)
+    ignores = Proc("stubborn", [sys.executable, "-c", "import faulthandler, signal, time; "
+                                "faulthandler.register(signal.SIGUSR1, all_threads=True); signal.signal(signal.SIGINT, "
                                 "signal.SIG_IGN); print('re' + 'ady', flush=True); time.sleep(60)"], tmp_path / "stubborn.log")
     stops = Proc("polite", [sys.executable, "-c", "import signal, time; signal.signal(signal.SIGINT, "
                              "signal.default_int_handler); print('re' + 'ady', flush=True); time.sleep(60)"],
@@ -117,6 +119,9 @@ def test_a_process_that_ignores_sigint_is_named_and_killed(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "1 of 2 processes stopped on SIGINT" in out
     assert f"killed: stubborn (their logs: {tmp_path / 'stubborn.log'})" in out
+    # where it hung reaches the launcher's own output, not only a log that may be gone
+    stacks = out.split(f"last lines of {tmp_path / 'stubborn.log'} (its stacks at the SIGUSR1):", 1)[1]
+    assert "most recent call first" in stacks and 'File "<string>", line 1 in <module>' in stacks, out
     assert ignores.popen.returncode is not None and stops.popen.returncode is not None
 
 

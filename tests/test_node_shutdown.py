@@ -42,3 +42,42 @@ def test_sigusr1_dumps_the_stacks_into_the_log_and_the_node_runs_on(ros_processe
     assert "in run_nodes" in output and "thread 0x" in output, output[-3000:]
     node.interrupt()
     assert node.wait(5.0) == 0, node.output()[-3000:]
+
+
+# A node that stops itself with SIGINT in the middle of its constructor: the signal must wait
+# for the constructor's end (rclpy and the nodes import C extensions lazily there, and a
+# KeyboardInterrupt inside one's initialisation is an ImportError, exit 1), then stop the node
+# the clean way.  Deterministic, unlike a SIGINT timed from outside.  The module enters through
+# cbc_sim.node_start as the console scripts do: threads started during the imports (OpenBLAS's)
+# then hold the signal too, and only the main thread can take it.
+SIGINT_IN_CONSTRUCTOR = """
+import os, signal, sys
+from rclpy.node import Node
+from cbc_sim.node_runtime import run_nodes
+
+class SignalsItself(Node):
+    def __init__(self):
+        super().__init__("signals_itself")
+        os.kill(os.getpid(), signal.SIGINT)
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, [])
+        print("constructed; held:", sorted(s.name for s in held & {signal.SIGINT, signal.SIGTERM}), flush=True)
+
+    def destroy_node(self):
+        print("destroyed", flush=True)
+        super().destroy_node()
+
+def main():
+    return run_nodes([SignalsItself], ["signals_itself"])
+"""
+
+
+def test_a_sigint_during_construction_waits_for_the_node_then_stops_it_cleanly(tmp_path):
+    import sys
+    (tmp_path / "signals_itself_node.py").write_text(SIGINT_IN_CONSTRUCTOR)
+    enter = f"import sys; sys.path.insert(0, {str(tmp_path)!r}); from cbc_sim.node_start import node_main; " \
+            f"sys.exit(node_main('signals_itself_node')())"
+    proc = subprocess.run([sys.executable, "-c", enter], capture_output=True, text=True, timeout=60)
+    out = proc.stdout + proc.stderr
+    assert "constructed; held: ['SIGINT', 'SIGTERM']" in proc.stdout, out
+    assert "destroyed" in proc.stdout, out      # the node made is destroyed, not dropped
+    assert proc.returncode == 0 and "Traceback" not in out, out

@@ -384,6 +384,10 @@ class Launcher:
             time.sleep(0.2)                                 # for the dumps to be written
             print(f"not stopped {grace_s:.1f} s after SIGINT, killed: {', '.join(p.name for p in stuck)} "
                   f"(their logs: {', '.join(str(p.log) for p in stuck)})", flush=True)
+            # The stacks go to stdout too: where a run folder is gone (CI, a test's tmp dir), the
+            # launcher's output is the only place that still says where the node hung.
+            for p in stuck:
+                print(f"last lines of {p.log} (its stacks at the SIGUSR1):\n{p.tail(60)}", flush=True)
         for p in self.lp.procs:
             if p.popen is None:
                 continue

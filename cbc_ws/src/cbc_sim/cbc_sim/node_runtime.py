@@ -19,6 +19,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from .errors import CbcError
+from .node_start import signals_held
 
 
 def declare(node: Node, name: str, default, description: str, lo=None, hi=None, read_only: bool = True):
@@ -133,12 +134,18 @@ def run_nodes(factories, args=None) -> int:
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     nodes, code = [], 0
     try:
-        rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
-        executor = SingleThreadedExecutor()
-        for make in factories:
-            node = make()
-            nodes.append(node)
-            executor.add_node(node)
+        # Held while rclpy starts and the nodes are made, as during the imports (node_start):
+        # rclpy and the nodes import message packages and onnxruntime lazily, and a SIGINT
+        # inside a C extension's initialisation is an ImportError (exit 1), not a stop.  One
+        # that came meanwhile is raised as KeyboardInterrupt as the hold ends, into the
+        # clean shutdown below.  (Seen: a detector stopped 1.8 s after its start exited 1.)
+        with signals_held():
+            rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+            executor = SingleThreadedExecutor()
+            for make in factories:
+                node = make()
+                nodes.append(node)
+                executor.add_node(node)
         while rclpy.ok() and not any(getattr(n, "finished", False) for n in nodes):
             executor.spin_once(timeout_sec=0.1)
         code = max([int(getattr(n, "exit_code", 0)) for n in nodes] + [0])
