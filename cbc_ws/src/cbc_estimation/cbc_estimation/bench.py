@@ -88,7 +88,8 @@ from cbc_sim.results import results_dir, write_results
 from cbc_sim.scenarios import make_swarm
 
 from .bearing_only import BearingOnlyKF
-from .consistency import average_band, axis_nees, bisect_nees, clustered_mean_ci, monte_carlo_cells
+from .consistency import (average_band, axis_nees, bisect_nees, bisection_end, bisection_end_note, clustered_mean_ci,
+                          monte_carlo_cells)
 from .imm import IMMParams
 from .labelled_errors import angle_errors
 from .noise_fit import (BIAS_FIT_MAX_LAG_S, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r,
@@ -453,6 +454,13 @@ def tune_r_scale(params: PLKFParams, imm: IMMParams, records: dict, range_m: flo
     return bisect_nees(position, 3, -0.5, 1.0, iterations)
 
 
+def search_end_suffix(tried: list, dof: int, setting: str) -> str:
+    """' (the search's upper end: ...)' for a row label when the bisection never bracketed its
+    dof, else '': a tuned value that is only the search's bound is not shown as a fit."""
+    note = bisection_end_note(tried, dof, setting)
+    return "" if note is None else f" ({note})"
+
+
 ERROR_COLUMNS = ["pos mean (m)", "pos std (m)", "pos median (m)", "pos p95 (m)", "vel mean (m/s)",
                  "vel std (m/s)", "n"]
 ERROR_KEYS = ["pos_mean_m", "pos_std_m", "pos_median_m", "pos_p95_m", "vel_mean_mps", "vel_std_mps", "n"]
@@ -595,9 +603,10 @@ def fitted_r_filters(paper: PLKFParams, imm: IMMParams | None, fit: dict, tune_s
     # of 4, as the tuned Q's scale is
     seeds = list(tune_source)
     rate, rate_tried = tune_switch_rate(considered, imm, tune_source, range_m)
-    figures["switch_rate_tuning"] = {"seeds": seeds, "rate_hz": rate,
+    figures["switch_rate_tuning"] = {"seeds": seeds, "rate_hz": rate, "search_end": bisection_end(rate_tried, 4),
                                      "tried": bisection_figures(rate_tried, "rate_hz", "planar_anees")}
-    out.append((f"{modes}, the same bias considered, switch rate tuned: {rate:.3g} Hz)",
+    out.append((f"{modes}, the same bias considered, switch rate tuned: {rate:.3g} Hz"
+                f"{search_end_suffix(rate_tried, 4, 'rate')})",
                 "plkf_imm_bias_considered_tuned_rate", considered, replace(imm, switch_rate_hz=rate)))
     # Its position NEES stays above 3 even on the episodes R was fitted on: every
     # measurement-error variance scaled there for a position NEES of 3, then the switch rate
@@ -605,11 +614,13 @@ def fitted_r_filters(paper: PLKFParams, imm: IMMParams | None, fit: dict, tune_s
     r_scale, r_tried = tune_r_scale(considered, imm, tune_source, range_m)
     scaled = scaled_r(considered, r_scale)
     rate_r, rate_r_tried = tune_switch_rate(scaled, imm, tune_source, range_m)
-    figures["r_scale_tuning"] = {"seeds": seeds, "scale": r_scale,
+    figures["r_scale_tuning"] = {"seeds": seeds, "scale": r_scale, "search_end": bisection_end(r_tried, 3),
                                  "tried": bisection_figures(r_tried, "scale", "position_anees"), "rate_hz": rate_r,
+                                 "rate_search_end": bisection_end(rate_r_tried, 4),
                                  "rate_tried": bisection_figures(rate_r_tried, "rate_hz", "planar_anees")}
-    out.append((f"{modes}, the same bias considered, its measurement variances x {r_scale:.3g} and switch rate "
-                f"{rate_r:.3g} Hz tuned)", "plkf_imm_bias_considered_tuned_r", scaled,
+    out.append((f"{modes}, the same bias considered, its measurement variances x {r_scale:.3g}"
+                f"{search_end_suffix(r_tried, 3, 'scale')} and switch rate {rate_r:.3g} Hz"
+                f"{search_end_suffix(rate_r_tried, 4, 'rate')} tuned)", "plkf_imm_bias_considered_tuned_r", scaled,
                 replace(imm, switch_rate_hz=rate_r)))
     return out
 

@@ -116,3 +116,13 @@ def bisection_end(tried: list, dof: int) -> str | None:
     if all(anees < dof for _, anees in tried):
         return "lower"
     return None
+
+
+def bisection_end_note(tried: list, dof: int, setting: str) -> str | None:
+    """The words for a bisection that never bracketed its dof (bisection_end), or None: the
+    result is then a bound, which a table or a log must say where the value is read."""
+    end = bisection_end(tried, dof)
+    if end is None:
+        return None
+    side, state = ("above", "overconfident") if end == "upper" else ("below", "cautious")
+    return f"the search's {end} end: the NEES is {side} {dof} at every {setting} tried ({state} still)"

@@ -50,7 +50,7 @@ from cbc_sim.params import SimParams
 from cbc_sim.results import results_dir, write_results
 
 from .bench import AXIS_TABLE_COLUMNS, CONSISTENCY_TABLE_COLUMNS, ERROR_TABLE_COLUMNS, source_figures
-from .consistency import bisection_end
+from .consistency import bisection_end, bisection_end_note
 from .estimator_parameters import estimator_settings
 from .labelled_errors import LabelledErrors, bag_frames, frame_errors
 from .noise_fit import (ANGLES, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r, has_bias_fit,
@@ -167,16 +167,14 @@ def run_fit(args) -> int:
             raise InputError(where, f"/robot_<i>/{args.topic}", "--tune-switch-rate tunes the bias_considered "
                              "model, which these detections are too short to fit")
         rate, tried = tune_imm_switch_rate(args, labelled_bags, center_dz, models["bias_considered"])
-        end = bisection_end(tried, 4)
+        reason = bisection_end_note(tried, 4, "rate")
         chosen = "chosen"
-        if end is not None:
+        if reason is not None:
             # A bound, not a solution: say so where the rate is read, not only in the table.
-            reason = (f"the search's {end} end: the planar NEES is {'above' if end == 'upper' else 'below'} 4 "
-                      f"at every rate tried ({'overconfident' if end == 'upper' else 'cautious'} still)")
             chosen += f", {reason}"
             print(f"fit-noise: warning: switch rate {rate:.3g} Hz is {reason}", file=sys.stderr)
         figures["switch_rate_tuning"] = {"estimator_params": str(args.estimator_params), "rate_hz": rate,
-                                         "search_end": end,
+                                         "search_end": bisection_end(tried, 4),
                                          "tried": [{"rate_hz": r, "planar_anees": a} for r, a in tried]}
         sections.append(("IMM switch rate bisected for a planar NEES of 4 (bias_considered, the bags replayed)",
                          ["switch rate (Hz)", "planar NEES"], [[r, a] for r, a in tried] + [[rate, chosen]]))

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.stats import t as student_t
 
-from cbc_estimation.consistency import (average_band, axis_nees, bisect_nees, bisection_end, clustered_mean_ci,
-                                       monte_carlo_cells)
+from cbc_estimation.consistency import (average_band, axis_nees, bisect_nees, bisection_end, bisection_end_note,
+                                       clustered_mean_ci, monte_carlo_cells)
 
 
 def test_bisect_nees_finds_the_setting_of_a_nees_at_its_dof():
@@ -75,6 +75,10 @@ def test_a_bisection_that_never_brackets_its_dof_says_which_end_it_stopped_at(ne
     # in [0.1, 10]: 6 / x crosses 3 at 2; 100 / x stays above 3 (at 10: 10); 0.1 / x stays below
     setting, tried = bisect_nees(nees, 3, -1.0, 1.0, 7)
     assert bisection_end(tried, 3) == end
+    note = bisection_end_note(tried, 3, "rate")
+    assert note == {None: None, "upper": "the search's upper end: the NEES is above 3 at every rate tried "
+                                         "(overconfident still)",
+                    "lower": "the search's lower end: the NEES is below 3 at every rate tried (cautious still)"}[end]
     if end == "upper":
         assert setting > 9.0
     if end == "lower":

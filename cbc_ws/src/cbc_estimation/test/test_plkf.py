@@ -412,11 +412,16 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     rate_tuned, rate_tuning = det_fig["plkf_imm_bias_considered_tuned_rate"], det_fig["switch_rate_tuning"]
     assert rate_tuning["seeds"] == [1000, 1001] and len(rate_tuning["tried"]) == 7
     assert 0.05 <= rate_tuned["imm"]["switch_rate_hz"] == rate_tuning["rate_hz"] <= 2.0
+    # whether the search bracketed a planar NEES of 4 is recorded beside the rate
+    planar = [t["planar_anees"] for t in rate_tuning["tried"]]
+    assert rate_tuning["search_end"] == ("upper" if min(planar) >= 4 else "lower" if max(planar) < 4 else None)
     assert all(rate_tuned[k] == considered[k] for k in ("sigma_mu2", "bias_sigma_mu2", "bias_consider"))
     # ... and with its measurement variances scaled there for a position NEES of 3, the rate again
     r_tuned, r_tuning = det_fig["plkf_imm_bias_considered_tuned_r"], det_fig["r_scale_tuning"]
     assert r_tuning["seeds"] == [1000, 1001] and len(r_tuning["tried"]) == len(r_tuning["rate_tried"]) == 7
     assert 10 ** -0.5 <= r_tuning["scale"] <= 10.0 and r_tuned["imm"]["switch_rate_hz"] == r_tuning["rate_hz"]
+    position = [t["position_anees"] for t in r_tuning["tried"]]
+    assert r_tuning["search_end"] == ("upper" if min(position) >= 3 else "lower" if max(position) < 3 else None)
     for k in ("sigma_mu2", "sigma_el2", "sigma_omega2", "bias_sigma_mu2", "bias_sigma_el2", "bias_sigma_omega2"):
         assert r_tuned[k] == pytest.approx(considered[k] * r_tuning["scale"])
     assert r_tuned["bias_consider"] and r_tuned["bias_time_s"] == considered["bias_time_s"]
