@@ -264,6 +264,7 @@ def test_replay_scores_each_parameters_file_on_a_bag(tmp_path):
     assert nees["loose"] < nees["own"] / 5, nees
     for name in ("own", "loose"):
         assert figures[f"filter_{name}_converged"]["pos_median_m"] < 0.05
+        assert 0 < figures[f"filter_{name}_converged_full_view"]["n"] <= figures[f"filter_{name}_converged"]["n"]
     assert figures["filters"]["loose"]["files"] == [str(own), str(loose)]
     assert figures["counts"]["observers"] == [OBSERVER] and figures["counts"]["recall"] > 0.95
 

@@ -35,7 +35,10 @@ with every measurement-error variance scaled on the tuning episodes for a positi
 is scored on, that filter's position NEES was still 3.19-3.50.
 Errors are taken against the true relative position (robot centre at mid-height, from
 the camera) and the true relative velocity in the observer's body frame, for
-neighbours within 3 m; "converged" leaves out each track's first second.  NEES is the
+neighbours within 3 m; "converged" leaves out each track's first second, and "converged, in
+full view" also the samples of a neighbour partly behind a nearer robot (cbc_sim.graphs.
+hidden_by_nearer: its box is narrower, its range too far; the synthetic camera's neighbours are
+either seen whole or not at all, the detector's are not).  NEES is the
 PLKF's normalised estimation error squared on the 6-D state and its parts, compared with
 the 95% two-sided chi-square band of its average (a band that treats the samples as
 independent; they are correlated in time, so it is narrower than it should be), and with
@@ -81,7 +84,7 @@ import numpy as np
 
 from cbc_sim import cli_util
 from cbc_sim.errors import ConfigError, InputError, require_range
-from cbc_sim.graphs import vision_graph
+from cbc_sim.graphs import hidden_by_nearer, vision_graph
 from cbc_sim.kinematics import rotate
 from cbc_sim.params import SimParams
 from cbc_sim.results import results_dir, write_results
@@ -247,8 +250,11 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
     raw_prev = [dict() for _ in range(n)]              # source -> z
     out = defaultdict(list)
     odom_before = np.zeros_like(steps[0].odom_cmd)      # the command before the first step: none
+    every_robot = np.ones((1, n), bool)
     for step in steps:
         t, pos, yaw, vel = step.t_s, step.pos, step.yaw, step.vel
+        # a neighbour partly behind a nearer one shows a narrower box: a range too far
+        partly_hidden = hidden_by_nearer(pos[None], every_robot, params.diameter_m, True)[0]
         for i in range(n):
             obs = step.observations[i]
             labels = [j for _, _, j in obs.detections]
@@ -266,6 +272,7 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
                 out["plkf_pos"].append(np.linalg.norm(err[:3]))
                 out["plkf_vel"].append(np.linalg.norm(err[3:5]))
                 out["plkf_conv"].append(t - track.born_s >= CONVERGE_S)
+                out["plkf_hidden"].append(bool(partly_hidden[i, labels[track.detection_index]]))
                 out["plkf_track"].append((episode, i, track.track_id))
                 out["plkf_cell"].append((i, labels[track.detection_index], round(t / dt)))
                 out["plkf_pairs"].append(pair_group(step.group, i, labels[track.detection_index]))
@@ -479,10 +486,21 @@ def error_summary(pos, vel, mask=None) -> dict:
 
 
 def error_rows(name: str, key: str, merged: dict, figures: dict, figure_key: str, converged: bool = True) -> list:
+    """Rows of every sample ("all"), of the converged ones (each track's first CONVERGE_S left
+    out) and, where the samples say which neighbours were partly behind a nearer robot
+    (`<key>_hidden`), of the converged ones in full view: a partly hidden robot's narrower box
+    reads too far, and those few samples (0.25% of a flocking replay's, 2026-12-21) carried half
+    of its squared position error."""
     rows = []
-    parts = [("all", None)] + ([("converged", merged[f"{key}_conv"])] if converged else [])
-    for label, mask in parts:
-        f = figures[f"{figure_key}_{label}"] = error_summary(merged[f"{key}_pos"], merged[f"{key}_vel"], mask)
+    parts = [("all", "all", None)]          # (row label, figure key suffix, samples)
+    if converged:
+        conv = np.asarray(merged[f"{key}_conv"], bool)
+        parts.append(("converged", "converged", conv))
+        if f"{key}_hidden" in merged:
+            parts.append(("converged, in full view", "converged_full_view",
+                          conv & ~np.asarray(merged[f"{key}_hidden"], bool)))
+    for label, suffix, mask in parts:
+        f = figures[f"{figure_key}_{suffix}"] = error_summary(merged[f"{key}_pos"], merged[f"{key}_vel"], mask)
         rows.append([name, label] + [f[k] for k in ERROR_KEYS])
     return rows
 

@@ -390,6 +390,8 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     assert abs(det_fig["measurements"]["elevation_error_mean_rad"]) < 5e-3
     assert abs(det_fig["measurements"]["azimuth_error_mean_rad"]) < 3e-3
     assert det_fig["plkf_converged"]["n"] > 100 and 0 < det_fig["plkf_converged"]["pos_mean_m"] < 0.5
+    # the converged samples in full view (none of a neighbour partly behind a nearer robot): a subset
+    assert 0 < det_fig["plkf_converged_full_view"]["n"] <= det_fig["plkf_converged"]["n"]
     fitted = det_fig["plkf_fitted_r"]
     tuning_measured = det_fig["fitted_r_measurements"]
     assert fitted["sigma_mu2"] == pytest.approx(tuning_measured["bearing_error_rms_rad"] ** 2 / 2)

@@ -52,6 +52,15 @@ def vision_graph(pos: np.ndarray, mask: np.ndarray, detection_range_m: float,
     half-width asin((diameter/2) / |p_k - p_i|)).  A robot whose centre is hidden
     counts as unseen even if an edge of it shows: a detector cannot place it.
     """
+    dist = np.linalg.norm(relative_positions(pos), axis=-1)
+    return valid_pairs(mask) & (dist <= detection_range_m) & ~hidden_by_nearer(pos, mask, diameter_m, False)
+
+
+def hidden_by_nearer(pos: np.ndarray, mask: np.ndarray, diameter_m: float, any_part: bool) -> np.ndarray:
+    """[B, N, N]: j is hidden from i by a nearer robot k, at its centre (any_part False: the
+    bearing to j lies within k's angular half-width, vision_graph's rule) or in any part
+    (any_part True: j's and k's angular extents overlap, so j's box shows less than its
+    width and its field angle, the PLKF's range, reads too far)."""
     valid = valid_pairs(mask)
     rel = relative_positions(pos)
     dist = np.linalg.norm(rel, axis=-1)                                   # [B, N, N]
@@ -61,9 +70,9 @@ def vision_graph(pos: np.ndarray, mask: np.ndarray, detection_range_m: float,
     dphi = bearing[:, :, :, None] - bearing[:, :, None, :]
     dphi = np.abs(np.arctan2(np.sin(dphi), np.cos(dphi)))
     nearer = dist[:, :, None, :] < dist[:, :, :, None]
-    blocks = valid[:, :, None, :] & nearer & (dphi < half_width[:, :, None, :])
-    occluded = blocks.any(axis=-1)
-    return valid & (dist <= detection_range_m) & ~occluded
+    reach = half_width[:, :, None, :] + (half_width[:, :, :, None] if any_part else 0.0)
+    blocks = valid[:, :, None, :] & nearer & (dphi < reach)
+    return valid & blocks.any(axis=-1)
 
 
 def group_graph(group: np.ndarray, mask: np.ndarray) -> np.ndarray:

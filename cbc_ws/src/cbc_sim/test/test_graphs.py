@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from cbc_sim.graphs import (adjacency_to_edges, edges_to_adjacency, group_graph, knn_graph, range_graph,
-                            vision_graph)
+from cbc_sim.graphs import (adjacency_to_edges, edges_to_adjacency, group_graph, hidden_by_nearer, knn_graph,
+                            range_graph, vision_graph)
 
 
 def batch(points, mask=None):
@@ -51,6 +51,19 @@ def test_vision_rule_hides_robot_behind_nearer_one():
     # Moving robot 2 to a bearing of 11 deg (0.39 m off axis at 2 m) makes it visible.
     pos2, _ = batch([[0, 0], [1, 0], [2, 0.39], [4, 1], [0, 1.5]])
     assert vision_graph(pos2, mask, 3.0, 0.3)[0, 0, 2]
+
+
+def test_a_robot_partly_behind_a_nearer_one_is_seen_but_not_in_full_view():
+    # From 0, robot 1 at 1 m spans +-8.6 deg.  Robot 2 at 2 m spans +-4.2 deg around its bearing.
+    mask = np.ones((1, 3), bool)
+    behind, _ = batch([[0, 0], [1, 0], [2, 0.05]])          # bearing 1.4 deg: its centre hidden
+    edge, _ = batch([[0, 0], [1, 0], [2, 0.39]])            # 11 deg < 8.6 + 4.2: an edge hidden
+    clear, _ = batch([[0, 0], [1, 0], [2, 0.5]])            # 14 deg: wholly in view
+    for pos, centre, part in [(behind, True, True), (edge, False, True), (clear, False, False)]:
+        assert hidden_by_nearer(pos, mask, 0.3, False)[0, 0, 2] == centre
+        assert hidden_by_nearer(pos, mask, 0.3, True)[0, 0, 2] == part
+        assert vision_graph(pos, mask, 3.0, 0.3)[0, 0, 2] == (not centre)
+        assert not hidden_by_nearer(pos, mask, 0.3, True)[0, 0, 1]       # the nearer one is never behind
 
 
 def test_group_rule():
