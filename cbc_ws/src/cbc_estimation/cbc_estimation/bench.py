@@ -161,7 +161,7 @@ class DetectorCamera:
 
     def __init__(self, model: Path, seed: int, profile: str = "cpu", noise_std: float = 2.0,
                  threads: int = 2) -> None:
-        from cbc_perception.detector import panorama_measurements
+        from cbc_perception.detector import HeightCue, panorama_measurements
         from cbc_perception.detector_cli import OnnxDetector
         from cbc_perception.stitch import Stitcher
         from cbc_sim.camera import load_rig
@@ -169,6 +169,9 @@ class DetectorCamera:
         self.panorama_measurements = panorama_measurements
         self.detector = OnnxDetector(model, threads)
         self.rig = load_rig(None, profile)
+        robot = SimParams().robot       # as detector_node's defaults
+        self.height_cue = HeightCue(robot.height_m, robot.diameter_m, self.rig.camera_height_m,
+                                    self.detector.height_offset_px)
         self.stitcher = Stitcher(self.rig)
         self.renderer = Renderer(self.rig, SimParams().robot, seed, RenderOptions(randomize=False, noise_std=noise_std))
 
@@ -178,7 +181,8 @@ class DetectorCamera:
         for i in range(len(pos)):
             pano, _ = self.stitcher.stitch(list(frames[i]))
             ids = self.stitcher.stitch_ids(id_frames[i])
-            boxes, _, bearings, angles = self.panorama_measurements(*self.detector.detect(pano), self.rig.panorama)
+            boxes, _, bearings, angles = self.panorama_measurements(*self.detector.detect(pano), self.rig.panorama,
+                                                                    height_cue=self.height_cue)
             dets = [(g, float(th), j) for g, th, j in zip(bearings, angles, box_robots(ids, boxes))]
             out.append(Observation(dets, np.nonzero(visible[i])[0]))
         return out

@@ -265,13 +265,69 @@ def drop_fragments(boxes: np.ndarray, scores: np.ndarray, panorama, max_aspect: 
     return boxes[keep], scores[keep]
 
 
-def panorama_measurements(boxes: np.ndarray, scores: np.ndarray, panorama, fragment_aspect: float = FRAGMENT_ASPECT):
+PARTLY_HIDDEN_GAP = 0.5     # a box this many of its half-widths or closer to a wider one may be cut by it
+
+
+@dataclass
+class HeightCue:
+    """The field angle of a box that a nearer robot may cut, from the box's height instead of
+    its width.
+
+    A robot partly behind a nearer one shows a narrower box, and its field angle, the PLKF's
+    range, reads it too far: on flocking bags (seeds 4-6, 2026-12-21) those 0.25% of the
+    samples had a mean error of 0.57 m and carried half of the squared position error.  The
+    nearer robot hides columns of it, not rows, so the box's height still holds its range: the
+    panorama's rows are linear in tan(elevation), and with the camera between the robots'
+    bottom and top both box edges are the rim nearest to it, at horizontal distance d - l/2,
+    so d = H / (tan_top - tan_bottom) + l/2 for robots of height H and diameter l.  The box
+    height of the detector runs `offset_px` above the geometric one (the model's metadata
+    `height_offset_px`; cbc detector calibrate fits it).  A box is taken as cut when it ends
+    within `gap_half_widths` of its own half-width of a wider box's angular extent.  Replayed
+    on those bags with the configuration's PLKF, the converged error went from 0.0195 +- 0.0401
+    m to 0.0192 +- 0.0303 m with no offset and 0.0182 +- 0.0249 m with 1.0 px, 2.3% of the boxes
+    taken as cut."""
+    robot_height_m: float
+    diameter_m: float
+    camera_height_m: float
+    offset_px: float = 0.0
+    gap_half_widths: float = PARTLY_HIDDEN_GAP
+
+    def usable(self) -> bool:
+        """The geometry above holds: the camera lies between the robots' bottom and top."""
+        return 0.0 < self.camera_height_m < self.robot_height_m
+
+    def field_angles(self, boxes: np.ndarray, panorama) -> np.ndarray:
+        """[K] rad: the field angle each box's height implies."""
+        boxes = np.asarray(boxes, float).reshape(-1, 4)
+        dtan = np.maximum(boxes[:, 3] - boxes[:, 1] - self.offset_px, 1.0) / panorama.focal_px
+        distance_m = self.robot_height_m / dtan + self.diameter_m / 2
+        return 2.0 * np.arcsin(np.clip(self.diameter_m / (2.0 * distance_m), 0.0, 1.0))
+
+
+def partly_hidden_boxes(bearings: np.ndarray, angles: np.ndarray,
+                        gap_half_widths: float = PARTLY_HIDDEN_GAP) -> np.ndarray:
+    """[K] bool: boxes whose angular extent ends within gap_half_widths of their own half-width
+    of a wider box's (HeightCue): robots a nearer one may partly hide."""
+    bearings, angles = np.asarray(bearings, float).reshape(-1, 3), np.asarray(angles, float).reshape(-1)
+    azimuth = np.arctan2(bearings[:, 1], bearings[:, 0])
+    apart = np.abs(np.angle(np.exp(1j * (azimuth[:, None] - azimuth[None, :]))))
+    gap = apart - (angles[:, None] + angles[None, :]) / 2
+    beside_wider = (angles[None, :] > angles[:, None]) & (gap < gap_half_widths * angles[:, None] / 2)
+    return beside_wider.any(axis=1)
+
+
+def panorama_measurements(boxes: np.ndarray, scores: np.ndarray, panorama, fragment_aspect: float = FRAGMENT_ASPECT,
+                          height_cue: HeightCue | None = None):
     """Detector boxes of one panorama (px) -> (boxes, scores, unit bearings [K, 3], field
     angles [K] rad), one per robot view (wrap copies and pieces of robots dropped): what
-    detector_node publishes and the PLKF takes."""
+    detector_node publishes and the PLKF takes.  height_cue: the field angles of boxes a
+    nearer robot may cut come from their heights (HeightCue); None: every one from its width."""
     boxes, scores = drop_duplicate_boxes(boxes, scores, panorama)
     boxes, scores = drop_fragments(boxes, scores, panorama, fragment_aspect)
     bearings, angles = box_measurements(boxes, panorama)
+    if height_cue is not None and height_cue.usable() and len(angles) > 1:
+        cut = partly_hidden_boxes(bearings, angles, height_cue.gap_half_widths)
+        angles = np.where(cut, height_cue.field_angles(boxes, panorama), angles)
     return boxes, scores, bearings, angles
 
 
@@ -308,7 +364,14 @@ def matched_widths(predictions: list, truths: list, iou_threshold: float = 0.5,
     overlaps it by at least `iou_threshold`: predictions [(boxes, scores)], truths [boxes].
     The true width is the true box's, or its entry of `truth_widths` [widths per scene] when
     given (NaN entries: left out)."""
-    pred_w, true_w = [], []
+    boxes, true_w = matched_boxes(predictions, truths, iou_threshold, truth_widths)
+    return boxes[:, 2] - boxes[:, 0], true_w
+
+
+def matched_boxes(predictions: list, truths: list, iou_threshold: float = 0.5,
+                  truth_widths: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(predicted boxes [M, 4], true widths [M] px) of matched_widths' matches."""
+    pred, true_w = [], []
     for k, ((boxes, _), gt) in enumerate(zip(predictions, truths)):
         if not len(boxes) or not len(gt):
             continue
@@ -317,10 +380,22 @@ def matched_widths(predictions: list, truths: list, iou_threshold: float = 0.5,
         hit = iou[np.arange(len(boxes)), best] >= iou_threshold
         widths = gt[:, 2] - gt[:, 0] if truth_widths is None else np.asarray(truth_widths[k], float)
         hit &= np.isfinite(widths[best])
-        pred_w.append(boxes[hit, 2] - boxes[hit, 0])
+        pred.append(np.asarray(boxes, float)[hit])
         true_w.append(widths[best[hit]])
-    cat = lambda xs: np.concatenate(xs) if xs else np.zeros(0)
-    return cat(pred_w), cat(true_w)
+    return (np.concatenate(pred) if pred else np.zeros((0, 4))), (np.concatenate(true_w) if true_w else np.zeros(0))
+
+
+def fit_height_offset(boxes: np.ndarray, whole_widths_px: np.ndarray, panorama, robot_height_m: float,
+                      diameter_m: float) -> float:
+    """The median px by which box heights exceed the geometric height of their robots (HeightCue),
+    from matched boxes [M, 4] and their robots' whole widths [M] px (their distances); 0 with none."""
+    boxes = np.asarray(boxes, float).reshape(-1, 4)
+    if not len(boxes):
+        return 0.0
+    theta = np.asarray(whole_widths_px, float) * panorama.rad_per_px
+    distance_m = diameter_m / (2.0 * np.sin(theta / 2))
+    geometric_px = panorama.focal_px * robot_height_m / (distance_m - diameter_m / 2)
+    return float(np.median(boxes[:, 3] - boxes[:, 1] - geometric_px))
 
 
 def fit_width_calibration(pred_w_px: np.ndarray, true_w_px: np.ndarray, bins: int = 8,

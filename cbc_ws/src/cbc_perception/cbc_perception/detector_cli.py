@@ -8,6 +8,9 @@
 Training ends with the width calibration (detector.fit_width_calibration) fitted on
 held-out scenes of the simulator's nominal look, the one sim_node renders; it is stored
 in the ONNX file's metadata ("width_calibration") and applied by OnnxDetector.detect.
+The same scenes give the px by which boxes run taller than their robots' geometric height
+(detector.fit_height_offset, metadata "height_offset_px"), which detector.HeightCue takes
+out when it ranges a robot partly behind a nearer one by its box height.
 On real cameras, recalibrate on labelled frames of their look.
 
 Held-out scenes use seeds the training never saw (different worlds, looks and poses).
@@ -26,9 +29,11 @@ import numpy as np
 from cbc_sim import cli_util
 from cbc_sim.camera import load_rig
 from cbc_sim.errors import InputError
+from cbc_sim.params import SimParams
 
 from .detector import (DetectorConfig, average_precision, build_net, calibrate_box_widths, decode,
-                       detector_loss, encode_targets, fit_width_calibration, matched_widths)
+                       detector_loss, encode_targets, fit_height_offset, fit_width_calibration, matched_boxes,
+                       matched_widths)
 from .scenes import random_scenes
 
 TRAIN_SEED_BASE, EVAL_SEED, CALIBRATION_SEED = 1000, 999, 998
@@ -148,6 +153,9 @@ class OnnxDetector:
         self.config = DetectorConfig(**self.model.config)
         # [[panorama px, ratio], ...]; a model exported before calibration existed has none
         self.width_calibration = json.loads(self.model.meta.get("width_calibration", "[]"))
+        # px the boxes run taller than the robots' geometric height (detector.HeightCue); 0 when
+        # the model was calibrated before that was fitted
+        self.height_offset_px = float(self.model.meta.get("height_offset_px", 0.0))
 
     def detect(self, panorama: np.ndarray, calibrated: bool = True):
         """(boxes [K, 4] in panorama px, scores [K]) of one RGB panorama; box widths corrected by
@@ -186,8 +194,12 @@ def calibrate(model_path: Path, profile: str, scenes: int, seed: int, progress: 
     raw_widths = matched_widths(raw, truths, truth_widths=physical)
     knots = fit_width_calibration(*raw_widths)
     corrected = [(calibrate_box_widths(b, knots), s) for b, s in raw]
-    set_metadata(model_path, {"width_calibration": json.dumps(knots)})
-    return {"knots": knots, "scenes": scenes, "seed": seed, "look": "nominal (randomize=False)",
+    robot = SimParams().robot
+    height_offset_px = fit_height_offset(*matched_boxes(raw, truths, truth_widths=physical), rig.panorama,
+                                         robot.height_m, robot.diameter_m)
+    set_metadata(model_path, {"width_calibration": json.dumps(knots), "height_offset_px": repr(height_offset_px)})
+    return {"knots": knots, "height_offset_px": height_offset_px, "scenes": scenes, "seed": seed,
+            "look": "nominal (randomize=False)",
             "target": "physical width of whole robots (scenes.whole_robot_widths_px)",
             "before": width_figures(*raw_widths),
             "after": width_figures(*matched_widths(corrected, truths, truth_widths=physical))}
@@ -232,7 +244,8 @@ def cmd_calibrate(args) -> int:
     b, a = r["before"], r["after"]
     print(f"width calibration -> {args.model}: {len(r['knots'])} knots from {a['matched_boxes']} boxes; "
           f"predicted/physical width median {b['width_ratio_median']:.3f} -> {a['width_ratio_median']:.3f}, "
-          f"|error| median {b['width_error_abs_median']:.3f} -> {a['width_error_abs_median']:.3f}")
+          f"|error| median {b['width_error_abs_median']:.3f} -> {a['width_error_abs_median']:.3f}; "
+          f"box height offset {r['height_offset_px']:.2f} px")
     return 0
 
 
@@ -261,7 +274,7 @@ def build_parser():
     e.add_argument("--seed", type=int, default=EVAL_SEED, help="scene seed (training uses 1000 + seed)")
     e.add_argument("--quiet", action="store_true", help="no progress bars")
     c = cli_util.add_command(sub, "calibrate", cmd_calibrate,
-                             "fit the box-width calibration on nominal-look scenes and store it in the model")
+                             "fit the box-width calibration and height offset on nominal-look scenes and store them in the model")
     c.add_argument("--model", required=True, help="detector.onnx (rewritten in place, metadata only)")
     c.add_argument("--profile", default="cpu", choices=["cpu", "paper"], help="camera profile of the scenes")
     c.add_argument("--scenes", type=int, default=300, help="calibration scenes")

@@ -16,10 +16,11 @@ from sensor_msgs.msg import Image
 
 from cbc_sim.camera import load_rig
 from cbc_sim.errors import ConfigError, InputError
+from cbc_sim.params import RobotParams
 from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
 from cbc_sim.ros_convert import detection_array_msg, image_array, stamp_to_ns
 
-from .detector import FRAGMENT_ASPECT, panorama_measurements
+from .detector import FRAGMENT_ASPECT, PARTLY_HIDDEN_GAP, HeightCue, panorama_measurements
 from .detector_cli import OnnxDetector
 
 
@@ -34,12 +35,27 @@ class DetectorNode(Node):
         self.fragment_aspect = declare(self, "fragment_aspect", FRAGMENT_ASPECT,
                                        "width / height under which a box beside another one (or cut by the panorama "
                                        "edge) is a piece of a robot and dropped; 0 keeps every box", 0.0, 10.0)
+        robot = RobotParams()
+        use_height = declare(self, "partly_hidden_from_height", True,
+                             "a box beside a wider one (a robot a nearer one may cut) takes its field angle from "
+                             "its height, not its width (cbc_perception.detector.HeightCue)")
+        gap = declare(self, "partly_hidden_gap", PARTLY_HIDDEN_GAP,
+                      "a box whose angular extent ends this many of its half-widths or closer to a wider box's "
+                      "is taken as cut", 0.0, 10.0)
+        robot_height = declare(self, "robot_height_m", robot.height_m, "the robots' height, m", 0.0)
+        diameter = declare(self, "robot_diameter_m", robot.diameter_m, "the robots' diameter, m", 0.0)
         if not model:
             raise ConfigError("model", model, "a detector.onnx; make one with `cbc detector train --out DIR`")
         self.detector = OnnxDetector(model, threads)
         if score >= 0:
             self.detector.config.score_threshold = score
-        self.panorama = load_rig(camera_file or None, profile).panorama
+        rig = load_rig(camera_file or None, profile)
+        self.panorama = rig.panorama
+        self.height_cue = HeightCue(robot_height, diameter, rig.camera_height_m, self.detector.height_offset_px,
+                                    gap) if use_height else None
+        if self.height_cue is not None and not self.height_cue.usable():
+            self.get_logger().warning(f"partly_hidden_from_height: off, the camera ({rig.camera_height_m:g} m) is "
+                                      f"not between the robots' bottom and top (robot_height_m {robot_height:g})")
         self.pub = self.create_publisher(DetectionArray, "detections", QoSProfile(depth=10))
         self.create_subscription(Image, "panorama", self.on_panorama, qos_profile_sensor_data)
         self.bad_log = Throttle(1.0)
@@ -55,7 +71,7 @@ class DetectorNode(Node):
             return
         with Timed(self.stats):
             boxes, scores, bearings, angles = panorama_measurements(*self.detector.detect(img), self.panorama,
-                                                                      self.fragment_aspect)
+                                                                      self.fragment_aspect, self.height_cue)
             out = detection_array_msg(stamp_to_ns(msg.header.stamp), msg.header.frame_id, boxes, scores, bearings,
                                       angles, None, img.shape[:2])
             self.pub.publish(out)

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from cbc_sim.camera import CameraRig, subtended_angle_rad
+from cbc_sim.graphs import hidden_by_nearer
 from cbc_sim.kinematics import rotate
 from cbc_sim.params import SimParams
 from cbc_sim.render import Renderer, RenderOptions
@@ -54,11 +55,10 @@ def whole_robot_widths_px(panorama, boxes: np.ndarray, owners: np.ndarray, rel_x
 
     rel_xy [M, 2]: every other robot's position relative to the observer (m), owners index
     it.  A robot is partly hidden when a nearer one's angular extent overlaps its own."""
+    rel_xy = np.asarray(rel_xy, float).reshape(-1, 2)
     dist = np.linalg.norm(rel_xy, axis=1)
-    half = 0.5 * subtended_angle_rad(dist, diameter_m)
-    az = np.arctan2(rel_xy[:, 1], rel_xy[:, 0])
-    gap = np.abs(np.angle(np.exp(1j * (az[:, None] - az[None, :]))))          # [M, M] rad
-    hidden = ((gap < half[:, None] + half[None, :]) & (dist[None, :] < dist[:, None])).any(1)
+    observer_first = np.vstack([np.zeros((1, 2)), rel_xy])[None]             # [1, 1 + M, 2]
+    hidden = hidden_by_nearer(observer_first, np.ones((1, len(rel_xy) + 1), bool), diameter_m, True)[0, 0, 1:]
     widths = subtended_angle_rad(dist[owners], diameter_m) / panorama.rad_per_px
     cut = (boxes[:, 0] <= 0) | (boxes[:, 2] >= panorama.width_px)
     return np.where(hidden[owners] | cut, np.nan, widths)

@@ -153,6 +153,51 @@ def test_a_robot_on_the_panorama_seam_is_measured_once(azimuth_rad):
     assert 0.7 * expected_angle < angles[0] < 1.4 * expected_angle
 
 
+def test_a_robot_partly_behind_a_nearer_one_is_ranged_by_its_box_height():
+    """A robot at 2.5 m, a third of it behind one at 0.8 m: its box is narrower, so its width reads
+    it too far; its height, which the nearer robot does not cut, reads it closer to the truth."""
+    from cbc_perception.detector import HeightCue, panorama_measurements
+    rig = load_rig(None, "cpu")
+    robot = RobotParams()
+    near, far = np.array([0.8, 0.0]), 2.5 * np.array([np.cos(np.radians(14.0)), np.sin(np.radians(14.0))])
+    images, _, _ = Renderer(rig, robot, 0, RenderOptions(randomize=False, noise_std=2.0)).render(
+        np.zeros(2), 0.0, np.stack([near, far]))
+    panorama, _ = Stitcher(rig).stitch(list(images))
+    detector = OnnxDetector(REPO / "models" / "detector_cpu.onnx")
+    raw = detector.detect(panorama)
+    cue = HeightCue(robot.height_m, robot.diameter_m, rig.camera_height_m, detector.height_offset_px)
+    _, _, bearings, by_width = panorama_measurements(*raw, rig.panorama)
+    _, _, _, with_cue = panorama_measurements(*raw, rig.panorama, height_cue=cue)
+    assert len(by_width) == 2
+    far_k = int(np.argmax(np.arctan2(bearings[:, 1], bearings[:, 0])))
+    to_range = lambda angle: robot.diameter_m / 2 / np.sin(angle / 2)
+    width_error = to_range(by_width[far_k]) - 2.5
+    assert width_error > 0.25                          # the cut box: 10% too far or more
+    assert abs(to_range(with_cue[far_k]) - 2.5) < width_error / 2
+    assert with_cue[1 - far_k] == by_width[1 - far_k]  # the nearer, whole one keeps its width
+
+
+def test_partly_hidden_boxes_and_the_field_angle_of_a_box_height():
+    from cbc_perception.detector import HeightCue, fit_height_offset, partly_hidden_boxes
+    from cbc_sim.camera import unit_direction
+    az = np.radians([0.0, 12.0, 40.0])                   # a wide box, one ending 0.4 deg from it, one far off
+    angles = np.radians([20.0, 6.0, 6.0])
+    bearings = unit_direction(az, np.zeros(3)).reshape(-1, 3)
+    # gap to the wide one: 12 - 13 = -1 deg (overlap), and 40 - 13 = 27 deg
+    assert partly_hidden_boxes(bearings, angles).tolist() == [False, True, False]
+    assert partly_hidden_boxes(bearings, angles, gap_half_widths=10.0).tolist() == [False, True, True]
+    # hand-computed: at 2 m, with H 0.25 m, l 0.3 m, the box spans tan 0.25 / 1.85 of the panorama
+    pano = load_rig(None, "cpu").panorama
+    cue = HeightCue(0.25, 0.3, 0.2, offset_px=1.5)
+    height_px = pano.focal_px * 0.25 / (2.0 - 0.15) + 1.5
+    box = np.array([[100.0, 40.0, 110.0, 40.0 + height_px]])
+    assert cue.field_angles(box, pano)[0] == pytest.approx(2 * np.arcsin(0.15 / 2.0))
+    assert cue.usable() and not HeightCue(0.25, 0.3, 0.3).usable()    # a camera above the robots' tops
+    # the offset fitted back from such boxes and their whole widths (px of the true field angle)
+    whole_px = np.full(3, 2 * np.arcsin(0.15 / 2.0) / pano.rad_per_px)
+    assert fit_height_offset(np.repeat(box, 3, 0), whole_px, pano, 0.25, 0.3) == pytest.approx(1.5)
+
+
 def test_duplicate_boxes_keep_the_wider_copy_and_leave_neighbouring_robots_alone():
     from cbc_perception.detector import drop_duplicate_boxes
     from cbc_sim.camera import Panorama
@@ -288,6 +333,8 @@ def test_cbc_detector_calibrate_stores_knots_in_the_model(tmp_path, capsys):
     # fitted to the robots' physical widths, which the pixel-extent labels the detector learned
     # overstate by under a pixel: every knot a little under 1, most at the narrow end
     assert len(knots) >= 2 and all(0.8 < r < 1.05 for _, r in knots) and knots[0][1] < knots[-1][1]
+    # and the box height's offset from the robots' geometric height (1.14 px on 300 scenes)
+    assert 0.5 < OnnxDetector(model).height_offset_px < 2.0
     assert detector_cli.main(["calibrate", "--model", str(tmp_path / "none.onnx"), "--scenes", "3", "--quiet"]) == 2
     assert "none.onnx" in capsys.readouterr().err
 
