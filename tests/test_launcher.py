@@ -61,8 +61,8 @@ def test_robot_mode_starts_one_robots_five_nodes_and_stops_cleanly(tmp_path):
     # 5.10 s once on a loaded machine, with every node stopped on SIGINT.)
     if "killed:" in out:
         # One exception, rare and not understood (README, "Running the swarm"): a node that took
-        # its clean way out and hangs inside rclpy's own destroy_node (CI once, 1 in ~150 local
-        # launches under load).  Tolerated only with that stack, and reported; any other kill fails.
+        # its clean way out and hangs inside rclpy's own destroy_node (CI once, 1 in 100 local
+        # launches, 40 of them under load).  Tolerated only with that stack, and reported; any other kill fails.
         stacks = out.split("(its stacks at the SIGUSR1):")[1:]
         assert stacks and all("rclpy/node.py" in st and "in destroy_node" in st and "in run_nodes" in st
                               for st in stacks), out
