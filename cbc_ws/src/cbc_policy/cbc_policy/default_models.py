@@ -94,7 +94,9 @@ RECIPES = [
              "sharing the 2 cores with lighter jobs. v5 is v4's recipe after two fixes: the mirror augmentation's "
              "centre offset (v4 put its boxes 1.0 px left of their labels, mAP 0.927) and the renderer's "
              "half-pixel drawing offset; the train command ends with a width calibration on 300 scenes, the "
-             "second command refits it on the same scenes"),
+             "second command refits it on the same scenes. Recalibrated on 2026-12-21 with that second command, "
+             "which since then also fits the box height offset (height_offset_px 1.14) for ranging partly hidden "
+             "robots; the weights and mAP are unchanged"),
     Recipe(
         model="attention_cpu.onnx",
         commands=["cbc sim record --scenario two_groups --duration 90 --frame-rate 5 --seed 11 "
