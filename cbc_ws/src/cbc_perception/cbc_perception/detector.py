@@ -284,7 +284,7 @@ class HeightCue:
     `height_offset_px`; cbc detector calibrate fits it).  A box is taken as cut when it ends
     within `gap_half_widths` of its own half-width of a wider box's angular extent.  Replayed
     on those bags with the configuration's PLKF, the converged error went from 0.0195 +- 0.0401
-    m to 0.0192 +- 0.0303 m with no offset and 0.0182 +- 0.0249 m with 1.0 px, 2.3% of the boxes
+    m to 0.0192 +- 0.0303 m with no offset and 0.0182 +- 0.0249 m with 1.14 px, 2.3% of the boxes
     taken as cut."""
     robot_height_m: float
     diameter_m: float
