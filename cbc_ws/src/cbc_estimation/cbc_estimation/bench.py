@@ -173,7 +173,7 @@ class DetectorCamera:
         self.height_cue = HeightCue(robot.height_m, robot.diameter_m, self.rig.camera_height_m,
                                     self.detector.height_offset_px)
         self.stitcher = Stitcher(self.rig)
-        self.renderer = Renderer(self.rig, SimParams().robot, seed, RenderOptions(randomize=False, noise_std=noise_std))
+        self.renderer = Renderer(self.rig, robot, seed, RenderOptions(randomize=False, noise_std=noise_std))
 
     def observe(self, pos, yaw, vel, visible, rng) -> list:
         frames, id_frames, _ = self.renderer.render_swarm(pos, yaw)

@@ -87,6 +87,7 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
+from cbc_sim.camera import subtended_distance_m
 from cbc_sim.errors import require_range
 
 
@@ -158,7 +159,7 @@ def check_measurement(bearing: np.ndarray, theta: float) -> np.ndarray:
 def horizontal_range(theta: float, diameter_m: float) -> float:
     """rho = (l / 2) / sin(theta / 2) (m): the horizontal distance at which a robot of
     diameter l spans the azimuthal field angle theta."""
-    return 0.5 * diameter_m / np.sin(0.5 * theta)
+    return subtended_distance_m(theta, diameter_m)
 
 
 def pseudo_measurement(bearing: np.ndarray, theta: float, diameter_m: float) -> np.ndarray:

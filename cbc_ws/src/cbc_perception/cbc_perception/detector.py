@@ -38,7 +38,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from cbc_sim.camera import unit_direction
+from cbc_sim.camera import subtended_angle_rad, subtended_distance_m, unit_direction
 
 
 @dataclass
@@ -296,12 +296,15 @@ class HeightCue:
         """The geometry above holds: the camera lies between the robots' bottom and top."""
         return 0.0 < self.camera_height_m < self.robot_height_m
 
+    def geometric_height_px(self, distance_m: np.ndarray, panorama) -> np.ndarray:
+        """[K] px: the height of a robot's box at horizontal distance distance_m, offset left out."""
+        return panorama.focal_px * self.robot_height_m / (np.asarray(distance_m, float) - self.diameter_m / 2)
+
     def field_angles(self, boxes: np.ndarray, panorama) -> np.ndarray:
-        """[K] rad: the field angle each box's height implies."""
+        """[K] rad: the field angle each box's height implies (geometric_height_px inverted)."""
         boxes = np.asarray(boxes, float).reshape(-1, 4)
         dtan = np.maximum(boxes[:, 3] - boxes[:, 1] - self.offset_px, 1.0) / panorama.focal_px
-        distance_m = self.robot_height_m / dtan + self.diameter_m / 2
-        return 2.0 * np.arcsin(np.clip(self.diameter_m / (2.0 * distance_m), 0.0, 1.0))
+        return subtended_angle_rad(self.robot_height_m / dtan + self.diameter_m / 2, self.diameter_m)
 
 
 def partly_hidden_boxes(bearings: np.ndarray, angles: np.ndarray,
@@ -385,17 +388,15 @@ def matched_boxes(predictions: list, truths: list, iou_threshold: float = 0.5,
     return (np.concatenate(pred) if pred else np.zeros((0, 4))), (np.concatenate(true_w) if true_w else np.zeros(0))
 
 
-def fit_height_offset(boxes: np.ndarray, whole_widths_px: np.ndarray, panorama, robot_height_m: float,
-                      diameter_m: float) -> float:
-    """The median px by which box heights exceed the geometric height of their robots (HeightCue),
-    from matched boxes [M, 4] and their robots' whole widths [M] px (their distances); 0 with none."""
+def fit_height_offset(boxes: np.ndarray, whole_widths_px: np.ndarray, panorama, cue: HeightCue) -> float:
+    """The median px by which box heights exceed the geometric height of their robots (cue's
+    geometry, its offset left out), from matched boxes [M, 4] and their robots' whole widths [M]
+    px (their distances); 0 with none."""
     boxes = np.asarray(boxes, float).reshape(-1, 4)
     if not len(boxes):
         return 0.0
-    theta = np.asarray(whole_widths_px, float) * panorama.rad_per_px
-    distance_m = diameter_m / (2.0 * np.sin(theta / 2))
-    geometric_px = panorama.focal_px * robot_height_m / (distance_m - diameter_m / 2)
-    return float(np.median(boxes[:, 3] - boxes[:, 1] - geometric_px))
+    distance_m = subtended_distance_m(panorama.angle_of_width(whole_widths_px), cue.diameter_m)
+    return float(np.median(boxes[:, 3] - boxes[:, 1] - cue.geometric_height_px(distance_m, panorama)))
 
 
 def fit_width_calibration(pred_w_px: np.ndarray, true_w_px: np.ndarray, bins: int = 8,

@@ -31,7 +31,7 @@ from cbc_sim.camera import load_rig
 from cbc_sim.errors import InputError
 from cbc_sim.params import SimParams
 
-from .detector import (DetectorConfig, average_precision, build_net, calibrate_box_widths, decode,
+from .detector import (DetectorConfig, HeightCue, average_precision, build_net, calibrate_box_widths, decode,
                        detector_loss, encode_targets, fit_height_offset, fit_width_calibration, matched_boxes,
                        matched_widths)
 from .scenes import random_scenes
@@ -196,7 +196,7 @@ def calibrate(model_path: Path, profile: str, scenes: int, seed: int, progress: 
     corrected = [(calibrate_box_widths(b, knots), s) for b, s in raw]
     robot = SimParams().robot
     height_offset_px = fit_height_offset(*matched_boxes(raw, truths, truth_widths=physical), rig.panorama,
-                                         robot.height_m, robot.diameter_m)
+                                         HeightCue(robot.height_m, robot.diameter_m, rig.camera_height_m))
     set_metadata(model_path, {"width_calibration": json.dumps(knots), "height_offset_px": repr(height_offset_px)})
     return {"knots": knots, "height_offset_px": height_offset_px, "scenes": scenes, "seed": seed,
             "look": "nominal (randomize=False)",

@@ -16,8 +16,8 @@ from sensor_msgs.msg import Image
 
 from cbc_sim.camera import load_rig
 from cbc_sim.errors import ConfigError, InputError
-from cbc_sim.params import RobotParams
 from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
+from cbc_sim.params import RobotParams
 from cbc_sim.ros_convert import detection_array_msg, image_array, stamp_to_ns
 
 from .detector import FRAGMENT_ASPECT, PARTLY_HIDDEN_GAP, HeightCue, panorama_measurements

@@ -195,7 +195,7 @@ def test_partly_hidden_boxes_and_the_field_angle_of_a_box_height():
     assert cue.usable() and not HeightCue(0.25, 0.3, 0.3).usable()    # a camera above the robots' tops
     # the offset fitted back from such boxes and their whole widths (px of the true field angle)
     whole_px = np.full(3, 2 * np.arcsin(0.15 / 2.0) / pano.rad_per_px)
-    assert fit_height_offset(np.repeat(box, 3, 0), whole_px, pano, 0.25, 0.3) == pytest.approx(1.5)
+    assert fit_height_offset(np.repeat(box, 3, 0), whole_px, pano, cue) == pytest.approx(1.5)
 
 
 def test_duplicate_boxes_keep_the_wider_copy_and_leave_neighbouring_robots_alone():

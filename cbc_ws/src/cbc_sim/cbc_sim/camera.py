@@ -136,6 +136,12 @@ def subtended_angle_rad(distance_m: np.ndarray, diameter_m: float) -> np.ndarray
     return 2.0 * np.arcsin(np.clip(0.5 * diameter_m / d, 0.0, 1.0))
 
 
+def subtended_distance_m(angle_rad: np.ndarray, diameter_m: float) -> np.ndarray:
+    """The inverse of subtended_angle_rad: the horizontal distance (m) at which a vertical
+    cylinder of `diameter_m` subtends `angle_rad`, (l / 2) / sin(angle / 2)."""
+    return 0.5 * diameter_m / np.sin(0.5 * np.asarray(angle_rad, float))
+
+
 @dataclass
 class CameraRig:
     cameras: list
