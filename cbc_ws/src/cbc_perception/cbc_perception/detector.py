@@ -285,7 +285,7 @@ class HeightCue:
     within `gap_half_widths` of its own half-width of a wider box's angular extent.  Replayed
     on those bags with the configuration's PLKF, the converged error went from 0.0195 +- 0.0401
     m to 0.0192 +- 0.0303 m with no offset and 0.0182 +- 0.0249 m with 1.14 px, 2.3% of the boxes
-    taken as cut."""
+    taken as cut.  cut_box_measurements applies it, and moves the cut box's azimuth too."""
     robot_height_m: float
     diameter_m: float
     camera_height_m: float
@@ -307,42 +307,81 @@ class HeightCue:
         return subtended_angle_rad(self.robot_height_m / dtan + self.diameter_m / 2, self.diameter_m)
 
 
+def cutting_sides(bearings: np.ndarray, angles: np.ndarray,
+                  gap_half_widths: float = PARTLY_HIDDEN_GAP) -> tuple[np.ndarray, np.ndarray]:
+    """([K] bool, [K] bool): boxes with a wider box's angular extent within gap_half_widths of
+    their own half-width (HeightCue) on their counter-clockwise side (larger azimuth), and on
+    their clockwise side: robots a nearer one may partly hide, and on which side."""
+    bearings, angles = np.asarray(bearings, float).reshape(-1, 3), np.asarray(angles, float).reshape(-1)
+    azimuth = np.arctan2(bearings[:, 1], bearings[:, 0])
+    towards = np.angle(np.exp(1j * (azimuth[None, :] - azimuth[:, None])))     # [k, m]: m's azimuth from k's
+    gap = np.abs(towards) - (angles[:, None] + angles[None, :]) / 2
+    beside_wider = (angles[None, :] > angles[:, None]) & (gap < gap_half_widths * angles[:, None] / 2)
+    return (beside_wider & (towards > 0)).any(axis=1), (beside_wider & (towards <= 0)).any(axis=1)
+
+
 def partly_hidden_boxes(bearings: np.ndarray, angles: np.ndarray,
                         gap_half_widths: float = PARTLY_HIDDEN_GAP) -> np.ndarray:
     """[K] bool: boxes whose angular extent ends within gap_half_widths of their own half-width
     of a wider box's (HeightCue): robots a nearer one may partly hide."""
-    bearings, angles = np.asarray(bearings, float).reshape(-1, 3), np.asarray(angles, float).reshape(-1)
-    azimuth = np.arctan2(bearings[:, 1], bearings[:, 0])
-    apart = np.abs(np.angle(np.exp(1j * (azimuth[:, None] - azimuth[None, :]))))
-    gap = apart - (angles[:, None] + angles[None, :]) / 2
-    beside_wider = (angles[None, :] > angles[:, None]) & (gap < gap_half_widths * angles[:, None] / 2)
-    return beside_wider.any(axis=1)
+    counter_clockwise, clockwise = cutting_sides(bearings, angles, gap_half_widths)
+    return counter_clockwise | clockwise
 
 
 def panorama_measurements(boxes: np.ndarray, scores: np.ndarray, panorama, fragment_aspect: float = FRAGMENT_ASPECT,
                           height_cue: HeightCue | None = None):
     """Detector boxes of one panorama (px) -> (boxes, scores, unit bearings [K, 3], field
     angles [K] rad), one per robot view (wrap copies and pieces of robots dropped): what
-    detector_node publishes and the PLKF takes.  height_cue: the field angles of boxes a
-    nearer robot may cut come from their heights (HeightCue); None: every one from its width."""
+    detector_node publishes and the PLKF takes.  height_cue: boxes a nearer robot may cut are
+    measured by cut_box_measurements; None: every one by its width and centre."""
     boxes, scores = drop_duplicate_boxes(boxes, scores, panorama)
     boxes, scores = drop_fragments(boxes, scores, panorama, fragment_aspect)
-    bearings, angles = box_measurements(boxes, panorama)
-    if height_cue is not None and height_cue.usable() and len(angles) > 1:
-        cut = partly_hidden_boxes(bearings, angles, height_cue.gap_half_widths)
-        angles = np.where(cut, height_cue.field_angles(boxes, panorama), angles)
-    return boxes, scores, bearings, angles
+    if height_cue is not None and height_cue.usable():
+        return (boxes, scores) + cut_box_measurements(boxes, panorama, height_cue)
+    return (boxes, scores) + box_measurements(boxes, panorama)
 
 
-def box_measurements(boxes: np.ndarray, panorama, scale_x: float = 1.0, scale_y: float = 1.0):
+def cut_box_measurements(boxes: np.ndarray, panorama, height_cue: HeightCue) -> tuple[np.ndarray, np.ndarray]:
+    """(unit bearings [K, 3], field angles [K] rad) of one panorama's boxes (px), those a nearer
+    robot may cut (cutting_sides) measured by what the cut leaves whole: the field angle from
+    the box height (HeightCue), and the centre's azimuth moved by half the angle hidden, the
+    height's field angle less the width's, towards the hiding robot (where a wider box lies on
+    one side only).  Why the azimuth: the box centre is the centre of the visible part, an
+    error that lasts as long as the robots stay so and that no filter averages away.  On the
+    flocking bags of seeds 4-6 (2026-12-21) the 528 boxes so taken pointed 14.9 mrad rms off
+    their robots' centres, and 5.7 mrad once moved (it grew, from 3.7 to 4.4 mrad, only on the 56
+    that ended 2 px or more from the wider box); replayed with the configuration's PLKF, the
+    converged error of the partly hidden samples went from 0.079 +- 0.046 m to 0.068 +- 0.050 m
+    and their position NEES from 14.0 to 2.4.  The elevation's near-rim correction
+    (centre_elevation_tan) takes the height's field angle too (elevation error 2.0 -> 1.8 mrad
+    rms on those boxes)."""
+    bearings, width_angles = box_measurements(boxes, panorama)
+    if len(width_angles) < 2:
+        return bearings, width_angles
+    counter_clockwise, clockwise = cutting_sides(bearings, width_angles, height_cue.gap_half_widths)
+    cut = counter_clockwise | clockwise
+    if not cut.any():
+        return bearings, width_angles
+    angles = np.where(cut, height_cue.field_angles(boxes, panorama), width_angles)
+    hidden_half_rad = np.maximum(angles - width_angles, 0.0) / 2
+    shift_rad = np.where(counter_clockwise & ~clockwise, hidden_half_rad,
+                         np.where(clockwise & ~counter_clockwise, -hidden_half_rad, 0.0))
+    return box_measurements(boxes, panorama, field_angles=angles, azimuth_shift_rad=shift_rad)[0], angles
+
+
+def box_measurements(boxes: np.ndarray, panorama, scale_x: float = 1.0, scale_y: float = 1.0,
+                     field_angles: np.ndarray | None = None, azimuth_shift_rad: np.ndarray | float = 0.0):
     """(unit bearings [K, 3], field angles [K] rad) of boxes given in detector-input pixels,
-    with (scale_x, scale_y) = panorama pixels per input pixel."""
+    with (scale_x, scale_y) = panorama pixels per input pixel.  field_angles: the boxes' field
+    angles where known otherwise (cut_box_measurements), None: from their widths; they set the
+    elevation's near-rim correction.  azimuth_shift_rad: added to each box centre's azimuth."""
     boxes = np.asarray(boxes, float).reshape(-1, 4)
     u = (boxes[:, 0] + boxes[:, 2]) / 2 * scale_x
     v = (boxes[:, 1] + boxes[:, 3]) / 2 * scale_y
-    angles = panorama.angle_of_width((boxes[:, 2] - boxes[:, 0]) * scale_x)
+    angles = (panorama.angle_of_width((boxes[:, 2] - boxes[:, 0]) * scale_x) if field_angles is None
+              else np.asarray(field_angles, float).reshape(-1))
     el = np.arctan(centre_elevation_tan(np.tan(panorama.elevation(v)), angles))
-    return unit_direction(panorama.azimuth(u), el).reshape(-1, 3), angles
+    return unit_direction(panorama.azimuth(u) + azimuth_shift_rad, el).reshape(-1, 3), angles
 
 
 def centre_elevation_tan(box_centre_tan: np.ndarray, field_angle_rad: np.ndarray) -> np.ndarray:

@@ -38,7 +38,8 @@ class DetectorNode(Node):
         robot = RobotParams()
         use_height = declare(self, "partly_hidden_from_height", True,
                              "a box beside a wider one (a robot a nearer one may cut) takes its field angle from "
-                             "its height, not its width (cbc_perception.detector.HeightCue)")
+                             "its height, not its width, and its centre moves by half the hidden angle towards "
+                             "the wider box (cbc_perception.detector.cut_box_measurements)")
         gap = declare(self, "partly_hidden_gap", PARTLY_HIDDEN_GAP,
                       "a box whose angular extent ends this many of its half-widths or closer to a wider box's "
                       "is taken as cut", 0.0, 10.0)

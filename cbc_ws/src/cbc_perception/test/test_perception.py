@@ -155,7 +155,8 @@ def test_a_robot_on_the_panorama_seam_is_measured_once(azimuth_rad):
 
 def test_a_robot_partly_behind_a_nearer_one_is_ranged_by_its_box_height():
     """A robot at 2.5 m, a third of it behind one at 0.8 m: its box is narrower, so its width reads
-    it too far; its height, which the nearer robot does not cut, reads it closer to the truth."""
+    it too far; its height, which the nearer robot does not cut, reads it closer to the truth,
+    and its azimuth, moved towards the nearer robot, too."""
     from cbc_perception.detector import HeightCue, panorama_measurements
     rig = load_rig(None, "cpu")
     robot = RobotParams()
@@ -167,7 +168,7 @@ def test_a_robot_partly_behind_a_nearer_one_is_ranged_by_its_box_height():
     raw = detector.detect(panorama)
     cue = HeightCue(robot.height_m, robot.diameter_m, rig.camera_height_m, detector.height_offset_px)
     _, _, bearings, by_width = panorama_measurements(*raw, rig.panorama)
-    _, _, _, with_cue = panorama_measurements(*raw, rig.panorama, height_cue=cue)
+    _, _, moved, with_cue = panorama_measurements(*raw, rig.panorama, height_cue=cue)
     assert len(by_width) == 2
     far_k = int(np.argmax(np.arctan2(bearings[:, 1], bearings[:, 0])))
     to_range = lambda angle: robot.diameter_m / 2 / np.sin(angle / 2)
@@ -175,6 +176,40 @@ def test_a_robot_partly_behind_a_nearer_one_is_ranged_by_its_box_height():
     assert width_error > 0.25                          # the cut box: 10% too far or more
     assert abs(to_range(with_cue[far_k]) - 2.5) < width_error / 2
     assert with_cue[1 - far_k] == by_width[1 - far_k]  # the nearer, whole one keeps its width
+    # the cut box's centre is its visible part's, off towards the open side; moved by half the
+    # hidden angle, it points closer to the robot's centre (measured: 10.2 -> 4.4 mrad)
+    azimuth_error = lambda g: wrap_angle(np.arctan2(g[1], g[0]) - np.radians(14.0))
+    assert azimuth_error(bearings[far_k]) > 5e-3
+    assert abs(azimuth_error(moved[far_k])) < 0.6 * azimuth_error(bearings[far_k])
+    assert np.array_equal(moved[1 - far_k], bearings[1 - far_k])
+
+
+def test_a_cut_box_is_measured_from_its_height_and_its_hidden_side():
+    """Hand-made boxes: a narrow box touching a wide one is ranged by its height, and its centre
+    moves by half the hidden angle towards the wide box; a box between two wide ones keeps its
+    centre; a lone box is measured by its width and centre alone."""
+    from cbc_perception.detector import HeightCue, box_measurements, centre_elevation_tan, cut_box_measurements
+    pano = load_rig(None, "cpu").panorama
+    cue = HeightCue(0.25, 0.3, 0.2, offset_px=1.0)
+    height_px = pano.focal_px * 0.25 / (2.0 - 0.15) + 1.0        # a robot 2 m away ...
+    wide = [200.0, 30.0, 240.0, 70.0]
+    cut = [240.0, 40.0, 245.0, 40.0 + height_px]                  # ... showing 5 px, right of the wide box
+    bearings, angles = cut_box_measurements(np.array([wide, cut]), pano, cue)
+    true_angle = 2 * np.arcsin(0.15 / 2.0)
+    assert angles[1] == pytest.approx(true_angle) and angles[0] == pytest.approx(pano.angle_of_width(40.0))
+    centre_az = pano.azimuth(242.5)
+    hidden_rad = true_angle - pano.angle_of_width(5.0)
+    # the wide box lies left, at larger azimuth (counter-clockwise): the robot's centre too
+    assert np.arctan2(bearings[1, 1], bearings[1, 0]) == pytest.approx(centre_az + hidden_rad / 2)
+    box_tan = np.tan(pano.elevation(40.0 + height_px / 2))
+    assert np.arcsin(bearings[1, 2]) == pytest.approx(np.arctan(centre_elevation_tan(box_tan, true_angle)))
+    by_width = box_measurements(np.array([wide, cut]), pano)
+    assert np.allclose(bearings[0], by_width[0][0])               # the wide one is not cut
+    # the same box between two wide ones: which side hides it is unknown, the centre stays
+    between, _ = cut_box_measurements(np.array([wide, cut, [245.0, 30.0, 285.0, 70.0]]), pano, cue)
+    assert np.arctan2(between[1, 1], between[1, 0]) == pytest.approx(centre_az)
+    alone = cut_box_measurements(np.array([cut]), pano, cue)
+    assert np.allclose(alone[0], box_measurements(np.array([cut]), pano)[0])
 
 
 def test_partly_hidden_boxes_and_the_field_angle_of_a_box_height():
