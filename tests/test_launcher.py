@@ -134,6 +134,44 @@ def test_a_process_that_ignores_sigint_is_named_and_killed(tmp_path, capsys):
     assert ignores.popen.returncode is not None and stops.popen.returncode is not None
 
 
+def test_with_cbc_launch_gdb_a_stuck_process_gets_its_native_stacks_dumped(tmp_path, capsys, monkeypatch):
+    """CBC_LAUNCH_GDB=1: before the SIGKILL, gdb writes every thread's native stack into the
+    stuck process's log and its main thread's into the launcher's output (launcher.native_stacks)."""
+    import shutil
+    import sys
+    import time
+    from cbc_policy.launcher import LaunchPlan, Launcher, Proc, native_stacks
+    monkeypatch.setenv("PATH", str(tmp_path))                      # no gdb there
+    assert native_stacks(1, tmp_path / "none.log") == "(no gdb on PATH)"
+    monkeypatch.undo()
+    if shutil.which("gdb") is None:
+        pytest.skip("gdb is not installed on this machine")
+    probe = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        attach = subprocess.run(["gdb", "-p", str(probe.pid), "-batch", "-ex", "info threads"], capture_output=True,
+                                text=True, timeout=60)
+    finally:
+        probe.kill()
+    if "ptrace" in attach.stderr.lower() and "Thread" not in attach.stdout:
+        pytest.skip(f"gdb may not attach here (ptrace): {attach.stderr.strip()[:200]}")
+    monkeypatch.setenv("CBC_LAUNCH_GDB", "1")
+    stuck = Proc("stuck", [sys.executable, "-c", "import faulthandler, signal, time; faulthandler.register("
+                           "signal.SIGUSR1); signal.signal(signal.SIGINT, signal.SIG_IGN); print('re' + 'ady', "
+                           "flush=True); time.sleep(120)"], tmp_path / "stuck.log")
+    launcher = Launcher(LaunchPlan(procs=[stuck], run_dir=tmp_path), max_restarts=0)
+    stuck.start({})
+    deadline = time.monotonic() + 20
+    while "\nready" not in stuck.tail():
+        assert time.monotonic() < deadline, stuck.tail()
+        time.sleep(0.05)
+    launcher.shutdown(grace_s=0.5)
+    out = capsys.readouterr().out
+    shown = out.split(f"native stacks of stuck (gdb, into {tmp_path / 'stuck.log'}):", 1)[1]
+    assert shown.lstrip().startswith("Thread 1 ") and "#0 " in shown, out
+    assert "===== native stacks (gdb -p" in (tmp_path / "stuck.log").read_text()
+    assert stuck.popen.returncode is not None
+
+
 def test_ctrl_c_while_the_launcher_still_imports_exits_130_without_a_traceback(tmp_path):
     import signal
     import time

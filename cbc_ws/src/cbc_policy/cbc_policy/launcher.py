@@ -11,7 +11,8 @@ use_sim_time), the files of `--params NODE=FILE` on top (a fitted estimator nois
 robot with all five nodes in one executor (robot_stack).  Logs go to a new run folder,
 one file per process.  SIGINT/SIGTERM stop everything: SIGINT to every process group,
 SIGKILL to what is left after 5 s (named on stdout, its Python stacks first dumped into
-its log by SIGUSR1).  A node that dies is reported with the tail of its
+its log by SIGUSR1; with CBC_LAUNCH_GDB=1 and gdb on PATH, its native stacks too: see
+native_stacks).  A node that dies is reported with the tail of its
 log and restarted up to --max-restarts times; then the launch stops with exit code 1.
 The launch ends when sim_node reaches --duration (exit 0).
 
@@ -23,6 +24,7 @@ chain (stitcher -> detector -> attention -> estimator -> controller).
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -382,6 +384,10 @@ class Launcher:
                 except ProcessLookupError:
                     pass
             time.sleep(0.2)                                 # for the dumps to be written
+            if os.environ.get("CBC_LAUNCH_GDB") == "1":
+                for p in stuck:
+                    print(f"native stacks of {p.name} (gdb, into {p.log}):\n{native_stacks(p.popen.pid, p.log)}",
+                          flush=True)
             print(f"not stopped {grace_s:.1f} s after SIGINT, killed: {', '.join(p.name for p in stuck)} "
                   f"(their logs: {', '.join(str(p.log) for p in stuck)})", flush=True)
             # The stacks go to stdout too: where a run folder is gone (CI, a test's tmp dir), the
@@ -399,6 +405,27 @@ class Launcher:
                 p.popen.wait(2)
             except subprocess.TimeoutExpired:
                 pass
+
+
+def native_stacks(pid: int, log: Path, timeout_s: float = 60.0) -> str:
+    """Append every thread's native stack of process `pid` (gdb batch attach) to `log`; return
+    the main thread's ("Thread 1").  Why: a node that hangs inside a C extension (rclpy's
+    destroy_node, 2026-12-20/21) shows only that call in its Python stacks.  Opt-in
+    (CBC_LAUNCH_GDB=1) because attaching needs ptrace rights and takes 5-20 s under load."""
+    gdb = shutil.which("gdb")
+    if gdb is None:
+        return "(no gdb on PATH)"
+    try:
+        done = subprocess.run([gdb, "-p", str(pid), "-batch", "-ex", "thread apply all bt"], capture_output=True,
+                              text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return f"(gdb did not finish within {timeout_s:g} s)"
+    out = done.stdout if "Thread " in done.stdout else done.stdout + done.stderr     # why it could not attach
+    with open(log, "a") as fh:
+        fh.write(f"\n===== native stacks (gdb -p {pid}):\n{out}")
+    threads = out.split("\nThread ")
+    main = [t for t in threads if t.startswith("1 ")]
+    return ("Thread " + main[0]).strip() if main else out[-4000:]
 
 
 def run(args) -> int:
