@@ -13,7 +13,7 @@ def test_bench_writes_latency_and_selection_tables(tmp_path):
     from cbc_policy.graph_inference import infer_bag
     bag = REPO / "bags" / "sample_two_groups"
     infer_bag(REPO / "models" / "gvae_cpu.pt", bag, tmp_path / "graph")
-    assert bench.main(["--repeats", "2", "--selection", "cpu", str(REPO / "models" / "detector_cpu.onnx"),
+    assert bench.main(["--repeats", "2", "--sync-runs", "1", "--selection", "cpu", str(REPO / "models" / "detector_cpu.onnx"),
                        str(REPO / "models" / "attention_cpu.onnx"), str(bag), str(tmp_path / "graph"),
                        "--results", str(tmp_path)]) == 0
     report = tmp_path / "bench_perception"
@@ -21,6 +21,7 @@ def test_bench_writes_latency_and_selection_tables(tmp_path):
     assert figures["matmul_ceiling_gflops"] > 1.0
     for key in ("cpu_stitch", "cpu_detect", "cpu_attention", "paper_stitch", "paper_detect", "paper_attention"):
         assert figures[key]["median_ms"] > 0
+    assert set(figures["frame_sync"]) >= {"ideal | FrameSync", "ideal | equal stamps, else wait_s (until 2026-12-21)"}
     sel = figures["selection"]["cpu"]["truth"]
     assert sel["tp"] + sel["fn"] > 0 and 0 <= sel["precision"] <= 1
     # The committed models' budget comes from models/MANIFEST.json.

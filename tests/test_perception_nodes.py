@@ -1,5 +1,6 @@
 """stitcher_node -> detector_node -> attention_node as real processes on a short recorded bag
-of rendered camera frames (with one frame of the wrong size, which must be dropped)."""
+of rendered camera frames (with one frame of the wrong size, which must be dropped), from
+free-running cameras: each camera's frames are stamped 2 ms after the previous camera's."""
 
 from __future__ import annotations
 
@@ -21,10 +22,12 @@ OBSERVER = 1
 FRAMES = 15
 BAD_FRAME = 7            # camera_2 of this frame has the wrong size
 FRAME_PERIOD_NS = 200_000_000
+CAMERA_PHASE_NS = 2_000_000   # camera k's frames are stamped k times this after camera 0's
 
 
 def write_camera_bag(path) -> dict:
-    """Frames of robot_1's four cameras at 5 Hz; returns stamp -> true azimuths (rad, body frame) of the others."""
+    """Frames of robot_1's four cameras at 5 Hz; returns the start of each frame period (camera
+    0's stamp) -> true azimuths (rad, body frame) of the others."""
     sim = SimParams()
     sim.scenario.name = "two_groups"
     swarm = make_swarm(sim.validate(), 1, np.random.default_rng(4))
@@ -39,11 +42,12 @@ def write_camera_bag(path) -> dict:
             images, _, _ = renderer.render(pos[OBSERVER], yaw[OBSERVER], pos[others], np.array(others))
             rel = rotate(pos[others] - pos[OBSERVER], -yaw[OBSERVER])
             truth[t_ns] = np.arctan2(rel[:, 1], rel[:, 0])
-            for cam, img in zip(rig.cameras, images):
+            for c, (cam, img) in enumerate(zip(rig.cameras, images)):
                 if k == BAD_FRAME and cam.name.endswith("2"):
                     img = img[:-4]
-                bag.write_msg(f"/robot_{OBSERVER}/{cam.topic}", t_ns,
-                              image_msg(img, t_ns, f"robot_{OBSERVER}/camera_{cam.name[-1]}"))
+                stamp_ns = t_ns + c * CAMERA_PHASE_NS
+                bag.write_msg(f"/robot_{OBSERVER}/{cam.topic}", stamp_ns,
+                              image_msg(img, stamp_ns, f"robot_{OBSERVER}/camera_{cam.name[-1]}"))
             for _ in range(6):                   # 6 sim steps of 1/30 s per frame
                 cmd, _ = swarm.expert_command()
                 swarm.step(cmd)
@@ -58,7 +62,9 @@ def test_stitcher_detector_attention_nodes_on_a_bag(ros_processes, tmp_path):
                                                     "use_sim_time": True})
     common = {"use_sim_time": True}
     ros = ["-r", f"__ns:={ns}"]
-    stitcher = ros_processes("cbc_perception", "stitcher_node", common, ros_args=ros)
+    # wait_s far beyond the frame period: every panorama must come from a complete set of
+    # frames, not from the wait for a late camera (free-running cameras never share a stamp)
+    stitcher = ros_processes("cbc_perception", "stitcher_node", {**common, "wait_s": 2.0}, ros_args=ros)
     detector = ros_processes("cbc_perception", "detector_node",
                              {**common, "model": str(REPO / "models" / "detector_cpu.onnx")}, ros_args=ros)
     attention = ros_processes("cbc_perception", "attention_node",
@@ -80,9 +86,13 @@ def test_stitcher_detector_attention_nodes_on_a_bag(ros_processes, tmp_path):
         got[topic].append(msg)
     reader.close()
     panoramas = {stamp_to_ns(m.header.stamp): m for m in got[f"{ns}/panorama"]}
-    # frames become panoramas with the frames' stamp; allowed losses: the broken frame and, since
-    # images travel best-effort, the first ones while the chain's connections come up
-    assert set(panoramas) <= set(truth) and len(panoramas) >= FRAMES - 3
+    # each frame period's four frames become a panorama stamped with the newest (the last
+    # camera's); allowed losses: the broken frame and, since images travel best-effort, the first
+    # ones while the chain's connections come up.  After the broken frame, camera 3's frame of
+    # that period may join the others' next ones, under camera 2's stamp (within a period).
+    period_of = {t + c * CAMERA_PHASE_NS: t for t in truth for c in range(4)}
+    assert set(panoramas) <= set(period_of) and len(panoramas) >= FRAMES - 3, sorted(panoramas)
+    assert sum(t - period_of[t] == 3 * CAMERA_PHASE_NS for t in panoramas) >= FRAMES - 4, sorted(panoramas)
     assert all(m.encoding == "rgb8" and m.header.frame_id == f"robot_{OBSERVER}/base_link" for m in panoramas.values())
     detections = {stamp_to_ns(m.header.stamp): m for m in got[f"{ns}/detections"]}
     assert set(detections) == set(panoramas)            # one DetectionArray per panorama, stamped like it
@@ -91,7 +101,7 @@ def test_stitcher_detector_attention_nodes_on_a_bag(ros_processes, tmp_path):
         for d in m.detections:
             az = np.arctan2(d.bearing.y, d.bearing.x)
             assert abs(np.linalg.norm([d.bearing.x, d.bearing.y, d.bearing.z]) - 1) < 1e-6 and d.field_angle_rad > 0
-            errors.append(np.degrees(np.abs(np.angle(np.exp(1j * (truth[t] - az)))).min()))
+            errors.append(np.degrees(np.abs(np.angle(np.exp(1j * (truth[period_of[t]] - az)))).min()))
     assert errors and np.median(errors) < 3.0, f"detection bearings off by {np.median(errors):.1f} deg (median)"
     maps = {stamp_to_ns(m.header.stamp): m for m in got[f"{ns}/attention"]}
     assert set(maps) == set(panoramas) and all(m.encoding == "32FC1" for m in maps.values())

@@ -8,6 +8,12 @@ are timed with untrained weights (latency does not depend on the weights).  FLOP
 each net (2 x MACs of its convolutions) are compared with the measured fp32 matmul
 ceiling of this machine.
 
+Frame sync: the stitcher's rule of when to make a panorama (frame_sync.FrameSync) against the
+rule it replaced (wait for four equal stamps, else `wait_s`), on simulated arrivals of four
+free-running 30-Hz cameras at random phases, each frame delivered 5-9 ms after its stamp:
+panoramas per second and how far apart the frames of one panorama are, ideal and with stamp
+jitter and lost frames.  It simulates the arrivals, not the node's executor.
+
 Selection (per profile, `--selection PROFILE DETECTOR ATTENTION BAG GRAPH`: that
 profile's trained models and a held-out expert bag recorded with its cameras, with the
 bag's graph): for every follower frame, the detections the attention selects are
@@ -197,6 +203,91 @@ def training_budget(model: Path) -> str:
     return ""
 
 
+class EqualStampsRule:
+    """The stitcher's rule until 2026-12-21, for the frame-sync rows: a panorama when all four
+    frames share the newest stamp, else `wait_s` after the first newer frame (FrameSync's API)."""
+
+    def __init__(self, n_cameras: int, wait_s: float, max_frame_age_s: float) -> None:
+        self.stamps_ns, self.published_ns, self.first_new_wall_s = [-1] * n_cameras, -1, None
+        self.wait_s, self.max_age_ns = wait_s, int(max_frame_age_s * 1e9)
+
+    def add(self, camera: int, stamp_ns: int, now_s: float):
+        self.stamps_ns[camera] = stamp_ns
+        newest = max(self.stamps_ns)
+        if newest > self.published_ns and self.first_new_wall_s is None:
+            self.first_new_wall_s = now_s
+        if all(s == newest for s in self.stamps_ns):
+            self.published_ns, self.first_new_wall_s = newest, None
+            return newest
+        return None
+
+    def check_late(self, now_s: float):
+        if self.first_new_wall_s is None or now_s - self.first_new_wall_s < self.wait_s:
+            return None, []
+        newest = max(self.stamps_ns)
+        self.published_ns, self.first_new_wall_s = newest, None
+        behind = [k for k, s in enumerate(self.stamps_ns) if s < 0 or newest - s > self.max_age_ns]
+        return (None, behind) if behind else (newest, [])
+
+
+def free_running_arrivals(rng, n_cameras: int = 4, rate_hz: float = 30.0, duration_s: float = 10.0,
+                          jitter_s: float = 0.0, lost: float = 0.0) -> list:
+    """[(arrival wall time s, camera, stamp ns)] in arrival order: cameras at random phases,
+    each frame delivered 5-9 ms after its true time, its stamp off by N(0, jitter_s), a share
+    `lost` of the frames never arriving."""
+    period_s, events = 1.0 / rate_hz, []
+    for camera, phase_s in enumerate(rng.uniform(0.0, period_s, n_cameras)):
+        for i in range(int(duration_s * rate_hz)):
+            t_s = phase_s + i * period_s
+            arrival_s, stamp_ns = t_s + 0.005 + rng.uniform(0.0, 0.004), int((t_s + rng.normal(0.0, jitter_s)) * 1e9)
+            if rng.uniform() >= lost:
+                events.append((arrival_s, camera, stamp_ns))
+    return sorted(events)
+
+
+def panorama_rate(make_rule, events: list, duration_s: float, wait_s: float = 0.05, max_frame_age_s: float = 0.2,
+                  check_period_s: float = 0.01) -> tuple[float, list]:
+    """(panoramas per second, [ms between the oldest and newest frame of each]) of a rule on
+    arrivals, its late check run every check_period_s as stitcher_node's timer does."""
+    rule, latest, spreads_ms, check_s = make_rule(4, wait_s, max_frame_age_s), {}, [], 0.0
+
+    def made(stamp_ns):
+        if stamp_ns is not None:
+            spreads_ms.append((max(latest.values()) - min(latest.values())) / 1e6)
+
+    for arrival_s, camera, stamp_ns in events:
+        while check_s <= arrival_s:
+            made(rule.check_late(check_s)[0])
+            check_s += check_period_s
+        latest[camera] = stamp_ns
+        made(rule.add(camera, stamp_ns, arrival_s))
+    return len(spreads_ms) / duration_s, spreads_ms
+
+
+def frame_sync_rows(runs: int = 20, duration_s: float = 10.0) -> tuple[list, dict]:
+    """The frame-sync table: each rule on the same simulated arrivals, `runs` runs per condition."""
+    from .frame_sync import FrameSync
+    rows, figures = [], {}
+    for condition, jitter_s, lost in (("ideal", 0.0, 0.0), ("1 ms stamp jitter, 2% lost", 0.001, 0.02),
+                                      ("1 ms stamp jitter, 10% lost", 0.001, 0.10)):
+        for name, rule in (("equal stamps, else wait_s (until 2026-12-21)", EqualStampsRule),
+                           ("FrameSync", FrameSync)):
+            rng = np.random.default_rng(0)              # the same arrivals for both rules
+            rates, spreads = [], []
+            for _ in range(runs):
+                rate, spread = panorama_rate(rule, free_running_arrivals(rng, duration_s=duration_s, jitter_s=jitter_s,
+                                                                         lost=lost), duration_s)
+                rates.append(rate)
+                spreads += spread
+            rows.append([condition, name, float(np.mean(rates)), float(np.min(rates)), float(np.mean(spreads)),
+                         float(np.max(spreads))])
+            figures[f"{condition} | {name}"] = {"panoramas_per_s": float(np.mean(rates)),
+                                                "min_panoramas_per_s": float(np.min(rates)),
+                                                "spread_mean_ms": float(np.mean(spreads)),
+                                                "spread_max_ms": float(np.max(spreads))}
+    return rows, figures
+
+
 def selection_sets(raw: list) -> list:
     """[(profile, detector, attention, bag, graph)] from the --selection arguments, checked."""
     sets = []
@@ -228,6 +319,10 @@ def run(args) -> int:
     sections = [("Latency per module (onnxruntime / OpenCV, this CPU)",
                  ["profile", "module", "input", "median ms", "p95 ms", "paper Jetson ms", "vs Jetson", "GFLOP",
                   "achieved GFLOP/s", "ceiling / achieved"], rows)]
+    sync_rows, figures["frame_sync"] = frame_sync_rows(args.sync_runs)
+    sections.append((f"Stitcher frame sync: four free-running 30-Hz cameras, simulated arrivals ({args.sync_runs} "
+                     "runs of 10 s per row, wait_s 0.05 s, max_frame_age_s 0.2 s)",
+                     ["arrivals", "rule", "panoramas / s", "min / s", "frames apart, mean ms", "max ms"], sync_rows))
     sel_rows, model_rows = [], []
     for profile, detector, attention, bag, graph in sets:
         sel = selection(detector, attention, bag, graph)
@@ -252,6 +347,7 @@ def main(argv=None) -> int:
     p.set_defaults(func=run)
     p.add_argument("--threads", type=int, default=2, help="onnxruntime / torch threads")
     p.add_argument("--repeats", type=int, default=30, help="timed runs per module")
+    p.add_argument("--sync-runs", type=int, default=20, help="simulated 10-s runs per frame-sync row")
     p.add_argument("--selection", nargs=5, action="append", default=[],
                    metavar=("PROFILE", "DETECTOR", "ATTENTION", "BAG", "GRAPH"),
                    help="selection rows for one profile (cpu | paper): its trained detector.onnx and "

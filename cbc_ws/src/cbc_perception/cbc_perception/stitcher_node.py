@@ -1,11 +1,12 @@
 """stitcher_node: four camera frames -> `panorama` and `attention_input` (sensor_msgs/Image, rgb8).
 
 Subscribes the four cameras named in the camera YAML (`camera_<k>/image_raw`, relative
-to the robot's namespace, sensor-data QoS).  A panorama is published, with the frames'
-stamp, as soon as all four frames of one stamp are in; if a camera is late, after
-`wait_s` the latest frames are used as long as none is older than `max_frame_age_s`,
-otherwise nothing is published and a warning names the missing camera (at most once a
-second).  Frames of the wrong size or encoding are dropped with one log line a second.
+to the robot's namespace, sensor-data QoS).  A panorama of the cameras' latest frames is
+published, with the newest frame's stamp, as soon as every camera has a frame newer than the
+last panorama; if a camera is late, after `wait_s` the latest frames are used as long as none
+is older than `max_frame_age_s`, otherwise nothing is published and a warning names the
+missing camera (at most once a second): frame_sync.FrameSync.  Frames of the wrong size or
+encoding are dropped with one log line a second.
 
     ros2 run cbc_perception stitcher_node --ros-args -r __ns:=/robot_1 -p use_sim_time:=true
 """
@@ -24,6 +25,7 @@ from cbc_sim.errors import InputError
 from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
 from cbc_sim.ros_convert import image_array, image_msg, stamp_to_ns
 
+from .frame_sync import FrameSync
 from .stitch import Stitcher
 
 
@@ -32,19 +34,15 @@ class StitcherNode(Node):
         super().__init__("stitcher")
         camera_file = declare(self, "camera_file", "", "camera YAML; empty = cbc_sim's config/cameras.yaml")
         profile = declare(self, "camera_profile", "cpu", "profile of the camera YAML (cpu | paper)")
-        self.max_age_ns = int(declare(self, "max_frame_age_s", 0.2, "reuse a camera's last frame up to this age, s",
-                                      0.0) * 1e9)
-        self.wait_s = declare(self, "wait_s", 0.05, "wall time to wait for a late camera before stitching, s", 0.0)
+        max_age_s = declare(self, "max_frame_age_s", 0.2, "reuse a camera's last frame up to this age, s", 0.0)
+        wait_s = declare(self, "wait_s", 0.05, "wall time to wait for a late camera before stitching, s", 0.0)
         self.frame_id = declare(self, "frame_id", "", "frame of the outputs; empty = <namespace>/base_link")
         self.rig = load_rig(camera_file or None, profile)
         self.stitcher = Stitcher(self.rig)
         ns = self.get_namespace().strip("/")
         self.frame_id = self.frame_id or (f"{ns}/base_link" if ns else "base_link")
-        n = len(self.rig.cameras)
-        self.frames = [None] * n
-        self.stamps = [-1] * n
-        self.published_ns = -1
-        self.first_seen_wall = None
+        self.frames = [None] * len(self.rig.cameras)
+        self.sync = FrameSync(len(self.rig.cameras), wait_s, max_age_s)
         self.pano_pub = self.create_publisher(Image, "panorama", qos_profile_sensor_data)
         self.att_pub = self.create_publisher(Image, "attention_input", qos_profile_sensor_data)
         for k, cam in enumerate(self.rig.cameras):
@@ -62,33 +60,24 @@ class StitcherNode(Node):
             if self.bad_log():
                 self.get_logger().warning(f"{cam.topic}: dropped a frame: {exc.problem}")
             return
-        self.frames[k], self.stamps[k] = arr, stamp_to_ns(msg.header.stamp)
-        newest = max(self.stamps)
-        if newest > self.published_ns and self.first_seen_wall is None:
-            self.first_seen_wall = time.monotonic()
-        if all(s == newest for s in self.stamps):
-            self.publish(newest)
+        self.frames[k] = arr
+        stamp_ns = self.sync.add(k, stamp_to_ns(msg.header.stamp), time.monotonic())
+        if stamp_ns is not None:
+            self.publish(stamp_ns)
 
     def check_late(self) -> None:
-        if self.first_seen_wall is None or time.monotonic() - self.first_seen_wall < self.wait_s:
-            return
-        newest = max(self.stamps)
-        stale = [self.rig.cameras[k].topic for k, s in enumerate(self.stamps) if s < 0 or newest - s > self.max_age_ns]
-        if stale:
-            if self.missing_log():
-                self.get_logger().warning(f"no recent frame from {', '.join(stale)}; not publishing")
-            self.first_seen_wall = None
-            self.published_ns = newest
-            return
-        self.publish(newest)
+        stamp_ns, behind = self.sync.check_late(time.monotonic())
+        if behind and self.missing_log():
+            names = ", ".join(self.rig.cameras[k].topic for k in behind)
+            self.get_logger().warning(f"no recent frame from {names}; not publishing")
+        if stamp_ns is not None:
+            self.publish(stamp_ns)
 
     def publish(self, stamp_ns: int) -> None:
         with Timed(self.stats):
             pano, att = self.stitcher.stitch(self.frames)
             self.pano_pub.publish(image_msg(pano, stamp_ns, self.frame_id))
             self.att_pub.publish(image_msg(att, stamp_ns, self.frame_id))
-        self.published_ns = stamp_ns
-        self.first_seen_wall = None
 
 
 def main(args=None) -> int:
