@@ -36,6 +36,8 @@ from cbc_sim.camera import load_rig
 from cbc_sim.errors import ConfigError
 from cbc_sim.results import results_dir, write_results
 
+from .frame_sync import FrameSync
+
 PAPER_MS = {"stitch": 4.3, "detect": 10.9, "attention": 14.4}
 
 
@@ -203,31 +205,13 @@ def training_budget(model: Path) -> str:
     return ""
 
 
-class EqualStampsRule:
+class EqualStampsRule(FrameSync):
     """The stitcher's rule until 2026-12-21, for the frame-sync rows: a panorama when all four
-    frames share the newest stamp, else `wait_s` after the first newer frame (FrameSync's API)."""
+    frames share the newest stamp, else (FrameSync's late path) `wait_s` after the first newer
+    frame."""
 
-    def __init__(self, n_cameras: int, wait_s: float, max_frame_age_s: float) -> None:
-        self.stamps_ns, self.published_ns, self.first_new_wall_s = [-1] * n_cameras, -1, None
-        self.wait_s, self.max_age_ns = wait_s, int(max_frame_age_s * 1e9)
-
-    def add(self, camera: int, stamp_ns: int, now_s: float):
-        self.stamps_ns[camera] = stamp_ns
-        newest = max(self.stamps_ns)
-        if newest > self.published_ns and self.first_new_wall_s is None:
-            self.first_new_wall_s = now_s
-        if all(s == newest for s in self.stamps_ns):
-            self.published_ns, self.first_new_wall_s = newest, None
-            return newest
-        return None
-
-    def check_late(self, now_s: float):
-        if self.first_new_wall_s is None or now_s - self.first_new_wall_s < self.wait_s:
-            return None, []
-        newest = max(self.stamps_ns)
-        self.published_ns, self.first_new_wall_s = newest, None
-        behind = [k for k, s in enumerate(self.stamps_ns) if s < 0 or newest - s > self.max_age_ns]
-        return (None, behind) if behind else (newest, [])
+    def complete(self) -> bool:
+        return all(s == max(self.stamps_ns) for s in self.stamps_ns)
 
 
 def free_running_arrivals(rng, n_cameras: int = 4, rate_hz: float = 30.0, duration_s: float = 10.0,
@@ -266,7 +250,6 @@ def panorama_rate(make_rule, events: list, duration_s: float, wait_s: float = 0.
 
 def frame_sync_rows(runs: int = 20, duration_s: float = 10.0) -> tuple[list, dict]:
     """The frame-sync table: each rule on the same simulated arrivals, `runs` runs per condition."""
-    from .frame_sync import FrameSync
     rows, figures = [], {}
     for condition, jitter_s, lost in (("ideal", 0.0, 0.0), ("1 ms stamp jitter, 2% lost", 0.001, 0.02),
                                       ("1 ms stamp jitter, 10% lost", 0.001, 0.10)):

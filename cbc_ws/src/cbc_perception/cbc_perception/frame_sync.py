@@ -48,9 +48,12 @@ class FrameSync:
         self.stamps_ns[camera] = int(stamp_ns)
         if stamp_ns > self.published_ns and self.first_new_wall_s is None:
             self.first_new_wall_s = now_s
-        if all(s > self.published_ns for s in self.stamps_ns) and self.tight_enough():
-            return self._published(max(self.stamps_ns))
-        return None
+        return self._published(max(self.stamps_ns)) if self.complete() else None
+
+    def complete(self) -> bool:
+        """The latest frames make a panorama now: every one newer than the last panorama's, and
+        tight_enough."""
+        return all(s > self.published_ns for s in self.stamps_ns) and self.tight_enough()
 
     def frame_period_ns(self) -> int | None:
         """The cameras' frame period as their stamps show it (median of each camera's last
