@@ -320,14 +320,6 @@ def cutting_sides(bearings: np.ndarray, angles: np.ndarray,
     return (beside_wider & (towards > 0)).any(axis=1), (beside_wider & (towards <= 0)).any(axis=1)
 
 
-def partly_hidden_boxes(bearings: np.ndarray, angles: np.ndarray,
-                        gap_half_widths: float = PARTLY_HIDDEN_GAP) -> np.ndarray:
-    """[K] bool: boxes whose angular extent ends within gap_half_widths of their own half-width
-    of a wider box's (HeightCue): robots a nearer one may partly hide."""
-    counter_clockwise, clockwise = cutting_sides(bearings, angles, gap_half_widths)
-    return counter_clockwise | clockwise
-
-
 def panorama_measurements(boxes: np.ndarray, scores: np.ndarray, panorama, fragment_aspect: float = FRAGMENT_ASPECT,
                           height_cue: HeightCue | None = None):
     """Detector boxes of one panorama (px) -> (boxes, scores, unit bearings [K, 3], field

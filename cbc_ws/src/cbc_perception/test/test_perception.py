@@ -213,14 +213,16 @@ def test_a_cut_box_is_measured_from_its_height_and_its_hidden_side():
 
 
 def test_partly_hidden_boxes_and_the_field_angle_of_a_box_height():
-    from cbc_perception.detector import HeightCue, fit_height_offset, partly_hidden_boxes
+    from cbc_perception.detector import HeightCue, cutting_sides, fit_height_offset
     from cbc_sim.camera import unit_direction
     az = np.radians([0.0, 12.0, 40.0])                   # a wide box, one ending 0.4 deg from it, one far off
     angles = np.radians([20.0, 6.0, 6.0])
     bearings = unit_direction(az, np.zeros(3)).reshape(-1, 3)
     # gap to the wide one: 12 - 13 = -1 deg (overlap), and 40 - 13 = 27 deg
-    assert partly_hidden_boxes(bearings, angles).tolist() == [False, True, False]
-    assert partly_hidden_boxes(bearings, angles, gap_half_widths=10.0).tolist() == [False, True, True]
+    counter_clockwise, clockwise = cutting_sides(bearings, angles)
+    assert counter_clockwise.tolist() == [False, False, False] and clockwise.tolist() == [False, True, False]
+    counter_clockwise, clockwise = cutting_sides(bearings, angles, gap_half_widths=10.0)
+    assert counter_clockwise.tolist() == [False, False, False] and clockwise.tolist() == [False, True, True]
     # hand-computed: at 2 m, with H 0.25 m, l 0.3 m, the box spans tan 0.25 / 1.85 of the panorama
     pano = load_rig(None, "cpu").panorama
     cue = HeightCue(0.25, 0.3, 0.2, offset_px=1.5)
