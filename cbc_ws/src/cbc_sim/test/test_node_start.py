@@ -7,6 +7,7 @@ initialisation would be interrupted on a robot."""
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import textwrap
@@ -41,8 +42,11 @@ def run_entry(tmp_path: Path, *, send_sigint: bool, held: bool,
         program = "import sys, fake_node; sys.exit(fake_node.main())"
     env = {"PYTHONPATH": f"{tmp_path}:{':'.join(sys.path)}", "SEND_SIGINT": "1" if send_sigint else "0",
            "SEND_SIGUSR1": "1" if send_sigusr1 else "0"}
+    # SIGINT at its default in the child, so that Python installs its handler: a test run started as
+    # a background job of a non-interactive shell (`nohup make test &`) has it ignored, and the
+    # child would inherit that (seen 2026-12-21: the fake node's SIGINT dropped, its main ran)
     return subprocess.run([sys.executable, "-c", program], cwd=tmp_path, env=env, capture_output=True,
-                          text=True, timeout=60)
+                          text=True, timeout=60, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def test_a_sigint_during_the_import_lets_the_import_finish_and_exits_0(tmp_path):
