@@ -8,6 +8,9 @@ A panorama is made of each camera's latest frame and stamped with the newest of 
     set further apart holds a frame from before a late or lost one, and waits for that
     camera's next (which would otherwise lock every later panorama onto the same stale
     frame order);
+  - again, when every camera has sent the last panorama's frames once more (the simulator's
+    lockstep re-sends a step's frames when the robot's chain did not answer: something after
+    the stitcher lost them); one camera's frame arriving twice makes nothing;
   - otherwise `wait_s` (wall time) after the first newer frame came in, if no camera's latest
     frame is older than the newest by more than `max_frame_age_s`; if one is, no panorama, and
     the cameras that are behind are named.
@@ -33,6 +36,7 @@ class FrameSync:
         self.max_age_ns = int(round(float(max_frame_age_s) * 1e9))
         self.stamps_ns = [-1] * n_cameras
         self.intervals_ns = [0] * n_cameras      # each camera's time between its last two stamps
+        self.arrived = [False] * n_cameras       # a frame came in since the last panorama
         self.published_ns = -1
         self.first_new_wall_s: float | None = None
 
@@ -46,13 +50,16 @@ class FrameSync:
         if self.stamps_ns[camera] >= 0 and stamp_ns > self.stamps_ns[camera]:
             self.intervals_ns[camera] = int(stamp_ns) - self.stamps_ns[camera]
         self.stamps_ns[camera] = int(stamp_ns)
+        self.arrived[camera] = True
         if stamp_ns > self.published_ns and self.first_new_wall_s is None:
             self.first_new_wall_s = now_s
         return self._published(max(self.stamps_ns)) if self.complete() else None
 
     def complete(self) -> bool:
         """The latest frames make a panorama now: every one newer than the last panorama's, and
-        tight_enough."""
+        tight_enough; or every camera sent the last panorama's stamp again."""
+        if all(self.arrived) and all(s == self.published_ns for s in self.stamps_ns):
+            return True
         return all(s > self.published_ns for s in self.stamps_ns) and self.tight_enough()
 
     def frame_period_ns(self) -> int | None:
@@ -90,4 +97,5 @@ class FrameSync:
     def _published(self, stamp_ns: int) -> int:
         self.published_ns = stamp_ns
         self.first_new_wall_s = None
+        self.arrived = [False] * len(self.arrived)
         return stamp_ns

@@ -11,7 +11,10 @@ def test_cameras_triggered_together_make_a_panorama_when_the_last_frame_of_a_sta
     sync = FrameSync(4, wait_s=0.05, max_frame_age_s=0.2)
     for stamp in (0, 33 * MS):
         assert [sync.add(k, stamp, now_s=0.0) for k in range(4)] == [None, None, None, stamp]
-    assert sync.add(2, 33 * MS, now_s=0.0) is None          # the same frame again: no second panorama
+    assert sync.add(2, 33 * MS, now_s=0.0) is None          # one frame again: no second panorama
+    # lockstep re-sends the step's frames (the chain lost its panorama): one panorama again
+    assert [sync.add(k, 33 * MS, now_s=1.0) for k in (0, 1, 3)] == [None, None, 33 * MS]
+    assert sync.add(2, 33 * MS, now_s=1.0) is None
 
 
 def test_free_running_cameras_make_one_panorama_per_frame_period_with_the_newest_stamp():
