@@ -149,6 +149,74 @@ def test_a_repeated_frame_gets_the_same_neighbours_and_no_second_update(ros_proc
     assert any(first.neighbors for first, _ in repeated)
 
 
+SPIN_RADPS = 1.5
+SPIN_AGES_NS = np.array([24_000_000, 12_000_000, 0])
+SPIN_WORLD = [np.array([1.2, 0.3]), np.array([-0.4, 1.5]), np.array([-0.9, -1.4])]
+SPIN_FRAME_NS = 33_333_333
+
+
+def spin_body(world_xy: np.ndarray, t_ns: int) -> np.ndarray:
+    """A standing robot's centre in the spinning observer's body frame at t_ns."""
+    return np.r_[rotate(world_xy, -SPIN_RADPS * t_ns * 1e-9), -0.075]
+
+
+def write_spinning_bag(path, frames: int = 90, ground_truth: bool = False, sigma_omega2: float = 1e-4) -> dict:
+    """Free-running cameras: the observer spins on the spot at 1.5 rad/s with three robots
+    standing around it, each seen by a camera whose frame is 24, 12 or 0 ms older than the
+    panorama's newest; each detection's own header stamp says when (as detector_node writes
+    it), and every 25th frame one more detection claims a stamp after its frame's (bad: it must
+    be rejected); field angles with variance sigma_omega2 (rad^2).  Returns {frame stamp: the
+    robots' true relative positions}."""
+    rng = np.random.default_rng(7)
+    truth = {}
+    with BagWriter(path) as bag:
+        for k in range(frames):
+            t_ns = 100_000_000 + k * SPIN_FRAME_NS
+            capture_ns = t_ns - SPIN_AGES_NS
+            noise = PLKFParams(sigma_omega2=sigma_omega2)
+            dets = [noisy_detection(spin_body(w, c), noise, rng) for w, c in zip(SPIN_WORLD, capture_ns)]
+            bearings, thetas = np.array([g for g, _ in dets]), np.array([th for _, th in dets])
+            if k % 25 == 24:
+                bearings, thetas = np.vstack([bearings, bearings[:1]]), np.r_[thetas, thetas[0]]
+                capture_ns = np.r_[capture_ns, t_ns + 5_000_000]
+            truth[t_ns] = [spin_body(w, t_ns) for w in SPIN_WORLD]
+            yaw = SPIN_RADPS * t_ns * 1e-9
+            if ground_truth:      # robot 1 observes robots 0, 2 and 3
+                pos = np.array([SPIN_WORLD[0], [0.0, 0.0], SPIN_WORLD[1], SPIN_WORLD[2]])
+                bag.write_msg("/swarm/ground_truth", t_ns,
+                              swarm_state_msg(t_ns, np.arange(4), pos, np.array([0.0, yaw, 0.0, 0.0]), np.zeros((4, 2)),
+                                              np.array([0.0, SPIN_RADPS, 0.0, 0.0]), np.zeros(4, int), None))
+            bag.write_msg(f"/robot_{OBSERVER}/odom", t_ns, odometry_msg(t_ns, f"robot_{OBSERVER}/base_link", np.zeros(2),
+                                                                      yaw, np.array([0, 0, SPIN_RADPS])))
+            bag.write_msg(f"/robot_{OBSERVER}/selected", t_ns,
+                          detection_array_msg(t_ns, f"robot_{OBSERVER}/base_link", np.zeros((len(thetas), 4)),
+                                              np.ones(len(thetas)), bearings, thetas, np.ones(len(thetas)),
+                                              capture_stamps_ns=capture_ns))
+    return truth
+
+
+def test_each_detection_is_taken_at_its_own_camera_stamp(ros_processes, tmp_path):
+    """write_spinning_bag through the node: it must turn each bearing by the rotation since its
+    capture; reading every detection at the frame's stamp would turn the first two robots by 36
+    and 18 mrad."""
+    truth = write_spinning_bag(tmp_path / "detections")
+    est, msgs = play_through_estimator(ros_processes, tmp_path, {})
+    assert "capture age -0.005 s" in est.output(), est.output()[-2000:]
+    azimuth_errors = [[] for _ in SPIN_WORLD]
+    for m in msgs:
+        t_ns = stamp_to_ns(m.header.stamp)
+        if t_ns - 100_000_000 < 30 * SPIN_FRAME_NS:        # the first second: tracks converging
+            continue
+        for n in m.neighbors:
+            r = min(range(len(SPIN_WORLD)), key=lambda j: np.hypot(n.position.x - truth[t_ns][j][0],
+                                                                   n.position.y - truth[t_ns][j][1]))
+            q = truth[t_ns][r]
+            azimuth_errors[r].append(wrap_angle(np.arctan2(n.position.y, n.position.x) - np.arctan2(q[1], q[0])))
+    assert all(len(e) >= 40 for e in azimuth_errors), [len(e) for e in azimuth_errors]
+    bias_mrad = [1000 * abs(np.mean(e)) for e in azimuth_errors]
+    assert max(bias_mrad) < 3.0, bias_mrad      # measured: 0.27, 0.10, 0.02 mrad; 36.3, 18.1, 0.02 with no ages
+
+
 def test_estimator_node_refuses_bad_motion_parameters(ros_processes):
     bad_model = ros_processes("cbc_estimation", "estimator_node", {"motion_model": "kalman"})
     assert bad_model.wait(timeout=30) == 2
@@ -267,6 +335,21 @@ def test_replay_scores_each_parameters_file_on_a_bag(tmp_path):
         assert 0 < figures[f"filter_{name}_converged_full_view"]["n"] <= figures[f"filter_{name}_converged"]["n"]
     assert figures["filters"]["loose"]["files"] == [str(own), str(loose)]
     assert figures["counts"]["observers"] == [OBSERVER] and figures["counts"]["recall"] > 0.95
+
+
+def test_replay_takes_each_detection_at_its_own_camera_stamp(tmp_path):
+    """The replay runs the tracker as the node does, capture ages included: write_spinning_bag
+    with field angles 10 times finer than the paper's, so that the bearings' error shows in the
+    position's."""
+    write_spinning_bag(tmp_path / "bag", frames=150, ground_truth=True, sigma_omega2=1e-6)
+    fine = parameters_file(tmp_path / "fine.yaml", sigma_omega2=1e-6)
+    proc = subprocess.run(["cbc", "plkf", "replay", "--bag", str(tmp_path / "bag"), "--topic", "selected",
+                           "--filter", f"fine={fine}", "--results", str(tmp_path / "results")],
+                          capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    figures = json.loads((tmp_path / "results" / "plkf_replay" / "plkf_replay.json").read_text())["figures"]
+    # measured: 0.005 m; 0.029 m with every detection read at its frame's stamp
+    assert figures["filter_fine_converged"]["pos_median_m"] < 0.015
 
 
 def test_replay_needs_the_observers_odometry(tmp_path):

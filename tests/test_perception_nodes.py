@@ -1,6 +1,7 @@
 """stitcher_node -> detector_node -> attention_node as real processes on a short recorded bag
 of rendered camera frames (with one frame of the wrong size, which must be dropped), from
-free-running cameras: each camera's frames are stamped 2 ms after the previous camera's."""
+free-running cameras: each camera's frames are stamped 2 ms after the previous camera's, and
+each detection carries its own camera's stamp (from the stitcher's panorama_stamps)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from cbc_sim.bag import BagWriter, open_bag, read_messages
 from cbc_sim.camera import load_rig
 from cbc_sim.kinematics import rotate
 from cbc_sim.params import SimParams
+from cbc_perception.stitch import camera_of_bearing
 from cbc_sim.render import Renderer, RenderOptions
 from cbc_sim.ros_convert import image_msg, stamp_to_ns
 from cbc_sim.scenarios import make_swarm
@@ -57,7 +59,7 @@ def write_camera_bag(path) -> dict:
 def test_stitcher_detector_attention_nodes_on_a_bag(ros_processes, tmp_path):
     truth = write_camera_bag(tmp_path / "frames")
     ns = f"/robot_{OBSERVER}"
-    topics = [f"{ns}/panorama", f"{ns}/detections", f"{ns}/attention", f"{ns}/selected"]
+    topics = [f"{ns}/panorama", f"{ns}/panorama_stamps", f"{ns}/detections", f"{ns}/attention", f"{ns}/selected"]
     rec = ros_processes("cbc_sim", "recorder_node", {"out": str(tmp_path / "out"), "topics": topics,
                                                     "use_sim_time": True})
     common = {"use_sim_time": True}
@@ -94,14 +96,24 @@ def test_stitcher_detector_attention_nodes_on_a_bag(ros_processes, tmp_path):
     assert set(panoramas) <= set(period_of) and len(panoramas) >= FRAMES - 3, sorted(panoramas)
     assert sum(t - period_of[t] == 3 * CAMERA_PHASE_NS for t in panoramas) >= FRAMES - 4, sorted(panoramas)
     assert all(m.encoding == "rgb8" and m.header.frame_id == f"robot_{OBSERVER}/base_link" for m in panoramas.values())
+    camera_stamps = {stamp_to_ns(m.header.stamp): [stamp_to_ns(c) for c in m.camera_stamps]
+                     for m in got[f"{ns}/panorama_stamps"]}
+    assert set(panoramas) <= set(camera_stamps)
+    for t in panoramas:                                  # the frames it was made of, the newest its stamp
+        assert max(camera_stamps[t]) == t and all(c in period_of for c in camera_stamps[t]), camera_stamps[t]
     detections = {stamp_to_ns(m.header.stamp): m for m in got[f"{ns}/detections"]}
     assert set(detections) == set(panoramas)            # one DetectionArray per panorama, stamped like it
-    errors = []
+    rig = load_rig(None, "cpu")
+    errors, cameras_seen = [], set()
     for t, m in detections.items():
         for d in m.detections:
+            camera = int(camera_of_bearing(rig, np.array([d.bearing.x, d.bearing.y, d.bearing.z])))
+            assert stamp_to_ns(d.header.stamp) == camera_stamps[t][camera]     # its own camera's capture time
+            cameras_seen.add(camera)
             az = np.arctan2(d.bearing.y, d.bearing.x)
             assert abs(np.linalg.norm([d.bearing.x, d.bearing.y, d.bearing.z]) - 1) < 1e-6 and d.field_angle_rad > 0
             errors.append(np.degrees(np.abs(np.angle(np.exp(1j * (truth[period_of[t]] - az)))).min()))
+    assert len(cameras_seen) >= 2, cameras_seen       # stamps that differ within one panorama
     assert errors and np.median(errors) < 3.0, f"detection bearings off by {np.median(errors):.1f} deg (median)"
     maps = {stamp_to_ns(m.header.stamp): m for m in got[f"{ns}/attention"]}
     assert set(maps) == set(panoramas) and all(m.encoding == "32FC1" for m in maps.values())

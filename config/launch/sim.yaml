@@ -6,5 +6,5 @@
     render_noise_std: 2.0
     render_randomize: false
     # lockstep: start only when each follower's chain is connected end to end
-    lockstep_ready_topics: ["camera_0/image_raw", "panorama", "attention_input", "detections", "selected",
-                            "neighbors", "cmd_vel"]
+    lockstep_ready_topics: ["camera_0/image_raw", "panorama", "panorama_stamps", "attention_input", "detections",
+                            "selected", "neighbors", "cmd_vel"]

@@ -16,6 +16,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RobotState.msg"
   "msg/SwarmState.msg"
   "msg/NodeStats.msg"
+  "msg/CameraStamps.msg"
   DEPENDENCIES std_msgs geometry_msgs builtin_interfaces
 )
 

@@ -117,9 +117,12 @@ def relative_truth(pos, yaw, vel, i, j, center_dz):
 @dataclass
 class Observation:
     """What robot i measures at one step: (unit bearing [3], field angle rad, true robot or -1) per
-    detection, and the robots it could see (within range, line of sight free)."""
+    detection, and the robots it could see (within range, line of sight free); capture_ages_s: per
+    detection, how long before the step its camera frame was captured (None: none, every frame
+    of the step captured at once)."""
     detections: list
     visible: np.ndarray
+    capture_ages_s: list | None = None
 
 
 @dataclass
@@ -265,7 +268,8 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
             truths = {j: relative_truth(pos, yaw, vel, i, j, center_dz_m) for j in set(labels) if j >= 0}
             tr = trackers[i]
             tr.set_odometry(step.odom_cmd[i], float(step.yaw_rate[i]))
-            tr.step(t, [Detection(g, th) for g, th, _ in obs.detections])
+            ages_s = obs.capture_ages_s or [0.0] * len(obs.detections)
+            tr.step(t, [Detection(g, th, capture_age_s=a) for (g, th, _), a in zip(obs.detections, ages_s)])
             for track in tr.tracks:
                 if track.detection_index < 0 or labels[track.detection_index] < 0 or track.hits < min_hits:
                     continue                     # coasting, measured by a false box, or not published yet

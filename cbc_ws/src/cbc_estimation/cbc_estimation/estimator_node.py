@@ -8,6 +8,8 @@ detection frame, stamped with the frame's stamp, with the tracks that have at le
 Bad measurements (see cbc_estimation.plkf.check_measurement: NaN/inf, theta outside
 (0, pi), a zero or near-vertical bearing) and frames older than the previous one are
 rejected, counted and logged at most once a second; no filter state is touched by them.
+A detection's own header stamp is its camera frame's capture time (detector_node; zero: the
+frame's stamp): its bearing is turned by the robot's rotation since then (tracks, step 1).
 A frame with the previous one's stamp (sim_node's lockstep sends a lost frame again, and
 the chain may repeat one it had answered) gets the previous neighbours again: measuring
 the same detections twice would shrink the covariances for nothing.
@@ -26,7 +28,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
-from cbc_sim.ros_convert import stamp_to_ns
+from cbc_sim.ros_convert import capture_age_s, stamp_to_ns
 
 from .estimator_parameters import ESTIMATOR_PARAMETERS, estimator_settings
 from .tracks import Detection, Tracker
@@ -76,7 +78,8 @@ class EstimatorNode(Node):
             return
         with Timed(self.stats):
             dets = [Detection(np.array([d.bearing.x, d.bearing.y, d.bearing.z]), float(d.field_angle_rad),
-                              float(d.attention) if d.attention >= 0 else 1.0) for d in msg.detections]
+                              float(d.attention) if d.attention >= 0 else 1.0,
+                              capture_age_s(msg.header.stamp, d.header.stamp)) for d in msg.detections]
             t_ns = stamp_to_ns(msg.header.stamp)
             tracks = self.tracker.step(t_ns * 1e-9, dets)
             out = NeighborArray()

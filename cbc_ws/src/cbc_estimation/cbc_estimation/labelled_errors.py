@@ -110,7 +110,9 @@ class LabelledFrame:
     truth's ids; detections are (unit bearing [3], field angle rad, robot or -1 for a box on no
     robot in sight), the bad measurements left out; rel_true {robot: its position in the
     observer's body frame, camera to centre [3] m} of the robots in sight; visible: the robots in
-    sight within range_m."""
+    sight within range_m; capture_ages_s: per detection, how long before t_ns its camera frame was
+    captured (the estimator turns its bearing by the observer's rotation since then; the angle
+    errors here are against the truth at t_ns)."""
     observer: int
     frame: int
     t_ns: int
@@ -120,6 +122,7 @@ class LabelledFrame:
     detections: list
     rel_true: dict
     visible: np.ndarray
+    capture_ages_s: list = field(default_factory=list)
 
 
 @dataclass
@@ -243,8 +246,9 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
                 continue
             pos, yaw, vel = state
             dets = detection_array_arrays(msg)
-            good = [(g / np.linalg.norm(g), float(th)) for g, th in zip(dets["bearings"], dets["field_angles"])
-                    if usable(g, th)]
+            kept = [k for k, (g, th) in enumerate(zip(dets["bearings"], dets["field_angles"])) if usable(g, th)]
+            good = [(dets["bearings"][k] / np.linalg.norm(dets["bearings"][k]), float(dets["field_angles"][k]))
+                    for k in kept]
             counts.detections += len(dets["field_angles"])
             counts.rejected += len(dets["field_angles"]) - len(good)
             i = index[rid]
@@ -264,7 +268,8 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
                     counts.bearing_angles_rad.append(angle)
             frames.append(LabelledFrame(i, frame, t_ns, pos, yaw, vel,
                                         [(g, th, robot_of.get(k, -1)) for k, (g, th) in enumerate(good)],
-                                        {int(j): rel[m] for m, j in enumerate(seen)}, seen[near]))
+                                        {int(j): rel[m] for m, j in enumerate(seen)}, seen[near],
+                                        [float(dets["capture_ages_s"][k]) for k in kept]))
     finally:
         reader.close()
     return truth, frames

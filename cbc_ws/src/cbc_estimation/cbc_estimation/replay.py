@@ -84,7 +84,7 @@ def frame_steps(path: Path | str, truth: TruthSeries, frames: list[LabelledFrame
         if k >= 0:
             odom_cmd[f.observer], rates[f.observer] = velocity[k], yaw_rate[k]
         observations = [nobody] * n
-        observations[f.observer] = Observation(f.detections, f.visible)
+        observations[f.observer] = Observation(f.detections, f.visible, f.capture_ages_s)
         steps[f.observer].append(Step(f.t_ns * 1e-9, f.pos, f.yaw, f.vel, rates, odom_cmd, observations, truth.group))
     return [s for s in steps.values() if len(s) >= 2]
 

@@ -1,8 +1,14 @@
 """Track management: one PLKF per tracked neighbour (or one IMM of PLKFs, cbc_estimation.imm).
 
 Per frame of selected detections (stamp t):
-  1. every detection is checked (plkf.check_measurement); bad ones are
-     rejected and counted, and touch no filter;
+  1. every detection is checked (plkf.check_measurement, and a capture age between 0 and
+     `timeout_s`); bad ones are rejected and counted, and touch no filter.  A detection
+     captured `capture_age_s` before t (free-running cameras: its camera's frame is older than
+     the panorama's newest) has its bearing turned by the observer's rotation since then
+     (odometry's yaw rate times the age), so that it is a bearing in the body frame at t: at
+     1.5 rad/s and one 30-Hz frame period that is 50 mrad, 17 times the detector's azimuth
+     noise.  What the neighbour and the observer moved in that time is left (at most 13 mm at
+     the robots' 0.2 m/s each);
   2. a frame older than the previous one is rejected whole;
   3. tracks not updated for longer than `timeout_s` are deleted (so no filter is
      predicted across a gap longer than the timeout);
@@ -49,16 +55,17 @@ from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
 from .imm import IMMPLKF, IMMParams
-from .plkf import PLKF, MeasurementError, PLKFParams, check_measurement, pseudo_measurement
+from .plkf import PLKF, MeasurementError, PLKFParams, check_measurement, pseudo_measurement, yaw_rotation
 
 DEFAULT_GATE_PROBABILITY = 0.9999
 
 
 @dataclass
 class Detection:
-    bearing: np.ndarray          # unit vector, body frame
+    bearing: np.ndarray          # unit vector, body frame at its capture time
     field_angle_rad: float
     attention: float = 1.0
+    capture_age_s: float = 0.0   # how long before its frame's stamp its camera frame was captured
 
 
 @dataclass
@@ -136,10 +143,18 @@ class Tracker:
         good = []
         for index, d in enumerate(detections):
             try:
-                good.append((index, Detection(check_measurement(d.bearing, d.field_angle_rad), float(d.field_angle_rad),
-                                              float(d.attention))))
+                bearing = check_measurement(d.bearing, d.field_angle_rad)
+                age_s = float(d.capture_age_s)
+                if not 0.0 <= age_s <= self.timeout_s:
+                    raise MeasurementError(f"capture age {age_s:.4g} s: expected 0 .. the track timeout "
+                                           f"({self.timeout_s:g} s) before its frame's stamp")
             except MeasurementError as exc:
                 self._reject("bad_measurement", str(exc))
+                continue
+            if age_s > 0.0:
+                # the body frame turned by omega * age since the capture: coordinates turn back
+                bearing = yaw_rotation(-self._own_omega * age_s) @ bearing
+            good.append((index, Detection(bearing, float(d.field_angle_rad), float(d.attention))))
         self.tracks = [tr for tr in self.tracks if t_s - tr.last_update_s <= self.timeout_s]
         dt = 0.0 if self.last_t is None else t_s - self.last_t
         if self.last_t is not None and dt > 0:

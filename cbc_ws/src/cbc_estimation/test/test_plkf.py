@@ -271,6 +271,44 @@ def test_observer_rotation_is_taken_out():
     assert np.mean(errors[100:]) < 0.04
 
 
+def test_a_detection_from_an_older_camera_frame_is_turned_by_the_rotation_since():
+    """Free-running cameras: the observer spins at 1.5 rad/s (the robots' limit) and sees one
+    neighbour in each camera, whose frames are captured 0, 8, 16 and 24 ms after a period's
+    start; the frame carries the newest stamp.  Each bearing is the one at its camera's capture
+    time.  With the capture ages the estimates at the frame's stamp have no azimuth bias;
+    without them, the neighbours of the older frames come out turned by the rotation since
+    their capture, up to 1.5 rad/s x 24 ms = 36 mrad."""
+    omega, period_s, phases_s = 1.5, 1 / 30, np.array([0.0, 0.008, 0.016, 0.024])
+    world = [np.array([1.5, 0.0]), np.array([0.0, 1.5]), np.array([-1.5, 0.0]), np.array([0.0, -1.5])]
+
+    def body(w, t_s):
+        c, s = np.cos(-omega * t_s), np.sin(-omega * t_s)
+        return np.array([c * w[0] - s * w[1], s * w[0] + c * w[1], -0.075])
+
+    azimuth_bias_mrad = {}
+    for use_ages in (True, False):
+        rng = np.random.default_rng(6)
+        tr = Tracker(P)
+        tr.set_odometry(np.zeros(2), omega)
+        errors = [[] for _ in world]
+        for k in range(240):
+            t_frame = k * period_s + phases_s[-1]
+            dets = []
+            for w, phase in zip(world, phases_s):
+                g, th = noisy_detection(body(w, k * period_s + phase), P, rng)
+                dets.append(Detection(g, th, capture_age_s=(phases_s[-1] - phase) if use_ages else 0.0))
+            tr.step(t_frame, dets)
+            for c, w in enumerate(world if k >= 90 else []):
+                q = body(w, t_frame)
+                p = min(tr.tracks, key=lambda track: np.linalg.norm(track.filter.position - q)).filter.position
+                errors[c].append(np.angle(np.exp(1j * (np.arctan2(p[1], p[0]) - np.arctan2(q[1], q[0])))))
+        assert len(tr.tracks) == 4 and tr.rejections.total == 0
+        azimuth_bias_mrad[use_ages] = 1000 * np.mean(errors, axis=1)
+    # measured: -0.1, 0.0, -0.1, 0.1 mrad with the ages; 35.9, 24.0, 11.9, 0.1 without
+    assert np.abs(azimuth_bias_mrad[True]).max() < 2.0, azimuth_bias_mrad
+    assert np.allclose(azimuth_bias_mrad[False], 1000 * omega * (phases_s[-1] - phases_s), atol=2.0), azimuth_bias_mrad
+
+
 def test_observer_driving_a_circle_keeps_a_standing_neighbour_standing():
     # The observer drives forward at 0.2 m/s while turning at 0.5 rad/s; the neighbour stands
     # still, so its velocity relative to the observer is -u in the body frame at every step,
@@ -317,7 +355,9 @@ def test_crossing_neighbours_keep_their_ids():
 @pytest.mark.parametrize("bad", [
     Detection(np.array([1.0, 0, 0]), 0.0), Detection(np.array([1.0, 0, 0]), -0.1),
     Detection(np.array([np.nan, 0, 0]), 0.1), Detection(np.array([1.0, 0, 0]), np.inf),
-    Detection(np.zeros(3), 0.1), Detection(np.array([1.0, 0, 0]), 3.2), Detection(np.array([0.0, 0, 1.0]), 0.1)])
+    Detection(np.zeros(3), 0.1), Detection(np.array([1.0, 0, 0]), 3.2), Detection(np.array([0.0, 0, 1.0]), 0.1),
+    Detection(np.array([1.0, 0, 0]), 0.1, capture_age_s=-0.01), Detection(np.array([1.0, 0, 0]), 0.1, 1.0, np.nan),
+    Detection(np.array([1.0, 0, 0]), 0.1, capture_age_s=1.5)])      # older than the track timeout (1 s)
 def test_bad_measurements_rejected_without_touching_filters(bad):
     rng = np.random.default_rng(4)
     tr = Tracker(P)

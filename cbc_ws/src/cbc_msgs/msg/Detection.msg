@@ -6,7 +6,10 @@
 # top-left pixel corner; u grows with decreasing body yaw (the panorama is
 # unrolled clockwise seen from above, starting at the panorama's left seam).
 
-std_msgs/Header header          # stamp: the panorama frame; frame_id: robot_<i>/base_link
+# stamp: when the camera frame the box lies in was captured (detector_node, from the
+# stitcher's cbc_msgs/CameraStamps), else the panorama's; zero means the DetectionArray's stamp.
+# frame_id: robot_<i>/base_link
+std_msgs/Header header
 
 # Axis-aligned bounding box in panorama pixels (may extend past the seam by the
 # panorama's wrap columns).

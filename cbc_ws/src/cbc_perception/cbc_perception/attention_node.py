@@ -22,6 +22,7 @@ from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_report
 from cbc_sim.ros_convert import image_array, image_msg, stamp_to_ns
 
 from .attention import OnnxAttention, box_attention
+from .stamp_pairs import StampPairs
 
 
 class AttentionNode(Node):
@@ -39,8 +40,7 @@ class AttentionNode(Node):
         self.sel_pub = self.create_publisher(DetectionArray, "selected", QoSProfile(depth=10))
         self.create_subscription(Image, "attention_input", self.on_image, qos_profile_sensor_data)
         self.create_subscription(DetectionArray, "detections", self.on_detections, QoSProfile(depth=10))
-        self.maps = {}            # stamp -> attention map
-        self.pending = {}         # stamp -> detections waiting for their map
+        self.pairs = StampPairs()     # attention maps (kept) and the detections waiting for theirs
         self.bad_log = Throttle(1.0)
         self.stats = ComputeStats()
         add_stats_reporting(self, self.stats)
@@ -56,20 +56,14 @@ class AttentionNode(Node):
         with Timed(self.stats):
             att = self.net(img).astype(np.float32)
         self.att_pub.publish(image_msg(att, t, msg.header.frame_id, "32FC1"))
-        self.maps[t] = att
-        for old in [s for s in self.maps if s < t - 2_000_000_000]:
-            del self.maps[old]
-        if t in self.pending:
-            self.select(self.pending.pop(t), att)
+        waiting = self.pairs.add_reference(t, att)
+        if waiting is not None:
+            self.select(waiting, att)
 
     def on_detections(self, msg: DetectionArray) -> None:
-        t = stamp_to_ns(msg.header.stamp)
-        if t in self.maps:
-            self.select(msg, self.maps[t])
-        else:
-            self.pending[t] = msg
-            for old in [s for s in self.pending if s < t - 2_000_000_000]:
-                del self.pending[old]
+        att = self.pairs.add_waiting(stamp_to_ns(msg.header.stamp), msg)
+        if att is not None:
+            self.select(msg, att)
 
     def select(self, msg: DetectionArray, att: np.ndarray) -> None:
         boxes = np.array([[d.u_min_px, d.v_min_px, d.u_max_px, d.v_max_px] for d in msg.detections]).reshape(-1, 4)

@@ -4,12 +4,20 @@ Runs the exported detector with onnxruntime; every detection carries its box (pa
 pixels), score, unit bearing and field angle (see cbc_perception.detector).  One
 DetectionArray per panorama, stamped like it (empty when no robot is seen).
 
+Each detection's own header stamp is the capture time of the camera frame its box centre lies
+in (stitch.camera_of_bearing), from the stitcher's `panorama_stamps` (cbc_msgs/CameraStamps;
+each panorama waits for its stamps): free-running cameras' frames in one panorama are up to a
+frame period apart, and the estimator turns each bearing by the robot's rotation since its own
+capture time.  `camera_stamps:=false` gives every detection the panorama's stamp and needs no
+`panorama_stamps` (a bag or a stitcher without them).
+
     ros2 run cbc_perception detector_node --ros-args -r __ns:=/robot_1 -p model:=models/detector_cpu.onnx
 """
 
 from __future__ import annotations
 
-from cbc_msgs.msg import DetectionArray
+import numpy as np
+from cbc_msgs.msg import CameraStamps, DetectionArray
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Image
@@ -22,6 +30,8 @@ from cbc_sim.ros_convert import detection_array_msg, image_array, stamp_to_ns
 
 from .detector import FRAGMENT_ASPECT, PARTLY_HIDDEN_GAP, HeightCue, panorama_measurements
 from .detector_cli import OnnxDetector
+from .stamp_pairs import StampPairs
+from .stitch import camera_of_bearing
 
 
 class DetectorNode(Node):
@@ -45,12 +55,15 @@ class DetectorNode(Node):
                       "is taken as cut", 0.0, 10.0)
         robot_height = declare(self, "robot_height_m", robot.height_m, "the robots' height, m", 0.0)
         diameter = declare(self, "robot_diameter_m", robot.diameter_m, "the robots' diameter, m", 0.0)
+        use_camera_stamps = declare(self, "camera_stamps", True,
+                                    "stamp each detection with its camera frame's capture time from `panorama_stamps` "
+                                    "(each panorama waits for its stamps); false: with the panorama's stamp")
         if not model:
             raise ConfigError("model", model, "a detector.onnx; make one with `cbc detector train --out DIR`")
         self.detector = OnnxDetector(model, threads)
         if score >= 0:
             self.detector.config.score_threshold = score
-        rig = load_rig(camera_file or None, profile)
+        self.rig = rig = load_rig(camera_file or None, profile)
         self.panorama = rig.panorama
         self.height_cue = HeightCue(robot_height, diameter, rig.camera_height_m, self.detector.height_offset_px,
                                     gap) if use_height else None
@@ -59,11 +72,40 @@ class DetectorNode(Node):
                                       f"not between the robots' bottom and top (robot_height_m {robot_height:g})")
         self.pub = self.create_publisher(DetectionArray, "detections", QoSProfile(depth=10))
         self.create_subscription(Image, "panorama", self.on_panorama, qos_profile_sensor_data)
-        self.bad_log = Throttle(1.0)
+        self.pairs = None
+        if use_camera_stamps:
+            self.pairs = StampPairs()     # camera stamps (kept) and the panoramas waiting for theirs
+            self.create_subscription(CameraStamps, "panorama_stamps", self.on_camera_stamps, QoSProfile(depth=10))
+        self.bad_log, self.waiting_log = Throttle(1.0), Throttle(1.0)
         self.stats = ComputeStats()
         add_stats_reporting(self, self.stats)
 
+    def on_camera_stamps(self, msg: CameraStamps) -> None:
+        if len(msg.camera_stamps) != len(self.rig.cameras):
+            if self.bad_log():
+                self.get_logger().warning(f"panorama_stamps: dropped a message with {len(msg.camera_stamps)} camera "
+                                          f"stamps; the camera YAML has {len(self.rig.cameras)} cameras")
+            return
+        camera_stamps_ns = np.array([stamp_to_ns(t) for t in msg.camera_stamps], np.int64)
+        panorama = self.pairs.add_reference(stamp_to_ns(msg.header.stamp), camera_stamps_ns)
+        if panorama is not None:
+            self.detect(panorama, camera_stamps_ns)
+
     def on_panorama(self, msg: Image) -> None:
+        if self.pairs is None:
+            self.detect(msg, None)
+            return
+        camera_stamps_ns = self.pairs.add_waiting(stamp_to_ns(msg.header.stamp), msg)
+        if camera_stamps_ns is not None:
+            self.detect(msg, camera_stamps_ns)
+        elif self.pairs.oldest_waiting_age_s() > 1.0 and self.waiting_log():
+            self.get_logger().warning(f"{len(self.pairs.waiting)} panorama(s) wait for their `panorama_stamps` "
+                                      "(cbc_msgs/CameraStamps) for over 1 s of stamp time; without a stitcher that "
+                                      "publishes them, set camera_stamps:=false")
+
+    def detect(self, msg: Image, camera_stamps_ns: np.ndarray | None) -> None:
+        """Publish the detections of panorama `msg`, each stamped with its camera's capture time
+        (camera_stamps_ns [n_cameras]; None: the panorama's stamp)."""
         try:
             img = image_array(msg, (self.panorama.height_px, self.panorama.width_px), "rgb8")
         except InputError as exc:
@@ -73,8 +115,9 @@ class DetectorNode(Node):
         with Timed(self.stats):
             boxes, scores, bearings, angles = panorama_measurements(*self.detector.detect(img), self.panorama,
                                                                       self.fragment_aspect, self.height_cue)
+            capture_ns = None if camera_stamps_ns is None else camera_stamps_ns[camera_of_bearing(self.rig, bearings)]
             out = detection_array_msg(stamp_to_ns(msg.header.stamp), msg.header.frame_id, boxes, scores, bearings,
-                                      angles, None, img.shape[:2])
+                                      angles, None, img.shape[:2], capture_stamps_ns=capture_ns)
             self.pub.publish(out)
 
 

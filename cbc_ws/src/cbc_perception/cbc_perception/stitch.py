@@ -37,6 +37,13 @@ class Remap:
         return cv2.remap(stacked, self.map1, self.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
 
 
+def camera_of_bearing(rig: CameraRig, bearings: np.ndarray) -> np.ndarray:
+    """Index of the camera whose frame the panorama shows in each body-frame direction [..., 3]:
+    the one whose optical axis is nearest."""
+    axes = np.stack([c.axes()[2] for c in rig.cameras])                     # [K, 3] optical axes
+    return np.argmax(np.asarray(bearings, float) @ axes.T, axis=-1)
+
+
 def build_remap(rig: CameraRig, size: tuple | None = None) -> Remap:
     """Remap of the panorama (size None) or of a (height, width) view over the same angles."""
     pano = rig.panorama
@@ -49,8 +56,7 @@ def build_remap(rig: CameraRig, size: tuple | None = None) -> Remap:
     scale = max(1, int(round(min(sx, sy)))) if size else 1
     v, u = np.mgrid[0:h, 0:w].astype(np.float64) + 0.5
     rays = pano.bearing(u * sx, v * sy)                                      # [h, w, 3]
-    axes = np.stack([c.axes()[2] for c in rig.cameras])                     # [K, 3] optical axes
-    best = np.argmax(rays @ axes.T, axis=-1)                                # nearest camera in yaw
+    best = camera_of_bearing(rig, rays)
     map_x = np.full((h, w), -1.0, np.float32)
     map_y = np.full((h, w), -1.0, np.float32)
     for k, cam in enumerate(rig.cameras):

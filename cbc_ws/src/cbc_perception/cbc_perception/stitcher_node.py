@@ -1,5 +1,9 @@
 """stitcher_node: four camera frames -> `panorama` and `attention_input` (sensor_msgs/Image, rgb8).
 
+With each panorama it publishes `panorama_stamps` (cbc_msgs/CameraStamps, stamped like the
+panorama): the stamp of every camera frame the panorama was made of, published before the
+images, so that the detector can stamp each detection with its own camera's capture time.
+
 Subscribes the four cameras named in the camera YAML (`camera_<k>/image_raw`, relative
 to the robot's namespace, sensor-data QoS).  A panorama of the cameras' latest frames is
 published, with the newest frame's stamp, as soon as every camera has a frame newer than the
@@ -16,14 +20,15 @@ from __future__ import annotations
 import time
 
 from rclpy.clock import Clock, ClockType
+from cbc_msgs.msg import CameraStamps
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
 from cbc_sim.camera import load_rig
 from cbc_sim.errors import InputError
 from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
-from cbc_sim.ros_convert import image_array, image_msg, stamp_to_ns
+from cbc_sim.ros_convert import camera_stamps_msg, image_array, image_msg, stamp_to_ns
 
 from .frame_sync import FrameSync
 from .stitch import Stitcher
@@ -45,6 +50,7 @@ class StitcherNode(Node):
         self.sync = FrameSync(len(self.rig.cameras), wait_s, max_age_s)
         self.pano_pub = self.create_publisher(Image, "panorama", qos_profile_sensor_data)
         self.att_pub = self.create_publisher(Image, "attention_input", qos_profile_sensor_data)
+        self.stamps_pub = self.create_publisher(CameraStamps, "panorama_stamps", QoSProfile(depth=10))
         for k, cam in enumerate(self.rig.cameras):
             self.create_subscription(Image, cam.topic, lambda m, k=k: self.on_frame(k, m), qos_profile_sensor_data)
         self.bad_log, self.missing_log = Throttle(1.0), Throttle(1.0)
@@ -76,6 +82,7 @@ class StitcherNode(Node):
     def publish(self, stamp_ns: int) -> None:
         with Timed(self.stats):
             pano, att = self.stitcher.stitch(self.frames)
+            self.stamps_pub.publish(camera_stamps_msg(stamp_ns, self.frame_id, self.sync.stamps_ns))
             self.pano_pub.publish(image_msg(pano, stamp_ns, self.frame_id))
             self.att_pub.publish(image_msg(att, stamp_ns, self.frame_id))
 

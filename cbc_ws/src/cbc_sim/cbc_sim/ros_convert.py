@@ -171,9 +171,11 @@ def swarm_state_arrays(msg) -> dict:
 
 def detection_array_msg(stamp_ns: int, frame_id: str, boxes_px: np.ndarray, scores: np.ndarray,
                         bearings: np.ndarray, field_angles_rad: np.ndarray, attention: np.ndarray | None = None,
-                        panorama_size: tuple = (0, 0), panorama_stamp_ns: int | None = None):
+                        panorama_size: tuple = (0, 0), panorama_stamp_ns: int | None = None,
+                        capture_stamps_ns: np.ndarray | None = None):
     """cbc_msgs/DetectionArray: boxes [K, 4] (u0, v0, u1, v1 px), scores [K], unit bearings [K, 3],
-    field angles [K] rad, attention [K] (-1 = not scored); panorama_size = (height, width) px."""
+    field angles [K] rad, attention [K] (-1 = not scored); panorama_size = (height, width) px;
+    capture_stamps_ns [K]: each detection's own stamp (None: the array's)."""
     from cbc_msgs.msg import Detection, DetectionArray
     msg = DetectionArray()
     msg.header = header(stamp_ns, frame_id)
@@ -181,7 +183,7 @@ def detection_array_msg(stamp_ns: int, frame_id: str, boxes_px: np.ndarray, scor
     msg.panorama_height_px, msg.panorama_width_px = int(panorama_size[0]), int(panorama_size[1])
     for k in range(len(scores)):
         d = Detection()
-        d.header = msg.header
+        d.header = msg.header if capture_stamps_ns is None else header(int(capture_stamps_ns[k]), frame_id)
         d.u_min_px, d.v_min_px, d.u_max_px, d.v_max_px = (float(c) for c in boxes_px[k])
         d.score = float(scores[k])
         d.bearing.x, d.bearing.y, d.bearing.z = (float(c) for c in bearings[k])
@@ -191,10 +193,25 @@ def detection_array_msg(stamp_ns: int, frame_id: str, boxes_px: np.ndarray, scor
     return msg
 
 
+def camera_stamps_msg(stamp_ns: int, frame_id: str, camera_stamps_ns) -> object:
+    """cbc_msgs/CameraStamps of a panorama stamped stamp_ns, made of frames captured at camera_stamps_ns."""
+    from cbc_msgs.msg import CameraStamps
+    return CameraStamps(header=header(stamp_ns, frame_id), camera_stamps=[ns_to_stamp(int(t)) for t in camera_stamps_ns])
+
+
+def capture_age_s(frame_stamp, detection_stamp) -> float:
+    """How long (s) before its DetectionArray's stamp a detection's camera frame was captured
+    (cbc_msgs/Detection: a zero stamp means the array's)."""
+    t_ns = stamp_to_ns(detection_stamp)
+    return 0.0 if t_ns == 0 else (stamp_to_ns(frame_stamp) - t_ns) * 1e-9
+
+
 def detection_array_arrays(msg) -> dict:
-    """Arrays of a DetectionArray: boxes [K, 4], scores, bearings [K, 3], field_angles, attention."""
+    """Arrays of a DetectionArray: boxes [K, 4], scores, bearings [K, 3], field_angles, attention,
+    capture_ages_s (capture_age_s of each detection)."""
     dets = msg.detections
     return {
+        "capture_ages_s": np.array([capture_age_s(msg.header.stamp, d.header.stamp) for d in dets], float),
         "boxes": np.array([[d.u_min_px, d.v_min_px, d.u_max_px, d.v_max_px] for d in dets], float).reshape(-1, 4),
         "scores": np.array([d.score for d in dets], float),
         "bearings": np.array([[d.bearing.x, d.bearing.y, d.bearing.z] for d in dets], float).reshape(-1, 3),

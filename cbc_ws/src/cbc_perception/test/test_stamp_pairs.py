@@ -1,0 +1,47 @@
+"""Pairing two topics' messages by stamp (cbc_perception.stamp_pairs.StampPairs), and which
+camera a panorama direction comes from (stitch.camera_of_bearing)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cbc_perception.stamp_pairs import StampPairs
+from cbc_perception.stitch import camera_of_bearing
+from cbc_sim.camera import load_rig
+
+MS = 1_000_000
+
+
+def test_either_order_pairs_once_and_the_reference_stays_for_a_resend():
+    pairs = StampPairs()
+    assert pairs.add_waiting(10 * MS, "panorama 10") is None          # its stamps come after it
+    assert pairs.add_reference(10 * MS, "stamps 10") == "panorama 10"
+    assert pairs.add_reference(10 * MS, "stamps 10") is None          # nothing waits any more
+    assert pairs.add_reference(20 * MS, "stamps 20") is None          # stamps before their panorama
+    assert pairs.add_waiting(20 * MS, "panorama 20") == "stamps 20"
+    assert pairs.add_waiting(20 * MS, "panorama 20 again") == "stamps 20"   # lockstep's re-send
+    assert not pairs.waiting
+
+
+def test_what_never_pairs_is_forgotten_and_bounded():
+    pairs = StampPairs(keep_s=1.0, max_waiting=3)
+    for k in range(10):                          # panoramas whose stamps never come
+        assert pairs.add_waiting(k * 100 * MS, k) is None
+    assert sorted(pairs.waiting.values()) == [7, 8, 9]
+    assert abs(pairs.oldest_waiting_age_s() - 0.2) < 1e-12
+    pairs.add_reference(3000 * MS, "late")       # 2 s on: everything before 2 s is gone
+    assert not pairs.waiting and list(pairs.references) == [3000 * MS]
+    assert pairs.add_waiting(50 * MS, "bag again") is None   # the clock went back: the old run is forgotten
+    assert not pairs.references and list(pairs.waiting) == [50 * MS]
+
+
+def test_each_direction_comes_from_the_camera_whose_axis_is_nearest():
+    rig = load_rig(None, "cpu")
+    axes = np.stack([c.axes()[2] for c in rig.cameras])
+    assert camera_of_bearing(rig, axes).tolist() == list(range(len(rig.cameras)))
+    yaw = np.arctan2(axes[:, 1], axes[:, 0])
+    # just either side of the seam between cameras 0 and 1 (half-way between their axes)
+    seam = yaw[0] + np.angle(np.exp(1j * (yaw[1] - yaw[0]))) / 2
+    sides = [[np.cos(seam + d), np.sin(seam + d), -0.1] for d in (-0.01, 0.01)]
+    assert sorted(camera_of_bearing(rig, np.array(sides)).tolist()) == [0, 1]
+    assert camera_of_bearing(rig, np.zeros((0, 3))).shape == (0,)
