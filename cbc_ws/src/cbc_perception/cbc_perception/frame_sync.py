@@ -21,8 +21,9 @@ that rule, 30.0 with this one (frames of one panorama 19.0 and 18.2 ms apart on 
 1 ms of stamp jitter and 2% of the frames lost, 15.7 and 28.2; with 10% lost, 15.6 and 23.4
 (20 runs of 10 s each, 2026-12-21).  Free-running cameras' frames in one panorama are up to
 one frame period apart, and the panorama carries the newest stamp: the columns of the older
-frames show the scene as it was up to that much earlier (hardware-triggered cameras do not
-have that error).
+frames show the scene as it was up to that much earlier.  stitcher_node therefore publishes
+every frame's stamp (`panorama_stamps`), the detector stamps each detection with its camera's,
+and the estimator turns each bearing by the robot's rotation since (cbc_estimation.tracks).
 """
 
 from __future__ import annotations
