@@ -343,13 +343,16 @@ def test_replay_takes_each_detection_at_its_own_camera_stamp(tmp_path):
     position's."""
     write_spinning_bag(tmp_path / "bag", frames=150, ground_truth=True, sigma_omega2=1e-6)
     fine = parameters_file(tmp_path / "fine.yaml", sigma_omega2=1e-6)
+    at_frame = parameters_file(tmp_path / "at_frame.yaml", capture_stamps=False)
     proc = subprocess.run(["cbc", "plkf", "replay", "--bag", str(tmp_path / "bag"), "--topic", "selected",
-                           "--filter", f"fine={fine}", "--results", str(tmp_path / "results")],
+                           "--filter", f"fine={fine}", "--filter", f"at_frame_stamp={fine},{at_frame}",
+                           "--results", str(tmp_path / "results")],
                           capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr
     figures = json.loads((tmp_path / "results" / "plkf_replay" / "plkf_replay.json").read_text())["figures"]
-    # measured: 0.005 m; 0.029 m with every detection read at its frame's stamp
+    # measured: 0.005 m; 0.029 m with every detection read at its frame's stamp (capture_stamps false)
     assert figures["filter_fine_converged"]["pos_median_m"] < 0.015
+    assert figures["filter_at_frame_stamp_converged"]["pos_median_m"] > 0.02
 
 
 def test_replay_needs_the_observers_odometry(tmp_path):

@@ -9,7 +9,8 @@ Bad measurements (see cbc_estimation.plkf.check_measurement: NaN/inf, theta outs
 (0, pi), a zero or near-vertical bearing) and frames older than the previous one are
 rejected, counted and logged at most once a second; no filter state is touched by them.
 A detection's own header stamp is its camera frame's capture time (detector_node; zero: the
-frame's stamp): its bearing is turned by the robot's rotation since then (tracks, step 1).
+frame's stamp): its bearing is turned by the robot's rotation since then (tracks, step 1;
+`capture_stamps:=false` takes every detection at its frame's stamp).
 A frame with the previous one's stamp (sim_node's lockstep sends a lost frame again, and
 the chain may repeat one it had answered) gets the previous neighbours again: measuring
 the same detections twice would shrink the covariances for nothing.
@@ -57,7 +58,8 @@ class EstimatorNode(Node):
         self.repeat_log = Throttle(5.0)
         options = settings.tracker_options
         self.get_logger().info(f"motion model {settings.motion_model}, track timeout {options['timeout_s']} s, "
-                               f"gate probability {options['gate_probability']}, min_hits {self.min_hits}")
+                               f"gate probability {options['gate_probability']}, min_hits {self.min_hits}, "
+                               f"capture stamps {'on' if options['capture_stamps'] else 'off'}")
         # the measurement model, so that a fitted parameters file (cbc plkf fit-noise) shows in the log
         bias = (f"bias states {params.bias_sigma_mu2:.4g} / {params.bias_sigma_el2:.4g} / "
                 f"{params.bias_sigma_omega2:.4g} rad^2, {params.bias_time_s:.4g} s"

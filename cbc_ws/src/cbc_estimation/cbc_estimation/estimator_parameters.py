@@ -60,6 +60,9 @@ ESTIMATOR_PARAMETERS: tuple[Parameter, ...] = (
               "repeats)", 1, 1000),
     Parameter("merge_distance_m", lambda earlier: earlier["diameter_m"], "tracks closer than this follow one robot "
               "and are merged, m (default: diameter_m; 0 = never)", 0.0, 5.0),
+    Parameter("capture_stamps", True, "turn each detection's bearing by the robot's rotation since its own header "
+              "stamp, its camera frame's capture time (free-running cameras); false: every detection is taken at "
+              "its frame's stamp"),
     Parameter("frame_id", "", "frame of the output; empty = the detections' frame"),
     Parameter("motion_model", "plkf", "plkf: one PLKF per track with sigma_p2, sigma_v2 (the paper's); imm: an IMM "
               "of PLKFs, one per (imm_sigma_p2, imm_sigma_v2) motion mode"),
@@ -148,8 +151,10 @@ def _settings(given: dict, where: str | None) -> EstimatorSettings:
         raise ConfigError(_named("motion_model", where), model, " | ".join(MOTION_MODELS))
     imm = (IMMParams.from_lists(values["imm_sigma_p2"], values["imm_sigma_v2"], values["imm_switch_rate_hz"])
            if model == "imm" else None)
+    if not isinstance(values["capture_stamps"], bool):
+        raise ConfigError(_named("capture_stamps", where), values["capture_stamps"], "true or false")
     tracker = {"timeout_s": values["track_timeout_s"], "gate_probability": values["gate_probability"],
-               "merge_distance_m": values["merge_distance_m"]}
+               "merge_distance_m": values["merge_distance_m"], "capture_stamps": values["capture_stamps"]}
     ignored = sorted(set(given) - set(_BY_NAME) - set(RUNTIME_PARAMETERS))
     return EstimatorSettings(params, imm, tracker, min_hits, str(values["frame_id"]), model, ignored)
 

@@ -101,11 +101,14 @@ class Rejections:
 class Tracker:
     def __init__(self, params: PLKFParams | None = None, timeout_s: float = 1.0,
                  gate_probability: float = DEFAULT_GATE_PROBABILITY,
-                 merge_distance_m: float | None = None, imm: IMMParams | None = None) -> None:
-        """imm: None for one PLKF per track (the paper's filter), else an IMM of its motion modes."""
+                 merge_distance_m: float | None = None, imm: IMMParams | None = None,
+                 capture_stamps: bool = True) -> None:
+        """imm: None for one PLKF per track (the paper's filter), else an IMM of its motion modes;
+        capture_stamps False: every detection's capture_age_s is taken as 0 (step 1)."""
         self.params = (params or PLKFParams()).validate()
         self.imm = None if imm is None else imm.validate()
         self.timeout_s = timeout_s
+        self.capture_stamps = bool(capture_stamps)
         # None: one neighbour diameter; 0 disables merging.
         self.merge_distance_m = self.params.diameter_m if merge_distance_m is None else merge_distance_m
         self.gate = float(chi2.ppf(gate_probability, 3))
@@ -144,7 +147,7 @@ class Tracker:
         for index, d in enumerate(detections):
             try:
                 bearing = check_measurement(d.bearing, d.field_angle_rad)
-                age_s = float(d.capture_age_s)
+                age_s = float(d.capture_age_s) if self.capture_stamps else 0.0
                 if not 0.0 <= age_s <= self.timeout_s:
                     raise MeasurementError(f"capture age {age_s:.4g} s: expected 0 .. the track timeout "
                                            f"({self.timeout_s:g} s) before its frame's stamp")

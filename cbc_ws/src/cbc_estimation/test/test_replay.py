@@ -23,7 +23,8 @@ def test_the_launch_configuration_gives_the_nodes_settings():
     assert settings.params.sigma_mu2 == 2e-5 and settings.params.sigma_omega2 == 1e-4
     assert settings.params.sigma_p2 == 0.05 and settings.params.sigma_v2 == 0.1
     assert settings.imm is None
-    assert settings.tracker_options == {"timeout_s": 1.0, "gate_probability": 0.9999, "merge_distance_m": 0.3}
+    assert settings.tracker_options == {"timeout_s": 1.0, "gate_probability": 0.9999, "merge_distance_m": 0.3,
+                                        "capture_stamps": True}
     assert settings.ignored == []
 
 
@@ -73,6 +74,7 @@ def test_no_values_give_the_nodes_defaults_and_merge_follows_the_diameter():
     ({"min_hits": 2.5}, "a whole number"),
     ({"gate_probability": 1.5}, "[0.5, 0.99999]"),
     ({"merge_distance_m": "far"}, "merge_distance_m"),
+    ({"capture_stamps": "yes"}, "capture_stamps"),
 ])
 def test_values_outside_the_nodes_ranges_are_refused_by_name(values, expected):
     with pytest.raises(CbcError) as err:

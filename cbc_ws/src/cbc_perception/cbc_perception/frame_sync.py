@@ -8,9 +8,9 @@ A panorama is made of each camera's latest frame and stamped with the newest of 
     set further apart holds a frame from before a late or lost one, and waits for that
     camera's next (which would otherwise lock every later panorama onto the same stale
     frame order);
-  - again, when every camera has sent the last panorama's frames once more (the simulator's
-    lockstep re-sends a step's frames when the robot's chain did not answer: something after
-    the stitcher lost them); one camera's frame arriving twice makes nothing;
+  - again, when every camera has sent the last panorama's frames once more, stamps and all (the
+    simulator's lockstep re-sends a step's frames when the robot's chain did not answer:
+    something after the stitcher lost them); one camera's frame arriving twice makes nothing;
   - otherwise `wait_s` (wall time) after the first newer frame came in, if no camera's latest
     frame is older than the newest by more than `max_frame_age_s`; if one is, no panorama, and
     the cameras that are behind are named.
@@ -39,6 +39,7 @@ class FrameSync:
         self.intervals_ns = [0] * n_cameras      # each camera's time between its last two stamps
         self.arrived = [False] * n_cameras       # a frame came in since the last panorama
         self.published_ns = -1
+        self.published_stamps_ns: list[int] = []  # each camera's stamp in the last panorama
         self.first_new_wall_s: float | None = None
 
     def add(self, camera: int, stamp_ns: int, now_s: float) -> int | None:
@@ -47,7 +48,7 @@ class FrameSync:
         (a bag played again, a simulation restarted): the frames before it are forgotten."""
         if stamp_ns < self.published_ns - self.max_age_ns:
             self.stamps_ns, self.intervals_ns = [-1] * len(self.stamps_ns), [0] * len(self.stamps_ns)
-            self.published_ns, self.first_new_wall_s = -1, None
+            self.published_ns, self.published_stamps_ns, self.first_new_wall_s = -1, [], None
         if self.stamps_ns[camera] >= 0 and stamp_ns > self.stamps_ns[camera]:
             self.intervals_ns[camera] = int(stamp_ns) - self.stamps_ns[camera]
         self.stamps_ns[camera] = int(stamp_ns)
@@ -58,8 +59,8 @@ class FrameSync:
 
     def complete(self) -> bool:
         """The latest frames make a panorama now: every one newer than the last panorama's, and
-        tight_enough; or every camera sent the last panorama's stamp again."""
-        if all(self.arrived) and all(s == self.published_ns for s in self.stamps_ns):
+        tight_enough; or every camera sent its frame of the last panorama again."""
+        if all(self.arrived) and self.stamps_ns == self.published_stamps_ns:
             return True
         return all(s > self.published_ns for s in self.stamps_ns) and self.tight_enough()
 
@@ -97,6 +98,7 @@ class FrameSync:
 
     def _published(self, stamp_ns: int) -> int:
         self.published_ns = stamp_ns
+        self.published_stamps_ns = list(self.stamps_ns)
         self.first_new_wall_s = None
         self.arrived = [False] * len(self.arrived)
         return stamp_ns

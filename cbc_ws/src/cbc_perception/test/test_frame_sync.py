@@ -31,6 +31,17 @@ def test_free_running_cameras_make_one_panorama_per_frame_period_with_the_newest
     assert sync.add(0, 200 * MS, 0.2) is None and sync.add(0, 233 * MS, 0.233) is None
 
 
+def test_lockstep_resending_free_running_frames_makes_their_panorama_again():
+    """The simulator with camera_delays_s: a step's four frames have four stamps; sent again
+    (the chain lost the panorama), they make it again, and only once all four are in."""
+    sync = FrameSync(4, wait_s=10.0, max_frame_age_s=0.2)
+    for period in range(3):
+        stamps = [period * 33 * MS + k * 8 * MS for k in range(4)]
+        assert [sync.add(k, s, 0.0) for k, s in enumerate(stamps)] == [None, None, None, stamps[-1]]
+    assert [sync.add(k, s, 1.0) for k, s in enumerate(stamps)] == [None, None, None, stamps[-1]]
+    assert [sync.add(k, s, 2.0) for k, s in enumerate(stamps[:3])] == [None, None, None]   # camera 3's is lost
+
+
 def test_a_set_further_apart_than_a_frame_period_waits_for_the_camera_behind():
     """Camera 3's frames come in late (a slow link): its frame of period 2 arrives after the
     others' of period 4, 58 ms before the newest; the panorama waits for its next."""

@@ -107,8 +107,8 @@ class Renderer:
 
     # --- one observer -------------------------------------------------------------------------
     def render(self, observer_xy: np.ndarray, observer_yaw: float, others_xy: np.ndarray,
-               others_index: np.ndarray | None = None):
-        """Images of every camera of one observer.
+               others_index: np.ndarray | None = None, cameras: list | None = None):
+        """Images of every camera of one observer (or of the cameras listed in `cameras`).
 
         observer_xy [2], observer_yaw (rad) in the world frame; others_xy [M, 2] the
         other robots' positions; others_index [M] their robot indices (for colours,
@@ -121,7 +121,8 @@ class Renderer:
         dist = np.linalg.norm(rel_body, axis=-1)
         order = np.argsort(-dist)                                             # far to near
         images, ids, labels = [], [], []
-        for k, cam in enumerate(self.rig.cameras):
+        for k in range(len(self.rig.cameras)) if cameras is None else cameras:
+            cam = self.rig.cameras[k]
             img = self._background(k, np.asarray(observer_xy, float), observer_yaw)
             idbuf = np.zeros((cam.height_px, cam.width_px), np.uint8)
             drawn = []
@@ -219,8 +220,8 @@ class Renderer:
             img += noise
         return np.clip(img, 0, 255, out=img).astype(np.uint8)
 
-    def render_swarm(self, pos: np.ndarray, yaw: np.ndarray):
-        """Images of every robot of one simulation: pos [N, 2], yaw [N].
+    def render_swarm(self, pos: np.ndarray, yaw: np.ndarray, cameras: list | None = None):
+        """Images of every robot of one simulation: pos [N, 2], yaw [N] (cameras: only these).
 
         Returns (images [N, K, H, W, 3], id_buffers [N, K, H, W], labels per robot).
         """
@@ -228,7 +229,7 @@ class Renderer:
         out_img, out_ids, out_lab = [], [], []
         for i in range(n):
             others = np.array([j for j in range(n) if j != i], int)
-            img, ids, lab = self.render(pos[i], float(yaw[i]), pos[others], others)
+            img, ids, lab = self.render(pos[i], float(yaw[i]), pos[others], others, cameras)
             out_img.append(img)
             out_ids.append(ids)
             out_lab.append(lab)

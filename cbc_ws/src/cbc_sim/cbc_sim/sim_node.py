@@ -74,12 +74,16 @@ class SimNode(Node):
         frame_every = declare(self, "frame_every", 1, "publish frames every this many steps", 1)
         randomize = declare(self, "render_randomize", False, "randomise colours, textures and lighting")
         noise = declare(self, "render_noise_std", 2.0, "Gaussian pixel noise, 0-255 units", 0.0)
+        delays_s = declare(self, "camera_delays_s", [0.0], "how long before each step's time every camera's frame "
+                           "is captured, s, one per camera or one for all, each in [0, dt_s): free-running cameras "
+                           "(frames stamped and drawn at their capture time); [0.0]: all at the step's time")
         self.mode = mode
         if mode not in ("expert", "closed_loop"):
             raise ConfigError("mode", mode, "expert or closed_loop")
         params = world_params(scenario, n_robots, dt_s)
         rig = load_rig(camera_file or None, profile) if render else None
-        self.world = SimWorld(params, seed, rig, RenderOptions(randomize=randomize, noise_std=noise), frame_every)
+        self.world = SimWorld(params, seed, rig, RenderOptions(randomize=randomize, noise_std=noise), frame_every,
+                              camera_delays_s=list(delays_s))
         n = self.world.n_robots
         self.driven = self.world.followers() if mode == "closed_loop" else np.zeros(n, bool)
 

@@ -8,6 +8,10 @@ Topics (absolute; i = robot index, k = camera index):
   /robot_<i>/odom                  nav_msgs/Odometry     every step (pose world, twist body)
   /robot_<i>/expert_cmd            geometry_msgs/Twist   what the expert would command now
   /robot_<i>/camera_<k>/image_raw  sensor_msgs/Image     every `frame_every` steps, rgb8
+
+Cameras are triggered together at each step's time unless `camera_delays_s` says otherwise:
+camera k's frame is then captured that long before the step's time (stamped so, the world
+drawn as it was then, between the last two steps), as free-running cameras' frames are.
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ import numpy as np
 
 from . import ros_convert as rc
 from .camera import CameraRig
-from .kinematics import clip_command, rotate
+from .errors import ConfigError
+from .kinematics import clip_command, rotate, wrap_angle
 from .params import SimParams
 from .push import FollowerPush, check_push
 from .render import Renderer, RenderOptions
@@ -46,9 +51,11 @@ class Outputs:
 class SimWorld:
     def __init__(self, params: SimParams, seed: int = 0, rig: CameraRig | None = None,
                  render_options: RenderOptions | None = None, frame_every: int = 1,
-                 push_std_mps: float = 0.0, push_time_s: float = 1.0) -> None:
+                 push_std_mps: float = 0.0, push_time_s: float = 1.0, camera_delays_s: list | None = None) -> None:
         """push_std_mps > 0: the followers are pushed off their commanded motion after every
-        step (cbc_sim.push; positions only, odometry does not see it)."""
+        step (cbc_sim.push; positions only, odometry does not see it).  camera_delays_s: how long
+        before each step's time every camera's frame is captured, s, one per camera or one for
+        all, each in [0, dt_s) (None: all at the step's time)."""
         params.validate()
         check_push(push_std_mps, push_time_s, "--push-std", "--push-time")
         self.params = params
@@ -60,6 +67,8 @@ class SimWorld:
         self.rig = rig
         self.frame_every = max(1, int(frame_every))
         self.renderer = Renderer(rig, params.robot, seed, render_options) if rig is not None else None
+        self.camera_delays_s = self._checked_delays(camera_delays_s)
+        self.previous_pose = (self.swarm.pos[0].copy(), self.swarm.yaw[0].copy())   # before the last step
         self.last_cmd = np.zeros((self.n_robots, 3))
         self.measured_twist = np.zeros((self.n_robots, 3))   # odometry [vx, vy, omega], body frame
         self._expert_cmd, self._adj = self.swarm.expert_command()
@@ -85,6 +94,35 @@ class SimWorld:
     def frame_due(self) -> bool:
         return self.renderer is not None and self.step_index % self.frame_every == 0
 
+    def _checked_delays(self, delays_s: list | None) -> np.ndarray | None:
+        if delays_s is None or self.rig is None:
+            return None
+        n = len(self.rig.cameras)
+        d = np.asarray(delays_s, float).reshape(-1)
+        dt = self.params.dt_s
+        if len(d) not in (1, n) or not np.isfinite(d).all() or (d < 0).any() or (d >= dt).any():
+            raise ConfigError("camera_delays_s", list(delays_s), f"one delay for all cameras or one per camera ({n}), "
+                              f"each in [0, dt_s = {dt:g}) s")
+        d = np.broadcast_to(d, (n,)).copy()
+        return None if not d.any() else d
+
+    def camera_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """(images [N, K, H, W, 3], capture stamps [K] ns) of this step's frames: each camera
+        draws the world at its capture time, linear between the last two steps' poses."""
+        sw, t = self.swarm, self.stamp_ns
+        if self.camera_delays_s is None:
+            frames, _, _ = self.renderer.render_swarm(sw.pos[0], sw.yaw[0])
+            return frames, np.full(len(self.rig.cameras), t, np.int64)
+        pos0, yaw0 = self.previous_pose
+        frames = []
+        for k, delay_s in enumerate(self.camera_delays_s):
+            w = 1.0 - delay_s / self.params.dt_s if self.step_index > 0 else 1.0
+            pos = pos0 + w * (sw.pos[0] - pos0)
+            yaw = wrap_angle(yaw0 + w * wrap_angle(sw.yaw[0] - yaw0))
+            frames.append(self.renderer.render_swarm(pos, yaw, [k])[0][:, 0])
+        stamps = t - np.round(self.camera_delays_s * 1e9).astype(np.int64)
+        return np.stack(frames, axis=1), np.maximum(stamps, 0)      # the first step has nothing before it
+
     def outputs(self, with_images: bool = True) -> Outputs:
         sw, t = self.swarm, self.stamp_ns
         ids = np.arange(self.n_robots)
@@ -98,11 +136,11 @@ class SimWorld:
             state.append((f"/{robot_ns(i)}/expert_cmd", rc.twist_msg(self.expert_cmd[i])))
         images = []
         if with_images and self.frame_due():
-            frames, _, _ = self.renderer.render_swarm(sw.pos[0], sw.yaw[0])
+            frames, stamps_ns = self.camera_frames()
             for i in ids:
                 for k, cam in enumerate(self.rig.cameras):
                     images.append((f"/{robot_ns(i)}/{cam.topic}",
-                                   rc.image_msg(frames[i, k], t, f"{robot_ns(i)}/{cam.name}_optical")))
+                                   rc.image_msg(frames[i, k], int(stamps_ns[k]), f"{robot_ns(i)}/{cam.name}_optical")))
         return Outputs(state, images)
 
     def step(self, commands: np.ndarray | None = None, controlled: np.ndarray | None = None) -> None:
@@ -117,6 +155,7 @@ class SimWorld:
             use = np.ones(self.n_robots, bool) if controlled is None else np.asarray(controlled, bool)
             cmd[use] = np.asarray(commands, float).reshape(self.n_robots, 3)[use]
         p = self.params.robot
+        self.previous_pose = (self.swarm.pos[0].copy(), self.swarm.yaw[0].copy())
         self.last_cmd = clip_command(cmd, p.max_speed_mps, p.max_omega_radps)
         self.swarm.step(self.last_cmd[None])
         if self.push is not None:

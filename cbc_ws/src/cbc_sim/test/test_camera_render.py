@@ -65,3 +65,40 @@ def test_camera_file_errors_name_the_field(tmp_path):
     bad.write_text("cameras: [\n")
     with pytest.raises(InputError, match="not valid YAML"):
         load_rig(bad, "cpu")
+
+
+def test_free_running_cameras_draw_the_world_at_their_capture_time(rig):
+    """SimWorld(camera_delays_s=...): camera k's frame is stamped its delay before the step and
+    drawn from the poses of that time (linear between the last two steps); bad delays are
+    refused by name."""
+    from cbc_sim.errors import ConfigError
+    from cbc_sim.kinematics import wrap_angle
+    from cbc_sim.params import SimParams
+    from cbc_sim.render import RenderOptions
+    from cbc_sim.sim_world import SimWorld
+    params = SimParams()
+    params.scenario.name = "two_groups"
+    params.validate()
+    delays_s = [0.025, 0.0, 0.0125, 0.03]
+    world = SimWorld(params, 2, rig, RenderOptions(noise_std=0.0), camera_delays_s=delays_s)
+    for _ in range(3):
+        world.step()
+    pos0, yaw0 = world.previous_pose
+    images = world.outputs().images
+    stamps = {topic: msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec for topic, msg in images}
+    for k, cam in enumerate(rig.cameras):
+        assert stamps[f"/robot_0/{cam.topic}"] == world.stamp_ns - round(delays_s[k] * 1e9)
+    k = 3
+    w = 1.0 - delays_s[k] / params.dt_s
+    pos = pos0 + w * (world.swarm.pos[0] - pos0)
+    yaw = wrap_angle(yaw0 + w * wrap_angle(world.swarm.yaw[0] - yaw0))
+    expected = Renderer(rig, params.robot, 2, RenderOptions(noise_std=0.0)).render(pos[0], float(yaw[0]), pos[1:],
+                                                                                 np.arange(1, len(pos)), [k])[0][0]
+    got = dict(images)[f"/robot_0/{rig.cameras[k].topic}"]
+    assert np.array_equal(np.frombuffer(bytes(got.data), np.uint8).reshape(expected.shape), expected)
+    at_step = Renderer(rig, params.robot, 2, RenderOptions(noise_std=0.0)).render(
+        world.swarm.pos[0, 0], float(world.swarm.yaw[0, 0]), world.swarm.pos[0, 1:], np.arange(1, len(pos)), [k])[0][0]
+    assert not np.array_equal(at_step, expected)          # the robots moved in those 30 ms
+    for bad in ([0.01, 0.02], [-0.001], [params.dt_s], [np.nan]):
+        with pytest.raises(ConfigError, match="camera_delays_s"):
+            SimWorld(params, 2, rig, camera_delays_s=bad)
