@@ -1,6 +1,7 @@
 """The whole chain in closed loop on sim time (issue 8): sim_node + per follower stitcher ->
 detector -> attention -> estimator -> controller, launched by `cbc launch`, lockstep,
-with the committed cpu-profile models."""
+with the committed cpu-profile models, and free-running cameras: each camera's frames are
+captured at their own phase (sim_node camera_delays_s), as on a robot."""
 
 from __future__ import annotations
 
@@ -16,14 +17,18 @@ from conftest import REPO, running_nodes
 DURATION_S = 20.0
 COLLISION_M = 0.3
 DIVERGENCE_M = 3.0
+CAMERA_DELAYS_S = [0.025, 0.0, 0.0125, 0.00625]
 
 
 @pytest.mark.slow
 def test_three_robots_full_chain_lockstep(tmp_path):
     bag = tmp_path / "run_bag"
+    delays = tmp_path / "camera_delays.yaml"
+    delays.write_text(f"/**:\n  ros__parameters:\n    camera_delays_s: {CAMERA_DELAYS_S}\n")
     cmd = ["cbc", "launch", "--robots", "3", "--scenario", "two_groups", "--mode", "cloned", "--lockstep",
-           "--duration", str(DURATION_S), "--record", str(bag),
-           "--record-topics", "/swarm/ground_truth,/robot_*/cmd_vel", "--run-dir", str(tmp_path / "runs"), "--seed", "3"]
+           "--duration", str(DURATION_S), "--record", str(bag), "--params", f"sim={delays}",
+           "--record-topics", "/swarm/ground_truth,/robot_*/cmd_vel,/robot_*/selected",
+           "--run-dir", str(tmp_path / "runs"), "--seed", "3"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     logs = sorted((tmp_path / "runs").rglob("*.log"))
     detail = "\n".join(f"--- {p.name}\n" + "\n".join(p.read_text(errors="replace").splitlines()[-8:]) for p in logs)
@@ -33,11 +38,16 @@ def test_three_robots_full_chain_lockstep(tmp_path):
     left = running_nodes()
     assert left == [], f"orphan processes: {left}"
     from cbc_sim.bag import open_bag, read_messages
-    from cbc_sim.ros_convert import swarm_state_arrays
+    from cbc_sim.ros_convert import capture_age_s, swarm_state_arrays
     reader = open_bag(bag)
     cmd_times = {1: [], 2: []}
     for topic, t, _ in read_messages(reader, ["/robot_1/cmd_vel", "/robot_2/cmd_vel"]):
         cmd_times[int(topic.split("/")[1][-1])].append(t * 1e-9)
+    # each selected detection carries its own camera's capture time: the panorama's newest less its delay
+    ages_ms = {round(1e3 * capture_age_s(m.header.stamp, d.header.stamp), 2)
+               for _, _, m in read_messages(reader, ["/robot_1/selected", "/robot_2/selected"])
+               if m.header.stamp.sec > 0 for d in m.detections}
+    assert len(ages_ms) >= 2 and ages_ms <= {round(1e3 * d, 2) for d in CAMERA_DELAYS_S}, ages_ms
     states = [swarm_state_arrays(m)["pos"] for _, _, m in read_messages(reader, ["/swarm/ground_truth"])]
     reader.close()
     for robot, times in cmd_times.items():
