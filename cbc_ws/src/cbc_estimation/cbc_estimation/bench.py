@@ -97,7 +97,7 @@ from .imm import IMMParams
 from .labelled_errors import angle_errors
 from .noise_fit import (BIAS_FIT_MAX_LAG_S, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r,
                         has_bias_fit, scaled_r, white_r)
-from .plkf import PLKFParams, pseudo_measurement, yaw_rotation
+from .plkf import PLKFParams, bearing_at_frame, pseudo_measurement, yaw_rotation
 from .synthetic import noisy_detection
 from .tracks import Detection, Tracker
 
@@ -270,6 +270,9 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
             tr.set_odometry(step.odom_cmd[i], float(step.yaw_rate[i]))
             ages_s = obs.capture_ages_s or [0.0] * len(obs.detections)
             tr.step(t, [Detection(g, th, capture_age_s=a) for (g, th, _), a in zip(obs.detections, ages_s)])
+            # the baselines take each bearing at the step's stamp, as the tracker does
+            at_step = [(bearing_at_frame(g, a, float(step.yaw_rate[i])), th, j)
+                       for (g, th, j), a in zip(obs.detections, ages_s)]
             for track in tr.tracks:
                 if track.detection_index < 0 or labels[track.detection_index] < 0 or track.hits < min_hits:
                     continue                     # coasting, measured by a false box, or not published yet
@@ -302,7 +305,7 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
                 if j not in truths:
                     del bo[j]
             rp, new = raw_prev[i], {}
-            for g, th, j in obs.detections:
+            for g, th, j in at_step:
                 if j < 0 or j in new:
                     continue                   # a false box, or a second box on the same robot
                 p_true, v_true = truths[j]

@@ -18,6 +18,11 @@ angular half-width asin((l / 2) / d) times `gate_widths`.  A detection that does
 a robot is a false box, not a large error of that robot, and would make R describe the
 detector's mistakes rather than its noise.
 
+A detection captured before its frame's stamp (free-running cameras: its own header stamp,
+cbc_sim.ros_convert.capture_age_s) is labelled and measured with its bearing turned to the
+frame's stamp by the observer's rotation since (plkf.bearing_at_frame, the odometry's yaw rate
+at the frame), as the tracker takes it; such a bag needs the observers' /robot_<i>/odom.
+
 Errors are measured minus true, in rad: azimuth, elevation (of the unit bearing) and the
 field angle, keyed (episode, observer, neighbour, frame) as noise_fit expects, where frame
 counts the observer's detection messages, so consecutive frames of one pair are consecutive
@@ -36,7 +41,7 @@ from cbc_sim.errors import InputError
 from cbc_sim.graphs import vision_graph
 from cbc_sim.kinematics import rotate, wrap_angle
 
-from .plkf import MeasurementError, check_measurement
+from .plkf import MeasurementError, bearing_at_frame, check_measurement
 from .synthetic import true_field_angle
 
 GROUND_TRUTH = "/swarm/ground_truth"
@@ -123,6 +128,12 @@ class LabelledFrame:
     rel_true: dict
     visible: np.ndarray
     capture_ages_s: list = field(default_factory=list)
+    yaw_rate_radps: float = 0.0        # the observer's, from the odometry at or before t_ns
+
+    def detections_at_frame(self) -> list:
+        """detections with each bearing turned to the frame's stamp (plkf.bearing_at_frame)."""
+        ages_s = self.capture_ages_s or [0.0] * len(self.detections)
+        return [(bearing_at_frame(g, a, self.yaw_rate_radps), th, j) for (g, th, j), a in zip(self.detections, ages_s)]
 
 
 @dataclass
@@ -193,6 +204,40 @@ def read_truth(reader, path: Path) -> TruthSeries:
                                                           ("pos", "yaw", "vel")), rows[stamps[0]]["group"])
 
 
+def read_odometry(path: Path, observers: list, required: bool = True) -> dict:
+    """{robot id: (stamps ns [K], body velocity [K, 2] m/s, yaw rate [K] rad/s)} of each observer's
+    /robot_<id>/odom; required: InputError naming the missing topics, else missing ones are left
+    out."""
+    from cbc_sim.bag import open_bag, read_messages, require_topics
+    from cbc_sim.ros_convert import stamp_to_ns
+    reader = open_bag(path)
+    try:
+        have = {c.topic for c in reader.connections}
+        topics = {rid: f"/robot_{rid}/odom" for rid in observers if required or f"/robot_{rid}/odom" in have}
+        require_topics(reader, path, {t: "nav_msgs/Odometry: the observer's own motion, which the tracker takes "
+                                         "out" for t in topics.values()})
+        rows = {rid: [] for rid in topics}
+        by_topic = {t: rid for rid, t in topics.items()}
+        for topic, _, msg in read_messages(reader, list(topics.values())):
+            tw = msg.twist.twist
+            rows[by_topic[topic]].append((stamp_to_ns(msg.header.stamp), tw.linear.x, tw.linear.y, tw.angular.z))
+    finally:
+        reader.close()
+    out = {}
+    for rid, r in rows.items():
+        a = np.array(sorted(r), float).reshape(-1, 4)
+        out[rid] = (a[:, 0].astype(np.int64), a[:, 1:3], a[:, 3])
+    return out
+
+
+def odometry_at(odometry: tuple, t_ns: int) -> tuple[np.ndarray, float] | None:
+    """(body velocity [2] m/s, yaw rate rad/s) of read_odometry's series at the latest message at
+    or before t_ns; None before the first."""
+    stamps, velocity, yaw_rate = odometry
+    k = int(np.searchsorted(stamps, t_ns, side="right")) - 1
+    return None if k < 0 else (velocity[k], float(yaw_rate[k]))
+
+
 def detection_topics(reader, topic: str) -> dict:
     """{robot id: topic} of every /robot_<id>/<topic> in the bag."""
     out = {}
@@ -214,6 +259,7 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
     from cbc_sim.ros_convert import detection_array_arrays, stamp_to_ns
     path = Path(path)
     reader = open_bag(path)
+    odometry = None             # read at the first detection captured before its frame
     try:
         truth = read_truth(reader, path)
         topics = detection_topics(reader, topic)
@@ -249,6 +295,18 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
             kept = [k for k, (g, th) in enumerate(zip(dets["bearings"], dets["field_angles"])) if usable(g, th)]
             good = [(dets["bearings"][k] / np.linalg.norm(dets["bearings"][k]), float(dets["field_angles"][k]))
                     for k in kept]
+            ages_s = [float(dets["capture_ages_s"][k]) for k in kept]
+            yaw_rate = 0.0
+            if any(ages_s):
+                if odometry is None:
+                    odometry = read_odometry(path, sorted(topics), required=False)
+                if rid not in odometry:
+                    raise InputError(path, f"/robot_{rid}/odom", "nav_msgs/Odometry: its detections were captured "
+                                     "before their frames' stamps (free-running cameras), and the observer's yaw "
+                                     "rate turns their bearings to those stamps")
+                at = odometry_at(odometry[rid], t_ns)
+                yaw_rate = 0.0 if at is None else at[1]
+            at_frame = [(bearing_at_frame(g, a, yaw_rate), th) for (g, th), a in zip(good, ages_s)]
             counts.detections += len(dets["field_angles"])
             counts.rejected += len(dets["field_angles"]) - len(good)
             i = index[rid]
@@ -258,7 +316,7 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
             rel = np.array([np.r_[rotate(pos[j] - pos[i], -yaw[i]), center_dz_m] for j in seen]).reshape(-1, 3)
             near = np.linalg.norm(rel[:, :2], axis=1) <= range_m
             counts.visible += int(near.sum())
-            matches = match_to_truth(np.array([g for g, _ in good]), rel, diameter_m, gate_widths)
+            matches = match_to_truth(np.array([g for g, _ in at_frame]), rel, diameter_m, gate_widths)
             counts.unmatched += len(good) - len(matches)
             counts.beyond_range += sum(not near[m] for _, m, _ in matches)
             robot_of = {k: int(seen[m]) for k, m, _ in matches}
@@ -268,8 +326,7 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
                     counts.bearing_angles_rad.append(angle)
             frames.append(LabelledFrame(i, frame, t_ns, pos, yaw, vel,
                                         [(g, th, robot_of.get(k, -1)) for k, (g, th) in enumerate(good)],
-                                        {int(j): rel[m] for m, j in enumerate(seen)}, seen[near],
-                                        [float(dets["capture_ages_s"][k]) for k in kept]))
+                                        {int(j): rel[m] for m, j in enumerate(seen)}, seen[near], ages_s, yaw_rate))
     finally:
         reader.close()
     return truth, frames
@@ -292,7 +349,7 @@ def frame_errors(truth: TruthSeries, frames: list[LabelledFrame], diameter_m: fl
     ids = truth.ids
     for frame in frames:
         visible = set(frame.visible.tolist())
-        for g, th, j in frame.detections:
+        for g, th, j in frame.detections_at_frame():
             if j in visible:
                 key = (episode, int(ids[frame.observer]), int(ids[j]), frame.frame)
                 into.errors[key] = angle_errors(g, th, frame.rel_true[j], diameter_m)

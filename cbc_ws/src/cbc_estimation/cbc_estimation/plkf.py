@@ -303,6 +303,12 @@ def yaw_rotation(angle_rad: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def bearing_at_frame(bearing: np.ndarray, capture_age_s: float, yaw_rate_radps: float) -> np.ndarray:
+    """A unit bearing measured capture_age_s before its frame's stamp, in the body frame at that
+    stamp: the body turned by yaw_rate x age since, and coordinates turn back."""
+    return bearing if not capture_age_s else yaw_rotation(-yaw_rate_radps * capture_age_s) @ bearing
+
+
 def predict_relative_state(kf, dt_s: float, params: PLKFParams, yaw_change_rad: float = 0.0,
                            own_velocity_before: np.ndarray | None = None,
                            own_velocity: np.ndarray | None = None) -> None:

@@ -25,7 +25,7 @@ from cbc_sim.errors import read_parameters_file
 
 from .bench import Observation, Step, simulate
 from .estimator_parameters import EstimatorSettings
-from .labelled_errors import LabelledErrors, LabelledFrame, TruthSeries, bag_frames
+from .labelled_errors import LabelledErrors, LabelledFrame, TruthSeries, bag_frames, odometry_at, read_odometry
 
 
 def read_parameter_files(paths: list) -> dict:
@@ -35,30 +35,6 @@ def read_parameter_files(paths: list) -> dict:
         for parameters in read_parameters_file(path).values():
             values.update(parameters)
     return values
-
-
-def read_odometry(path: Path, observers: list) -> dict:
-    """{robot id: (stamps ns [K], body velocity [K, 2] m/s, yaw rate [K] rad/s)} of each observer's
-    /robot_<id>/odom; InputError naming the missing topics."""
-    from cbc_sim.bag import open_bag, read_messages, require_topics
-    from cbc_sim.ros_convert import stamp_to_ns
-    topics = {rid: f"/robot_{rid}/odom" for rid in observers}
-    reader = open_bag(path)
-    try:
-        require_topics(reader, path, {t: "nav_msgs/Odometry: the observer's own motion, which the tracker takes "
-                                         "out" for t in topics.values()})
-        rows = {rid: [] for rid in observers}
-        by_topic = {t: rid for rid, t in topics.items()}
-        for topic, _, msg in read_messages(reader, list(topics.values())):
-            tw = msg.twist.twist
-            rows[by_topic[topic]].append((stamp_to_ns(msg.header.stamp), tw.linear.x, tw.linear.y, tw.angular.z))
-    finally:
-        reader.close()
-    out = {}
-    for rid, r in rows.items():
-        a = np.array(sorted(r), float).reshape(-1, 4)
-        out[rid] = (a[:, 0].astype(np.int64), a[:, 1:3], a[:, 3])
-    return out
 
 
 def bag_steps(path: Path | str, topic: str, diameter_m: float, center_dz_m: float, range_m: float,
@@ -78,11 +54,10 @@ def frame_steps(path: Path | str, truth: TruthSeries, frames: list[LabelledFrame
     nobody = Observation([], np.zeros(0, int))
     steps = {i: [] for i in observers}
     for f in frames:
-        stamps, velocity, yaw_rate = odometry[int(truth.ids[f.observer])]
-        k = int(np.searchsorted(stamps, f.t_ns, side="right")) - 1
+        at = odometry_at(odometry[int(truth.ids[f.observer])], f.t_ns)
         odom_cmd, rates = np.zeros((n, 2)), np.zeros(n)
-        if k >= 0:
-            odom_cmd[f.observer], rates[f.observer] = velocity[k], yaw_rate[k]
+        if at is not None:
+            odom_cmd[f.observer], rates[f.observer] = at
         observations = [nobody] * n
         observations[f.observer] = Observation(f.detections, f.visible, f.capture_ages_s)
         steps[f.observer].append(Step(f.t_ns * 1e-9, f.pos, f.yaw, f.vel, rates, odom_cmd, observations, truth.group))

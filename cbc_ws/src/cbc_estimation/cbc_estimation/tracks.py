@@ -55,7 +55,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
 from .imm import IMMPLKF, IMMParams
-from .plkf import PLKF, MeasurementError, PLKFParams, check_measurement, pseudo_measurement, yaw_rotation
+from .plkf import PLKF, MeasurementError, PLKFParams, bearing_at_frame, check_measurement, pseudo_measurement
 
 DEFAULT_GATE_PROBABILITY = 0.9999
 
@@ -154,9 +154,7 @@ class Tracker:
             except MeasurementError as exc:
                 self._reject("bad_measurement", str(exc))
                 continue
-            if age_s > 0.0:
-                # the body frame turned by omega * age since the capture: coordinates turn back
-                bearing = yaw_rotation(-self._own_omega * age_s) @ bearing
+            bearing = bearing_at_frame(bearing, age_s, self._own_omega)
             good.append((index, Detection(bearing, float(d.field_angle_rad), float(d.attention))))
         self.tracks = [tr for tr in self.tracks if t_s - tr.last_update_s <= self.timeout_s]
         dt = 0.0 if self.last_t is None else t_s - self.last_t
