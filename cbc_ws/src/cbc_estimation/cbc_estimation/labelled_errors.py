@@ -40,11 +40,11 @@ from scipy.optimize import linear_sum_assignment
 from cbc_sim.errors import InputError
 from cbc_sim.graphs import vision_graph
 from cbc_sim.kinematics import rotate, wrap_angle
+from cbc_sim.truth import GROUND_TRUTH, TruthSeries, read_truth  # noqa: F401 (TruthSeries: this module's API)
 
 from .plkf import MeasurementError, bearing_at_frame, check_measurement
 from .synthetic import true_field_angle
 
-GROUND_TRUTH = "/swarm/ground_truth"
 
 
 def angle_errors(bearing: np.ndarray, field_angle_rad: float, rel_true: np.ndarray,
@@ -77,36 +77,6 @@ def match_to_truth(bearings: np.ndarray, rel_true: np.ndarray, diameter_m: float
     # robot can never push a true detection off its robot to lower the sum of the angles
     rows, cols = linear_sum_assignment(np.where(inside, angle, np.pi * (len(bearings) + 1)))
     return [(int(k), int(m), float(angle[k, m])) for k, m in zip(rows, cols) if inside[k, m]]
-
-
-@dataclass
-class TruthSeries:
-    """Ground truth as arrays: stamp_ns [T] (increasing), ids [N], pos [T, N, 2] m, yaw [T, N] rad,
-    vel [T, N, 2] m/s (world frame), group [N]."""
-    stamp_ns: np.ndarray
-    ids: np.ndarray
-    pos: np.ndarray
-    yaw: np.ndarray
-    vel: np.ndarray
-    group: np.ndarray
-
-    def at(self, t_ns: int, max_gap_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """(pos [N, 2], yaw [N], vel [N, 2]) at t_ns, linear between the two messages around it
-        (yaw along the shorter turn); None when t_ns lies outside the series or the messages
-        around it are more than max_gap_s apart."""
-        k = int(np.searchsorted(self.stamp_ns, t_ns))
-        if k < len(self.stamp_ns) and self.stamp_ns[k] == t_ns:
-            return self.pos[k], self.yaw[k], self.vel[k]
-        if k == 0 or k == len(self.stamp_ns):
-            return None
-        t0, t1 = self.stamp_ns[k - 1], self.stamp_ns[k]
-        if (t1 - t0) * 1e-9 > max_gap_s:
-            return None
-        w = (t_ns - t0) / (t1 - t0)
-        pos = (1 - w) * self.pos[k - 1] + w * self.pos[k]
-        vel = (1 - w) * self.vel[k - 1] + w * self.vel[k]
-        yaw = wrap_angle(self.yaw[k - 1] + w * wrap_angle(self.yaw[k] - self.yaw[k - 1]))
-        return pos, yaw, vel
 
 
 @dataclass
@@ -179,29 +149,6 @@ def usable(bearing: np.ndarray, field_angle_rad: float) -> bool:
     except MeasurementError:
         return False
     return True
-
-
-def read_truth(reader, path: Path) -> TruthSeries:
-    """The bag's /swarm/ground_truth as a TruthSeries; InputError when it is missing, empty or
-    changes its robots."""
-    from cbc_sim.bag import read_messages, require_topics
-    from cbc_sim.ros_convert import stamp_to_ns, swarm_state_arrays
-    require_topics(reader, path, {GROUND_TRUTH: "cbc_msgs/SwarmState: every robot's true pose"})
-    rows = {}
-    for _, _, msg in read_messages(reader, [GROUND_TRUTH]):
-        rows[stamp_to_ns(msg.header.stamp)] = swarm_state_arrays(msg)
-    if not rows:
-        raise InputError(path, GROUND_TRUTH, "no messages")
-    stamps = sorted(rows)
-    ids = rows[stamps[0]]["ids"]
-    for t in stamps:
-        if not np.array_equal(rows[t]["ids"], ids):
-            raise InputError(path, GROUND_TRUTH, f"robot ids change at stamp {t} ns ({rows[t]['ids'].tolist()} "
-                             f"after {ids.tolist()}): expected the same robots in every message")
-        if not all(np.isfinite(rows[t][k]).all() for k in ("pos", "yaw", "vel")):
-            raise InputError(path, GROUND_TRUTH, f"NaN or inf pose or velocity at stamp {t} ns")
-    return TruthSeries(np.array(stamps, np.int64), ids, *(np.array([rows[t][k] for t in stamps]) for k in
-                                                          ("pos", "yaw", "vel")), rows[stamps[0]]["group"])
 
 
 def read_odometry(path: Path, observers: list, required: bool = True) -> dict:

@@ -17,6 +17,13 @@ together with the stitched frames, as one .npz training set:
   heat_graph  float16 [M, h, w]    labels from the given graph (GVAE)
   heat_truth  float16 [M, h, w]    labels from the true graph
   robot int [M], stamp_ns int64 [M], n_graph / n_truth int [M] (neighbours drawn)
+
+A robot's four camera frames become one panorama by the stitcher's own rule over their header
+stamps (frame_sync.FrameSync: the simulator's frames share a stamp, free-running cameras' do
+not), stamped with the newest frame's stamp.  Each neighbour is drawn where it was when the
+camera whose columns show it captured its frame: the poses come from the ground truth at that
+camera's stamp (linear between its messages, which may come at any rate: the simulator's
+steps, motion capture), so a turning robot's labels lie on the robots in every camera.
 """
 
 from __future__ import annotations
@@ -32,12 +39,14 @@ from cbc_sim.dataset import write_npz
 from cbc_sim.errors import ConfigError, InputError
 from cbc_sim.kinematics import rotate
 from cbc_sim.params import RobotParams
-from cbc_sim.ros_convert import graph_arrays, image_array, stamp_to_ns, swarm_state_arrays
+from cbc_sim.ros_convert import graph_arrays, image_array, stamp_to_ns
+from cbc_sim.truth import GROUND_TRUTH, TruthSeries, read_truth
 
-from .stitch import Stitcher
+from .frame_sync import FrameSync
+from .stitch import Stitcher, camera_of_bearing
 
-GROUND_TRUTH = "/swarm/ground_truth"
 GRAPH_TOPIC = "/swarm/inferred_graph"
+MAX_TRUTH_GAP_S = 0.1         # ground-truth messages further apart around a frame: frame skipped
 IMAGE = re.compile(r"^/robot_(\d+)/camera_(\d+)/image_raw$")
 
 
@@ -77,6 +86,42 @@ def frame_rig(width: int, height: int, camera_file=None):
     raise InputError("camera frames", "size", f"{width}x{height} matches no camera profile")
 
 
+def panorama_sets(reader, image_topics: list) -> list:
+    """[(robot id, panorama stamp ns, [camera frame messages], [their stamps ns])] in bag order: each
+    robot's camera frames grouped as stitcher_node groups them (FrameSync over the header stamps,
+    without its wall-clock wait for a late frame, which has no meaning offline); a set made
+    again with the same stamp (lockstep's re-send) is left out."""
+    latest, syncs, last_stamp, out = {}, {}, {}, []
+    n_cameras = 1 + max(int(IMAGE.match(t).group(2)) for t in image_topics)
+    for topic, _, msg in read_messages(reader, image_topics):
+        i, k = (int(x) for x in IMAGE.match(topic).groups())
+        latest.setdefault(i, [None] * n_cameras)[k] = msg
+        sync = syncs.setdefault(i, FrameSync(n_cameras, wait_s=0.0, max_frame_age_s=0.2))
+        stamp_ns = sync.add(k, stamp_to_ns(msg.header.stamp), 0.0)
+        if stamp_ns is not None and stamp_ns != last_stamp.get(i):
+            last_stamp[i] = stamp_ns
+            out.append((i, stamp_ns, list(latest[i]), list(sync.stamps_ns)))
+    return out
+
+
+def neighbour_centres(rig, truth: TruthSeries, me: int, neighbours: np.ndarray, camera_stamps_ns: list,
+                      panorama_stamp_ns: int, robot: RobotParams) -> list | None:
+    """project_neighbours of robot index `me`'s neighbours, each at the capture time of the camera
+    that shows it (where it is at the panorama's stamp); None when the truth has no pose then."""
+    now = truth.at(panorama_stamp_ns, MAX_TRUTH_GAP_S)
+    if now is None:
+        return None
+    centres = []
+    for j in neighbours:
+        rel = rotate(now[0][j] - now[0][me], -now[1][me])
+        camera = int(camera_of_bearing(rig, np.r_[rel, 0.0]))
+        then = truth.at(camera_stamps_ns[camera], MAX_TRUTH_GAP_S)
+        if then is None:
+            return None
+        centres += project_neighbours(rig, then[0][me], then[1][me], then[0][j], robot)
+    return centres
+
+
 def make_labels(bag: Path, graph_bag: Path | None, out: Path, lam: float = 20.0, overwrite: bool = False,
                 progress: bool = True) -> dict:
     if out.exists() and not overwrite:
@@ -99,32 +144,28 @@ def make_labels(bag: Path, graph_bag: Path | None, out: Path, lam: float = 20.0,
             graphs[t] = (ids, edges)
         greader.close()
     graph_times = np.array(sorted(graphs)) if graphs else None
-    states = {}
-    for _, t, msg in read_messages(reader, [GROUND_TRUTH]):
-        states[t] = swarm_state_arrays(msg)
-    frames = {}
-    for topic, t, msg in read_messages(reader, image_topics):
-        i, k = (int(x) for x in IMAGE.match(topic).groups())
-        frames.setdefault((t, i), {})[k] = msg
-    reader.close()
-    first = next(iter(frames.values()))
-    m0 = next(iter(first.values()))
+    try:
+        truth = read_truth(reader, bag)
+        sets = panorama_sets(reader, image_topics)
+    finally:
+        reader.close()
+    if not sets:
+        raise InputError(bag, "frames", "no complete set of a robot's camera frames")
+    m0 = sets[0][2][0]
     rig = frame_rig(m0.width, m0.height)
     stitcher = Stitcher(rig)
     robot = RobotParams()
     h, w = rig.attention_size
+    idx = {int(r): n for n, r in enumerate(truth.ids)}
     out_frames, heat_g, heat_t, robots, stamps, n_g, n_t = [], [], [], [], [], [], []
     from tqdm import tqdm
-    for (t, i), cams in tqdm(sorted(frames.items()), desc="labels", disable=not progress, dynamic_ncols=True):
-        if len(cams) != len(rig.cameras) or t not in states:
+    for i, t, cams, camera_stamps in tqdm(sorted(sets, key=lambda s: (s[1], s[0])), desc="labels",
+                                          disable=not progress, dynamic_ncols=True):
+        if len(cams) != len(rig.cameras) or i not in idx:
             continue
-        st = states[t]
-        idx = {int(r): n for n, r in enumerate(st["ids"])}
-        imgs = [image_array(cams[k], (rig.cameras[k].height_px, rig.cameras[k].width_px), "rgb8")
-                for k in range(len(rig.cameras))]
-        _, att = stitcher.stitch(imgs)
         me = idx[i]
-        truth_nb = np.nonzero(st["adj"][me])[0] if st["adj"] is not None else np.array([], int)
+        adj = truth.graph_at(t)
+        truth_nb = np.nonzero(adj[me])[0] if adj is not None else np.array([], int)
         if graphs:
             g_ids, g_edges = graphs[graph_times[max(0, np.searchsorted(graph_times, t, side="right") - 1)]]
             gi = {int(r): n for n, r in enumerate(g_ids)}
@@ -132,9 +173,14 @@ def make_labels(bag: Path, graph_bag: Path | None, out: Path, lam: float = 20.0,
                 if g_edges is not None and i in gi else np.array([], int)
         else:
             graph_nb = truth_nb
-        for nb, store, counts in ((graph_nb, heat_g, n_g), (truth_nb, heat_t, n_t)):
-            centers = project_neighbours(rig, st["pos"][me], st["yaw"][me], st["pos"][nb], robot) if len(nb) else []
-            store.append(gaussian_heatmap((h, w), centers, lam).astype(np.float16))
+        centres = [neighbour_centres(rig, truth, me, nb, camera_stamps, t, robot) for nb in (graph_nb, truth_nb)]
+        if any(c is None for c in centres):
+            continue                          # no ground truth around this panorama's frames
+        imgs = [image_array(cams[k], (rig.cameras[k].height_px, rig.cameras[k].width_px), "rgb8")
+                for k in range(len(rig.cameras))]
+        _, att = stitcher.stitch(imgs)
+        for nb, c, store, counts in ((graph_nb, centres[0], heat_g, n_g), (truth_nb, centres[1], heat_t, n_t)):
+            store.append(gaussian_heatmap((h, w), c, lam).astype(np.float16))
             counts.append(len(nb))
         out_frames.append(att)
         robots.append(i)

@@ -448,3 +448,54 @@ def test_a_missing_model_file_names_the_command_that_makes_it(tmp_path):
         OnnxDetector(tmp_path / "none.onnx")
     with pytest.raises(InputError, match=r"model file not found; make it with `cbc attention train"):
         OnnxAttention(tmp_path / "none.onnx")
+
+
+def test_labels_of_free_running_cameras_lie_where_each_camera_saw_its_robot(tmp_path):
+    """A robot spinning at 3 rad/s with a neighbour standing by; its four cameras free-running
+    (frames captured 25, 16.7, 8.3 and 0 ms before each 30-Hz period's newest, each written when
+    it came in), the ground truth at 100 Hz on its own clock, as motion capture gives it.  Every
+    period makes one sample, stamped with the newest frame, and the neighbour's label lies on
+    the neighbour as the stitched frames show it (up to 75 mrad, 5 px, from where it is at the
+    panorama's stamp)."""
+    from cbc_sim.ros_convert import image_msg, swarm_state_msg
+    rig = load_rig(None, "cpu")
+    pano, (h, w) = rig.panorama, rig.attention_size
+    robot = RobotParams()
+    renderer = Renderer(rig, robot, 0, RenderOptions(noise_std=0.0))
+    omega, delays_s, neighbour = 3.0, np.array([0.025, 1 / 60, 1 / 120, 0.0]), np.array([1.0, 0.8])
+    periods = [0.1 + k / 30 for k in range(12)]
+    drawn_at = []                     # per period: the neighbour's column in the stitched frames, attention px
+    with BagWriter(tmp_path / "bag") as bag:
+        for t in np.arange(0.0, 0.6, 0.01):                     # motion capture, 100 Hz
+            t_ns = int(round(t * 1e9))
+            bag.write_msg("/swarm/ground_truth", t_ns, swarm_state_msg(
+                t_ns, [0, 1], np.array([[0.0, 0.0], neighbour]), np.array([omega * t, 0.0]), np.zeros((2, 2)),
+                np.array([omega, 0.0]), np.zeros(2, int), np.array([[0, 1], [0, 0]])))
+        for t in periods:
+            ids = []
+            for k, cam in enumerate(rig.cameras):
+                s_ns = int(round((t - delays_s[k]) * 1e9))
+                img, idbuf, _ = renderer.render(np.zeros(2), omega * s_ns * 1e-9, neighbour[None], np.array([1]), [k])
+                ids.append(idbuf[0])
+                bag.write_msg(f"/robot_0/{cam.topic}", s_ns + 4_000_000 + k * 1_000_000,
+                              image_msg(img[0], s_ns, f"robot_0/{cam.name}_optical"))
+            cols = np.nonzero((Stitcher(rig).stitch_ids(ids) == 2).any(axis=0))[0] + 0.5
+            angle = np.angle(np.mean(np.exp(2j * np.pi * cols / pano.width_core_px)))      # circular mean
+            drawn_at.append(angle % (2 * np.pi) / (2 * np.pi) * pano.width_core_px * w / pano.width_px)
+    make_labels(tmp_path / "bag", None, tmp_path / "labels", progress=False)
+    labels = np.load(tmp_path / "labels" / "labels.npz")
+    assert labels["stamp_ns"].tolist() == [int(round(t * 1e9)) for t in periods]
+    assert (labels["n_truth"] == 1).all() and (labels["robot"] == 0).all()
+    core_att_px = pano.width_core_px * w / pano.width_px
+    def apart_px(a, b):
+        return abs(np.angle(np.exp(2j * np.pi * (a - b) / core_att_px))) * core_att_px / (2 * np.pi)
+
+    off_px, lagged = [], 0
+    for t, heat, drawn in zip(periods, labels["heat_truth"].astype(np.float32), drawn_at):
+        off_px.append(apart_px(np.argmax(heat.max(axis=0)) + 0.5, drawn))
+        (u_now, _, _), *_ = project_neighbours(rig, np.zeros(2), omega * t, neighbour[None], robot)
+        lagged += apart_px(u_now, drawn) > 3
+    # measured: 0-0.5 px (the peak's whole-pixel column), 1.35 px once, the neighbour on a seam
+    # between two cameras, drawn from two capture times
+    assert np.median(off_px) <= 0.5 and max(off_px) <= 1.5, off_px
+    assert lagged >= 3, lagged    # samples where the panorama's stamp would have put the label 3+ px off
