@@ -19,7 +19,10 @@ from .sim_world import SimWorld
 def record_expert_bag(out: Path, params: SimParams, duration_s: float, seed: int = 0, profile: str = "cpu",
                       frame_rate_hz: float = 5.0, noise_std: float = 0.0, randomize: bool = False,
                       overwrite: bool = False, progress: bool = True, camera_file: Path | None = None,
-                      push_std_mps: float = 0.0, push_time_s: float = 1.0) -> Path:
+                      push_std_mps: float = 0.0, push_time_s: float = 1.0,
+                      camera_delays_ms: list | None = None) -> Path:
+    """camera_delays_ms: free-running cameras, each camera's frames captured that long before the
+    step's time (sim_world), one per camera or one for all, ms."""
     params.validate()
     require_range("--duration", duration_s, 0.0, lo_open=True)
     require_range("--frame-rate", frame_rate_hz, 0.0, 1.0 / params.dt_s)
@@ -27,8 +30,15 @@ def record_expert_bag(out: Path, params: SimParams, duration_s: float, seed: int
     rig = load_rig(camera_file, profile) if frame_every else None
     if out.exists() and not overwrite:
         raise ConfigError("--out", str(out), "a bag path that does not exist yet (or pass --overwrite)")
-    world = SimWorld(params, seed, rig, RenderOptions(randomize=randomize, noise_std=noise_std), frame_every or 1,
-                     push_std_mps, push_time_s)
+    delays_s = None if camera_delays_ms is None else [float(d) * 1e-3 for d in camera_delays_ms]
+    try:
+        world = SimWorld(params, seed, rig, RenderOptions(randomize=randomize, noise_std=noise_std), frame_every or 1,
+                         push_std_mps, push_time_s, delays_s)
+    except ConfigError as exc:
+        if exc.parameter != "camera_delays_s":
+            raise
+        raise ConfigError("--camera-delays-ms", camera_delays_ms, f"one delay for all cameras or one per camera, "
+                          f"each in [0, {params.dt_s * 1e3:g}) ms (one integration step)") from None
     n_steps = int(round(duration_s / params.dt_s))
     from tqdm import tqdm
     with BagWriter(out, overwrite=overwrite) as bag:

@@ -102,3 +102,25 @@ def test_free_running_cameras_draw_the_world_at_their_capture_time(rig):
     for bad in ([0.01, 0.02], [-0.001], [params.dt_s], [np.nan]):
         with pytest.raises(ConfigError, match="camera_delays_s"):
             SimWorld(params, 2, rig, camera_delays_s=bad)
+
+
+def test_cbc_sim_record_writes_free_running_cameras_frames_at_their_capture_stamps(tmp_path):
+    from cbc_sim.bag import open_bag, read_messages
+    from cbc_sim.errors import ConfigError
+    from cbc_sim.params import SimParams
+    from cbc_sim.record import record_expert_bag
+    from cbc_sim.ros_convert import stamp_to_ns
+    params = SimParams()
+    params.scenario.name = "two_groups"
+    record_expert_bag(tmp_path / "bag", params, 0.5, frame_rate_hz=10.0, progress=False,
+                      camera_delays_ms=[25.0, 0.0, 12.5, 5.0])
+    reader = open_bag(tmp_path / "bag")
+    lags_ms = {}
+    for topic, t_ns, msg in read_messages(reader, [f"/robot_0/camera_{k}/image_raw" for k in range(4)]):
+        if t_ns > 0:                     # the first step has nothing before it: all at 0
+            lags_ms.setdefault(topic.split("/")[2][-1], set()).add(round((t_ns - stamp_to_ns(msg.header.stamp)) * 1e-6, 3))
+    reader.close()
+    assert lags_ms == {"0": {25.0}, "1": {0.0}, "2": {12.5}, "3": {5.0}}, lags_ms
+    with pytest.raises(ConfigError, match="--camera-delays-ms"):
+        record_expert_bag(tmp_path / "bad", params, 0.5, progress=False, camera_delays_ms=[40.0])
+    assert not (tmp_path / "bad").exists()
