@@ -123,3 +123,46 @@ def test_stitcher_detector_attention_nodes_on_a_bag(ros_processes, tmp_path):
         boxes = {(d.u_min_px, d.v_min_px) for d in detections[t].detections}
         assert all((d.u_min_px, d.v_min_px) in boxes for d in m.detections)   # a subset of that frame's detections
     assert sum(len(m.detections) for m in selected.values()) > 0
+
+
+def test_the_detector_says_when_panoramas_come_without_their_camera_stamps(ros_processes, tmp_path):
+    """Panoramas alone (a bag, or a stitcher that does not publish panorama_stamps): by default
+    the detector waits for their stamps, publishes nothing and says why and what to set;
+    camera_stamps:=false detects them at once, each detection stamped like its panorama."""
+    sim = SimParams()
+    sim.scenario.name = "two_groups"
+    swarm = make_swarm(sim.validate(), 1, np.random.default_rng(4))
+    rig = load_rig(None, "cpu")
+    images, _, _ = Renderer(rig, sim.robot, 0, RenderOptions()).render(
+        swarm.pos[0, OBSERVER], swarm.yaw[0, OBSERVER], np.delete(swarm.pos[0], OBSERVER, axis=0))
+    from cbc_perception.stitch import Stitcher
+    panorama, _ = Stitcher(rig).stitch(list(images))
+    ns = f"/robot_{OBSERVER}"
+    with BagWriter(tmp_path / "panoramas") as bag:
+        for k in range(30):
+            t_ns = 100_000_000 + k * 33_333_333
+            bag.write_msg(f"{ns}/panorama", t_ns, image_msg(panorama, t_ns, f"robot_{OBSERVER}/base_link"))
+    outputs = {}
+    for use_stamps in (True, False):
+        out = tmp_path / f"out_{use_stamps}"
+        rec = ros_processes("cbc_sim", "recorder_node", {"out": str(out), "topics": [f"{ns}/detections"],
+                                                        "use_sim_time": True})
+        detector = ros_processes("cbc_perception", "detector_node",
+                                 {"use_sim_time": True, "camera_stamps": use_stamps,
+                                  "model": str(REPO / "models" / "detector_cpu.onnx")}, ros_args=["-r", f"__ns:={ns}"])
+        rec.wait_for_output(f"publisher(s) on {ns}/detections", timeout_s=60)
+        player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "panoramas"), "startup_wait_s": 2.0,
+                                                          "wait_for_subscribers": True, "rate": 0.5})
+        assert player.wait(timeout=60) == 0, player.output()
+        time.sleep(1.0)
+        for p in (detector, rec):
+            p.interrupt()
+            assert p.wait(timeout=10) == 0, p.output()
+        reader = open_bag(out)
+        outputs[use_stamps] = ([m for _, _, m in read_messages(reader, [f"{ns}/detections"])], detector.output())
+        reader.close()
+    waited, log = outputs[True]
+    assert not waited and "wait for their `panorama_stamps`" in log and "camera_stamps:=false" in log, log[-2000:]
+    detected, _ = outputs[False]
+    assert len(detected) >= 25 and any(m.detections for m in detected)
+    assert all(d.header.stamp == m.header.stamp for m in detected for d in m.detections)

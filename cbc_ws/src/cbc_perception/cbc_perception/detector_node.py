@@ -98,10 +98,10 @@ class DetectorNode(Node):
         camera_stamps_ns = self.pairs.add_waiting(stamp_to_ns(msg.header.stamp), msg)
         if camera_stamps_ns is not None:
             self.detect(msg, camera_stamps_ns)
-        elif self.pairs.oldest_waiting_age_s() > 1.0 and self.waiting_log():
+        elif self.pairs.oldest_waiting_age_s() > 0.5 and self.waiting_log():
             self.get_logger().warning(f"{len(self.pairs.waiting)} panorama(s) wait for their `panorama_stamps` "
-                                      "(cbc_msgs/CameraStamps) for over 1 s of stamp time; without a stitcher that "
-                                      "publishes them, set camera_stamps:=false")
+                                      "(cbc_msgs/CameraStamps) for over 0.5 s of stamp time; without a stitcher "
+                                      "that publishes them, set camera_stamps:=false")
 
     def detect(self, msg: Image, camera_stamps_ns: np.ndarray | None) -> None:
         """Publish the detections of panorama `msg`, each stamped with its camera's capture time
