@@ -13,7 +13,7 @@ from cbc_sim.bag import BagWriter, open_bag, read_messages
 from cbc_sim.camera import load_rig
 from cbc_sim.kinematics import rotate
 from cbc_sim.params import SimParams
-from cbc_perception.stitch import camera_of_bearing
+from cbc_perception.stitch import box_capture_stamps_ns, camera_of_bearing
 from cbc_sim.render import Renderer, RenderOptions
 from cbc_sim.ros_convert import image_msg, stamp_to_ns
 from cbc_sim.scenarios import make_swarm
@@ -107,9 +107,12 @@ def test_stitcher_detector_attention_nodes_on_a_bag(ros_processes, tmp_path):
     errors, cameras_seen = [], set()
     for t, m in detections.items():
         for d in m.detections:
+            box = np.array([[d.u_min_px, d.v_min_px, d.u_max_px, d.v_max_px]])
+            # its own camera's capture time (the middle of two cameras' for a box across their seam)
+            assert stamp_to_ns(d.header.stamp) == box_capture_stamps_ns(rig, box, camera_stamps[t])[0]
             camera = int(camera_of_bearing(rig, np.array([d.bearing.x, d.bearing.y, d.bearing.z])))
-            assert stamp_to_ns(d.header.stamp) == camera_stamps[t][camera]     # its own camera's capture time
-            cameras_seen.add(camera)
+            if stamp_to_ns(d.header.stamp) == camera_stamps[t][camera]:
+                cameras_seen.add(camera)
             az = np.arctan2(d.bearing.y, d.bearing.x)
             assert abs(np.linalg.norm([d.bearing.x, d.bearing.y, d.bearing.z]) - 1) < 1e-6 and d.field_angle_rad > 0
             errors.append(np.degrees(np.abs(np.angle(np.exp(1j * (truth[period_of[t]] - az)))).min()))

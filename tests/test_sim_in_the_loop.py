@@ -43,11 +43,15 @@ def test_three_robots_full_chain_lockstep(tmp_path):
     cmd_times = {1: [], 2: []}
     for topic, t, _ in read_messages(reader, ["/robot_1/cmd_vel", "/robot_2/cmd_vel"]):
         cmd_times[int(topic.split("/")[1][-1])].append(t * 1e-9)
-    # each selected detection carries its own camera's capture time: the panorama's newest less its delay
+    # each selected detection carries its own camera's capture time: the panorama's newest less its
+    # delay (a box across two neighbouring cameras' seam: the mean of theirs)
     ages_ms = {round(1e3 * capture_age_s(m.header.stamp, d.header.stamp), 2)
                for _, _, m in read_messages(reader, ["/robot_1/selected", "/robot_2/selected"])
                if m.header.stamp.sec > 0 for d in m.detections}
-    assert len(ages_ms) >= 2 and ages_ms <= {round(1e3 * d, 2) for d in CAMERA_DELAYS_S}, ages_ms
+    n = len(CAMERA_DELAYS_S)
+    possible = {round(1e3 * d, 2) for d in CAMERA_DELAYS_S} | {
+        round(1e3 * (CAMERA_DELAYS_S[k] + CAMERA_DELAYS_S[(k + 1) % n]) / 2, 2) for k in range(n)}
+    assert len(ages_ms) >= 2 and ages_ms <= possible, ages_ms
     states = [swarm_state_arrays(m)["pos"] for _, _, m in read_messages(reader, ["/swarm/ground_truth"])]
     reader.close()
     for robot, times in cmd_times.items():

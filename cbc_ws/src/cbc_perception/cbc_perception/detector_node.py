@@ -4,8 +4,9 @@ Runs the exported detector with onnxruntime; every detection carries its box (pa
 pixels), score, unit bearing and field angle (see cbc_perception.detector).  One
 DetectionArray per panorama, stamped like it (empty when no robot is seen).
 
-Each detection's own header stamp is the capture time of the camera frame its box centre lies
-in (stitch.camera_of_bearing), from the stitcher's `panorama_stamps` (cbc_msgs/CameraStamps;
+Each detection's own header stamp is the capture time of the camera frame its box lies in (the
+middle of two cameras' times for a box across their seam: stitch.box_capture_stamps_ns), from
+the stitcher's `panorama_stamps` (cbc_msgs/CameraStamps;
 each panorama waits for its stamps): free-running cameras' frames in one panorama are up to a
 frame period apart, and the estimator turns each bearing by the robot's rotation since its own
 capture time.  `camera_stamps:=false` gives every detection the panorama's stamp and needs no
@@ -31,7 +32,7 @@ from cbc_sim.ros_convert import detection_array_msg, image_array, stamp_to_ns
 from .detector import FRAGMENT_ASPECT, PARTLY_HIDDEN_GAP, HeightCue, panorama_measurements
 from .detector_cli import OnnxDetector
 from .stamp_pairs import StampPairs
-from .stitch import camera_of_bearing
+from .stitch import box_capture_stamps_ns
 
 
 class DetectorNode(Node):
@@ -115,7 +116,7 @@ class DetectorNode(Node):
         with Timed(self.stats):
             boxes, scores, bearings, angles = panorama_measurements(*self.detector.detect(img), self.panorama,
                                                                       self.fragment_aspect, self.height_cue)
-            capture_ns = None if camera_stamps_ns is None else camera_stamps_ns[camera_of_bearing(self.rig, bearings)]
+            capture_ns = None if camera_stamps_ns is None else box_capture_stamps_ns(self.rig, boxes, camera_stamps_ns)
             out = detection_array_msg(stamp_to_ns(msg.header.stamp), msg.header.frame_id, boxes, scores, bearings,
                                       angles, None, img.shape[:2], capture_stamps_ns=capture_ns)
             self.pub.publish(out)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from cbc_perception.stamp_pairs import StampPairs
-from cbc_perception.stitch import camera_of_bearing
+from cbc_perception.stitch import box_capture_stamps_ns, camera_of_bearing
 from cbc_sim.camera import load_rig
 
 MS = 1_000_000
@@ -45,3 +45,19 @@ def test_each_direction_comes_from_the_camera_whose_axis_is_nearest():
     sides = [[np.cos(seam + d), np.sin(seam + d), -0.1] for d in (-0.01, 0.01)]
     assert sorted(camera_of_bearing(rig, np.array(sides)).tolist()) == [0, 1]
     assert camera_of_bearing(rig, np.zeros((0, 3))).shape == (0,)
+
+
+def test_a_box_is_captured_when_its_cameras_saw_its_two_sides():
+    rig = load_rig(None, "cpu")
+    pano = rig.panorama
+    stamps = np.array([100, 200, 300, 400]) * MS
+    axes = np.stack([c.axes()[2] for c in rig.cameras])
+    yaw = np.arctan2(axes[:, 1], axes[:, 0])
+    v = pano.height_px / 2
+    u_axis0 = float(pano.column(yaw[0]))
+    seam01 = float(pano.column(yaw[0] + np.angle(np.exp(1j * (yaw[1] - yaw[0]))) / 2))
+    inside = [u_axis0 - 5, v - 5, u_axis0 + 5, v + 5]                   # around camera 0's axis
+    across = [min(seam01 - 6, seam01 + 6), v - 5, max(seam01 - 6, seam01 + 6), v + 5]   # on the 0/1 seam
+    got = box_capture_stamps_ns(rig, np.array([inside, across]), stamps)
+    assert got.tolist() == [100 * MS, 150 * MS]
+    assert box_capture_stamps_ns(rig, np.zeros((0, 4)), stamps).shape == (0,)
