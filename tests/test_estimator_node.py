@@ -11,11 +11,11 @@ import time
 import numpy as np
 import pytest
 
-from conftest import REPO
+from conftest import REPO, play_bag_through
 
 from cbc_estimation.plkf import PLKFParams
 from cbc_estimation.synthetic import noisy_detection
-from cbc_sim.bag import BagWriter, open_bag, read_messages
+from cbc_sim.bag import BagWriter
 from cbc_sim.graphs import vision_graph
 from cbc_sim.kinematics import rotate, wrap_angle
 from cbc_sim.params import SimParams
@@ -93,22 +93,8 @@ BIAS_STATES = {"bias_sigma_mu2": 1.6e-6, "bias_sigma_el2": 1.4e-6, "bias_sigma_o
 def play_through_estimator(ros_processes, tmp_path, params: dict) -> tuple:
     """Play tmp_path/detections (write_detection_bag) into a real estimator_node with `params`;
     (the stopped estimator process, its recorded NeighborArray messages in order)."""
-    out = tmp_path / "neighbors"
-    rec = ros_processes("cbc_sim", "recorder_node", {"out": str(out), "topics": [f"/robot_{OBSERVER}/neighbors"]})
-    est = ros_processes("cbc_estimation", "estimator_node", {"use_sim_time": True, **params},
-                        ros_args=["-r", f"__ns:=/robot_{OBSERVER}"])
-    # The player waits for the estimator's subscription, not for the recorder to see the
-    # estimator's publisher: without this wait the first frames' neighbours can go unrecorded
-    # (CI, stop 19: 107 of 120 recorded, the estimator had published 120).
-    rec.wait_for_output(f"publisher(s) on /robot_{OBSERVER}/neighbors", timeout_s=60)
-    player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "detections"), "startup_wait_s": 3.0,
-                                                "wait_for_subscribers": True, "rate": 0.5})
-    assert player.wait(timeout=60) == 0, player.output()
-    time.sleep(1.0)
-    for p in (est, rec):
-        p.interrupt()
-        assert p.wait(timeout=10) == 0, p.output()
-    return est, [m for _, _, m in read_messages(open_bag(out), [f"/robot_{OBSERVER}/neighbors"])]
+    return play_bag_through(ros_processes, tmp_path / "detections", "cbc_estimation", "estimator_node", params,
+                            ["-r", f"__ns:=/robot_{OBSERVER}"], f"/robot_{OBSERVER}/neighbors", tmp_path / "neighbors")
 
 
 @pytest.mark.parametrize("motion_model,filter_params", [("plkf", {"sigma_yaw2": 0.0}), ("imm", {"sigma_yaw2": 0.18}),

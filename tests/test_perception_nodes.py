@@ -18,7 +18,7 @@ from cbc_sim.render import Renderer, RenderOptions
 from cbc_sim.ros_convert import image_msg, stamp_to_ns
 from cbc_sim.scenarios import make_swarm
 
-from conftest import REPO
+from conftest import REPO, play_bag_through
 
 OBSERVER = 1
 FRAMES = 15
@@ -147,23 +147,11 @@ def test_the_detector_says_when_panoramas_come_without_their_camera_stamps(ros_p
             bag.write_msg(f"{ns}/panorama", t_ns, image_msg(panorama, t_ns, f"robot_{OBSERVER}/base_link"))
     outputs = {}
     for use_stamps in (True, False):
-        out = tmp_path / f"out_{use_stamps}"
-        rec = ros_processes("cbc_sim", "recorder_node", {"out": str(out), "topics": [f"{ns}/detections"],
-                                                        "use_sim_time": True})
-        detector = ros_processes("cbc_perception", "detector_node",
-                                 {"use_sim_time": True, "camera_stamps": use_stamps,
-                                  "model": str(REPO / "models" / "detector_cpu.onnx")}, ros_args=["-r", f"__ns:={ns}"])
-        rec.wait_for_output(f"publisher(s) on {ns}/detections", timeout_s=60)
-        player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "panoramas"), "startup_wait_s": 2.0,
-                                                          "wait_for_subscribers": True, "rate": 0.5})
-        assert player.wait(timeout=60) == 0, player.output()
-        time.sleep(1.0)
-        for p in (detector, rec):
-            p.interrupt()
-            assert p.wait(timeout=10) == 0, p.output()
-        reader = open_bag(out)
-        outputs[use_stamps] = ([m for _, _, m in read_messages(reader, [f"{ns}/detections"])], detector.output())
-        reader.close()
+        detector, detected = play_bag_through(
+            ros_processes, tmp_path / "panoramas", "cbc_perception", "detector_node",
+            {"camera_stamps": use_stamps, "model": str(REPO / "models" / "detector_cpu.onnx")},
+            ["-r", f"__ns:={ns}"], f"{ns}/detections", tmp_path / f"out_{use_stamps}", startup_wait_s=2.0)
+        outputs[use_stamps] = (detected, detector.output())
     waited, log = outputs[True]
     assert not waited and "wait for their `panorama_stamps`" in log and "camera_stamps:=false" in log, log[-2000:]
     detected, _ = outputs[False]
