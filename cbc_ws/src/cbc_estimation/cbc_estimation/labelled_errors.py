@@ -40,11 +40,10 @@ from scipy.optimize import linear_sum_assignment
 from cbc_sim.errors import InputError
 from cbc_sim.graphs import vision_graph
 from cbc_sim.kinematics import rotate, wrap_angle
-from cbc_sim.truth import GROUND_TRUTH, TruthSeries, read_truth  # noqa: F401 (TruthSeries: this module's API)
+from cbc_sim.truth import GROUND_TRUTH, TruthSeries, read_truth
 
 from .plkf import MeasurementError, bearing_at_frame, check_measurement
 from .synthetic import true_field_angle
-
 
 
 def angle_errors(bearing: np.ndarray, field_angle_rad: float, rel_true: np.ndarray,

@@ -8,8 +8,9 @@ Each detection's own header stamp is the capture time of the camera frame its bo
 middle of two cameras' times for a box across their seam: stitch.box_capture_stamps_ns), from
 the stitcher's `panorama_stamps` (cbc_msgs/CameraStamps; each panorama waits for its stamps):
 free-running cameras' frames in one panorama are up to a frame period apart, and the estimator
-turns each bearing by the robot's rotation since its own capture time.  `camera_stamps:=false` gives every detection the panorama's stamp and needs no
-`panorama_stamps` (a bag or a stitcher without them).
+turns each bearing by the robot's rotation since its own capture time.  `camera_stamps:=false`
+gives every detection the panorama's stamp and needs no `panorama_stamps` (a bag or a stitcher
+without them).
 
     ros2 run cbc_perception detector_node --ros-args -r __ns:=/robot_1 -p model:=models/detector_cpu.onnx
 """

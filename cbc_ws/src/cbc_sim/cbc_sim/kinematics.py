@@ -20,6 +20,13 @@ def rotate(vec: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.stack([c * x - s * y, s * x + c * y], axis=-1)
 
 
+def interpolate_pose(pos0: np.ndarray, yaw0: np.ndarray, pos1: np.ndarray, yaw1: np.ndarray,
+                     w: float) -> tuple[np.ndarray, np.ndarray]:
+    """(pos, yaw) the fraction w of the way from pose 0 to pose 1: positions linear, yaw along
+    the shorter turn."""
+    return pos0 + w * (pos1 - pos0), wrap_angle(yaw0 + w * wrap_angle(yaw1 - yaw0))
+
+
 def world_to_body(vec_world: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     return rotate(vec_world, -yaw)
 

@@ -23,7 +23,7 @@ import numpy as np
 from . import ros_convert as rc
 from .camera import CameraRig
 from .errors import ConfigError
-from .kinematics import clip_command, rotate, wrap_angle
+from .kinematics import clip_command, interpolate_pose, rotate
 from .params import SimParams
 from .push import FollowerPush, check_push
 from .render import Renderer, RenderOptions
@@ -113,12 +113,10 @@ class SimWorld:
         if self.camera_delays_s is None:
             frames, _, _ = self.renderer.render_swarm(sw.pos[0], sw.yaw[0])
             return frames, np.full(len(self.rig.cameras), t, np.int64)
-        pos0, yaw0 = self.previous_pose
         frames = []
         for k, delay_s in enumerate(self.camera_delays_s):
-            w = 1.0 - delay_s / self.params.dt_s if self.step_index > 0 else 1.0
-            pos = pos0 + w * (sw.pos[0] - pos0)
-            yaw = wrap_angle(yaw0 + w * wrap_angle(sw.yaw[0] - yaw0))
+            # before the first step previous_pose is the current one: every camera draws it
+            pos, yaw = interpolate_pose(*self.previous_pose, sw.pos[0], sw.yaw[0], 1.0 - delay_s / self.params.dt_s)
             frames.append(self.renderer.render_swarm(pos, yaw, [k])[0][:, 0])
         stamps = t - np.round(self.camera_delays_s * 1e9).astype(np.int64)
         return np.stack(frames, axis=1), np.maximum(stamps, 0)      # the first step has nothing before it

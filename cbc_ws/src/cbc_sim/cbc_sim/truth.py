@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .kinematics import wrap_angle
+from .kinematics import interpolate_pose
 
 GROUND_TRUTH = "/swarm/ground_truth"
 
@@ -45,9 +45,8 @@ class TruthSeries:
         if (t1 - t0) * 1e-9 > max_gap_s:
             return None
         w = (t_ns - t0) / (t1 - t0)
-        pos = (1 - w) * self.pos[k - 1] + w * self.pos[k]
+        pos, yaw = interpolate_pose(self.pos[k - 1], self.yaw[k - 1], self.pos[k], self.yaw[k], w)
         vel = (1 - w) * self.vel[k - 1] + w * self.vel[k]
-        yaw = wrap_angle(self.yaw[k - 1] + w * wrap_angle(self.yaw[k] - self.yaw[k - 1]))
         return pos, yaw, vel
 
     def graph_at(self, t_ns: int) -> np.ndarray | None:
