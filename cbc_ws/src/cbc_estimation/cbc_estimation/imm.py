@@ -143,21 +143,21 @@ class IMMPLKF:
         """(z, R) of a detection, R at the combined estimate's horizontal distance."""
         return measurement_model(self.x, bearing, theta, self.params)
 
-    def innovation(self, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(y, S) of the combined estimate (for the tracker's gate)."""
-        return innovation(self.x, self.P, z, R, state_bias_jacobian(self.x, self.params))
+    def innovation(self, z: np.ndarray, R: np.ndarray, capture_age_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(y, S) of the combined estimate (for the tracker's gate); arguments as PLKF.innovation."""
+        return innovation(self.x, self.P, z, R, state_bias_jacobian(self.x, self.params), capture_age_s)
 
     @property
     def measurement_bias_m(self) -> np.ndarray:
         """The combined estimate's angle-bias effect on the pseudo-measurement, J beta (m)."""
         return measurement_bias_m(self.x, self.params)
 
-    def update(self, bearing: np.ndarray, theta: float) -> None:
-        """Step 3 of the module docstring."""
+    def update(self, bearing: np.ndarray, theta: float, capture_age_s: float = 0.0) -> None:
+        """Step 3 of the module docstring; arguments as PLKF.update."""
         z, R = self.measurement_model(bearing, theta)
         log_likelihood = np.empty(len(self.modes))
         for k, mode in enumerate(self.modes):
-            y, S = mode.correct(z, R)
+            y, S = mode.correct(z, R, capture_age_s)
             _, logdet = np.linalg.slogdet(S)
             log_likelihood[k] = -0.5 * (y @ np.linalg.solve(S, y) + logdet + 3 * np.log(2 * np.pi))
         log_posterior = np.log(np.maximum(self.mode_probability, 1e-300)) + log_likelihood

@@ -28,6 +28,12 @@ Ego-motion  the observer's own motion from odometry is taken out between frames:
             positions and velocities are rotated by the observer's yaw change, the
             change of its own velocity is subtracted from the relative velocity, and its
             own velocity is kept from turning with the frame (predict_relative_state).
+Capture age a detection captured age seconds before the filter's time (free-running cameras:
+            tracks.py step 1) has its bearing turned to the filter's body frame by the
+            observer's rotation since (bearing_at_frame), and the neighbour was then where the
+            relative motion puts it age earlier: z = p - age v + noise, H = [I, -age I]
+            (observation_matrix).  Without the velocity term a neighbour crossing at a relative
+            0.4 m/s reads 10 mm behind from a 25-ms-old frame (test_plkf).
 Odometry   its yaw change may be wrong (noise, or a yaw rate a frame late): sigma_yaw^2
             (rad^2/s) adds the turn of the whole state by that error to Q.  0 by default, as
             the paper's Q is large enough to absorb it; the IMM's small Q is not.
@@ -228,14 +234,27 @@ def bias_jacobian(position: np.ndarray, diameter_m: float) -> np.ndarray:
     return np.column_stack([rho * across, np.array([0.0, 0.0, rho / level ** 2]), drho_dtheta * g / level])
 
 
-def measurement_matrix(params: PLKFParams, position: np.ndarray) -> np.ndarray:
-    """H at the estimate `position` (m): z = p, or z = p + J(position) beta when the state
-    carries the angle biases."""
-    H = np.zeros((3, params.state_dim))
+def observation_matrix(state_dim: int, bias_jacobian_m: np.ndarray | None = None,
+                       capture_age_s: float = 0.0) -> np.ndarray:
+    """H (3 x state_dim) of a pseudo-measurement captured capture_age_s before the state's time:
+    z = p - age v (+ J beta, J = bias_jacobian_m, which a 9-D state needs).  The neighbour was
+    where the relative motion puts it that long ago (its bearing already turned to the state's
+    body frame: bearing_at_frame)."""
+    H = np.zeros((3, state_dim))
     H[:, :3] = np.eye(3)
-    if params.has_bias:
-        H[:, 6:] = bias_jacobian(position, params.diameter_m)
+    H[:, 3:6] = -capture_age_s * np.eye(3)
+    if state_dim == STATE_DIM_WITH_BIAS:
+        if bias_jacobian_m is None:
+            raise ValueError("a state with the angle biases needs their Jacobian (bias_jacobian)")
+        H[:, 6:] = bias_jacobian_m
     return H
+
+
+def measurement_matrix(params: PLKFParams, position: np.ndarray, capture_age_s: float = 0.0) -> np.ndarray:
+    """H at the estimate `position` (m): z = p, or z = p + J(position) beta when the state
+    carries the angle biases; with capture_age_s, minus age v (observation_matrix)."""
+    J = bias_jacobian(position, params.diameter_m) if params.has_bias else None
+    return observation_matrix(params.state_dim, J, capture_age_s)
 
 
 def measurement_model(position: np.ndarray, bearing: np.ndarray, theta: float,
@@ -248,10 +267,14 @@ def measurement_model(position: np.ndarray, bearing: np.ndarray, theta: float,
 
 
 def innovation(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
-               bias_jacobian_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               bias_jacobian_m: np.ndarray | None = None, capture_age_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """(y, S): innovation and its covariance of a pseudo-measurement z for the state x [6]
     ([p, v]; H = [I 0]) or [9] ([p, v, beta]; H = [I 0 J], J = bias_jacobian_m, which a
-    9-D state needs) with covariance P."""
+    9-D state needs) with covariance P; captured capture_age_s before the state's time, H's
+    velocity block is -age I (observation_matrix)."""
+    if capture_age_s:
+        H = observation_matrix(len(x), bias_jacobian_m, capture_age_s)
+        return z - H @ x, H @ P @ H.T + R
     if len(x) == STATE_DIM_WITH_BIAS:    # H = [I 0 J], written out: this runs for every track and detection pair
         if bias_jacobian_m is None:
             raise ValueError("a state with the angle biases needs their Jacobian (bias_jacobian)")
@@ -275,7 +298,7 @@ def kalman_update(kf, z: np.ndarray, R: np.ndarray, consider_bias: bool = False)
         kf.update(z.reshape(3, 1), R=R)
         return kf.y[:, 0], kf.S      # filterpy keeps the prior's innovation (new arrays each update)
     x, P, H = kf.x[:, 0], kf.P, kf.H
-    y, S = innovation(x, P, z, R, H[:, 6:])
+    y, S = z - H @ x, H @ P @ H.T + R
     K = np.linalg.solve(S, H @ P).T                 # P H^T S^-1 (P, S symmetric)
     K[6:] = 0.0
     I_KH = np.eye(STATE_DIM_WITH_BIAS) - K @ H
@@ -413,17 +436,19 @@ class PLKF:
         bias states and for a considered bias)."""
         return measurement_bias_m(self.kf.x[:, 0], self.params)
 
-    def innovation(self, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(y, S): innovation and its covariance for a pseudo-measurement."""
+    def innovation(self, z: np.ndarray, R: np.ndarray, capture_age_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(y, S): innovation and its covariance for a pseudo-measurement captured
+        capture_age_s before the filter's time."""
         x = self.kf.x[:, 0]
-        return innovation(x, self.kf.P, z, R, state_bias_jacobian(x, self.params))
+        return innovation(x, self.kf.P, z, R, state_bias_jacobian(x, self.params), capture_age_s)
 
-    def correct(self, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Update with a pseudo-measurement z (m) of covariance R; returns the prior's
-        innovation and its covariance (y, S)."""
-        if self.params.has_bias:                  # H = [I 0 J], J at the prior estimate
-            self.kf.H[:, 6:] = bias_jacobian(self.position, self.params.diameter_m)
+    def correct(self, z: np.ndarray, R: np.ndarray, capture_age_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Update with a pseudo-measurement z (m) of covariance R, captured capture_age_s before
+        the filter's time; returns the prior's innovation and its covariance (y, S)."""
+        self.kf.H = measurement_matrix(self.params, self.position, capture_age_s)   # J at the prior estimate
         return kalman_update(self.kf, z, R, consider_bias=self.params.bias_consider)
 
-    def update(self, bearing: np.ndarray, theta: float) -> None:
-        self.correct(*self.measurement_model(bearing, theta))
+    def update(self, bearing: np.ndarray, theta: float, capture_age_s: float = 0.0) -> None:
+        """Update with a detection (its bearing in the body frame at the filter's time:
+        bearing_at_frame) captured capture_age_s before the filter's time."""
+        self.correct(*self.measurement_model(bearing, theta), capture_age_s)

@@ -7,8 +7,10 @@ Per frame of selected detections (stamp t):
      the panorama's newest) has its bearing turned by the observer's rotation since then
      (odometry's yaw rate times the age), so that it is a bearing in the body frame at t: at
      1.5 rad/s and one 30-Hz frame period that is 50 mrad, 17 times the detector's azimuth
-     noise.  What the neighbour and the observer moved in that time is left (at most 13 mm at
-     the robots' 0.2 m/s each);
+     noise.  What the neighbour and the observer moved in that time is in the measurement
+     model (z = p - age v, plkf.observation_matrix), in the gate and the update both (up to
+     13 mm at the robots' 0.2 m/s each).  A track born of such a detection starts where the
+     neighbour was at its capture (its velocity is unknown then);
   2. a frame older than the previous one is rejected whole;
   3. tracks not updated for longer than `timeout_s` are deleted (so no filter is
      predicted across a gap longer than the timeout);
@@ -66,6 +68,16 @@ class Detection:
     field_angle_rad: float
     attention: float = 1.0
     capture_age_s: float = 0.0   # how long before its frame's stamp its camera frame was captured
+
+
+@dataclass
+class _Measurement:
+    """A checked detection of the current frame: its bearing turned to the body frame at the
+    frame's stamp (bearing_at_frame), captured capture_age_s before that stamp."""
+    bearing: np.ndarray
+    field_angle_rad: float
+    attention: float
+    capture_age_s: float
 
 
 @dataclass
@@ -154,8 +166,8 @@ class Tracker:
             except MeasurementError as exc:
                 self._reject("bad_measurement", str(exc))
                 continue
-            bearing = bearing_at_frame(bearing, age_s, self._own_omega)
-            good.append((index, Detection(bearing, float(d.field_angle_rad), float(d.attention))))
+            good.append((index, _Measurement(bearing_at_frame(bearing, age_s, self._own_omega),
+                                             float(d.field_angle_rad), float(d.attention), age_s)))
         self.tracks = [tr for tr in self.tracks if t_s - tr.last_update_s <= self.timeout_s]
         dt = 0.0 if self.last_t is None else t_s - self.last_t
         if self.last_t is not None and dt > 0:
@@ -182,12 +194,12 @@ class Tracker:
         self._merge_duplicates()
         return self.tracks
 
-    def _take(self, tr: Track, index: int, d: Detection, t_s: float) -> None:
+    def _take(self, tr: Track, index: int, d: _Measurement, t_s: float) -> None:
         """Update track tr with detection d (number `index` of the frame at t_s)."""
-        tr.filter.update(d.bearing, d.field_angle_rad)
+        tr.filter.update(d.bearing, d.field_angle_rad, d.capture_age_s)
         tr.last_update_s, tr.attention, tr.hits, tr.detection_index = t_s, d.attention, tr.hits + 1, index
 
-    def _take_gate_miss(self, tr: Track, index: int, d: Detection, z: np.ndarray, t_s: float) -> None:
+    def _take_gate_miss(self, tr: Track, index: int, d: _Measurement, z: np.ndarray, t_s: float) -> None:
         """Step 6: detection d (pseudo-measurement z, m) fell outside the gate of its robot's
         coasting track tr."""
         self.association.gate_misses += 1
@@ -197,7 +209,7 @@ class Tracker:
             tr.filter, tr.born_s = self._new_filter(d), t_s
             self.association.restarts += 1
 
-    def _track_near(self, d: Detection) -> tuple[Track | None, np.ndarray]:
+    def _track_near(self, d: _Measurement) -> tuple[Track | None, np.ndarray]:
         """(the track nearest to d's pseudo-measurement if closer than merge_distance_m, else
         None; the pseudo-measurement, m)."""
         z = pseudo_measurement(d.bearing, d.field_angle_rad, self.params.diameter_m)
@@ -207,7 +219,7 @@ class Tracker:
         nearest = int(np.argmin(distance_m))
         return (self.tracks[nearest] if distance_m[nearest] < self.merge_distance_m else None), z
 
-    def _new_filter(self, d: Detection) -> PLKF | IMMPLKF:
+    def _new_filter(self, d: _Measurement) -> PLKF | IMMPLKF:
         if self.imm is None:
             return PLKF(d.bearing, d.field_angle_rad, self.params)
         return IMMPLKF(d.bearing, d.field_angle_rad, self.params, self.imm)
@@ -223,7 +235,7 @@ class Tracker:
         keep_ids = {tr.track_id for tr in kept}
         self.tracks = [tr for tr in self.tracks if tr.track_id in keep_ids]
 
-    def _associate(self, dets: list[Detection]) -> tuple[list, list]:
+    def _associate(self, dets: list[_Measurement]) -> tuple[list, list]:
         if not dets:
             return [], []
         if not self.tracks:
@@ -233,7 +245,7 @@ class Tracker:
         for i, tr in enumerate(self.tracks):
             for j, d in enumerate(dets):
                 z, R = tr.filter.measurement_model(d.bearing, d.field_angle_rad)
-                y, S = tr.filter.innovation(z, R)
+                y, S = tr.filter.innovation(z, R, d.capture_age_s)
                 m2 = float(y @ np.linalg.solve(S, y))
                 if m2 <= self.gate:
                     cost[i, j] = m2

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cbc_estimation.imm import IMMParams
 from cbc_estimation.plkf import PLKF, PLKFParams, measurement_covariance, pseudo_measurement
 from cbc_estimation.synthetic import noisy_detection, true_field_angle
 from cbc_estimation.tracks import Detection, Tracker
@@ -180,7 +181,6 @@ def test_a_considered_bias_does_not_take_a_change_of_motion():
     steady mode holds p's motion stiff, so an estimated bias takes part of the change
     (|b| > 1 cm); a considered bias stays 0.  (Their errors here differ little; on the
     detector's boxes the estimated bias is what gives the larger position errors.)"""
-    from cbc_estimation.imm import IMMParams
     base = replace(P, sigma_mu2=4e-6, sigma_omega2=2e-5, bias_sigma_mu2=4e-6, bias_sigma_omega2=2e-5, bias_time_s=5.0)
     largest_bias = {}
     for name, params in (("estimate", base), ("consider", replace(base, bias_consider=True))):
@@ -307,6 +307,36 @@ def test_a_detection_from_an_older_camera_frame_is_turned_by_the_rotation_since(
     # measured: -0.1, 0.0, -0.1, 0.1 mrad with the ages; 35.9, 24.0, 11.9, 0.1 without
     assert np.abs(azimuth_bias_mrad[True]).max() < 2.0, azimuth_bias_mrad
     assert np.allclose(azimuth_bias_mrad[False], 1000 * omega * (phases_s[-1] - phases_s), atol=2.0), azimuth_bias_mrad
+
+
+@pytest.mark.parametrize("imm", [None, IMMParams()], ids=["plkf", "imm"])
+def test_a_detection_from_an_older_camera_frame_is_where_the_neighbour_was_then(imm):
+    """A neighbour crosses the observer's line of sight 2 m away at 0.4 m/s (two robots at their
+    0.2 m/s limit, head-on); its camera's frames are 25 ms older than the frame's stamp.  The
+    measurement model puts the neighbour where it was at the capture (z = p - age v): the
+    estimates at the frame's stamp lag no more than with fresh frames; taken at the stamp, the
+    neighbour reads up to 0.4 m/s x 25 ms = 10 mm behind, across the line of sight."""
+    age_s, v = 0.025, np.array([0.0, 0.4, 0.0])
+    p0 = np.array([2.0, -1.2, -0.075])
+    lag_mm = {}
+    for capture_stamps in (True, False):
+        rng = np.random.default_rng(11)
+        tr = Tracker(P, imm=imm, capture_stamps=capture_stamps)
+        lag, expected = [], []
+        for k in range(180):
+            t_frame = k * DT + age_s
+            g, th = noisy_detection(p0 + v * k * DT, P, rng)          # seen at its capture, k DT
+            tr.step(t_frame, [Detection(g, th, capture_age_s=age_s)])
+            p = p0 + v * t_frame
+            across = np.array([-p[1], p[0], 0.0]) / np.linalg.norm(p[:2])      # the way v crosses
+            if k >= 60:
+                lag.append((p - tr.tracks[0].filter.position) @ across)
+                expected.append(age_s * v @ across)
+        assert len(tr.tracks) == 1 and tr.rejections.total == 0
+        lag_mm[capture_stamps] = 1000 * np.mean(lag)
+    # measured: 0.2 mm (PLKF and IMM) with the capture age; 9.8 and 9.7 mm without (9.6 expected)
+    assert abs(lag_mm[True]) < 1.5, lag_mm
+    assert lag_mm[False] == pytest.approx(1000 * np.mean(expected), abs=1.5), lag_mm
 
 
 def test_observer_driving_a_circle_keeps_a_standing_neighbour_standing():
@@ -723,7 +753,6 @@ def test_a_yaw_rate_a_frame_late_needs_sigma_yaw2_in_the_imm():
     one frame late: the IMM's small Q lets its own robots' detections fall outside its gates
     frame after frame (the tracker folds them in as gate misses, or restarts the tracks)
     unless sigma_yaw2 accounts for the error; the paper's PLKF absorbs it."""
-    from cbc_estimation.imm import IMMParams
     from cbc_sim.kinematics import rotate
     from cbc_sim.params import SimParams
     from cbc_sim.scenarios import make_swarm
