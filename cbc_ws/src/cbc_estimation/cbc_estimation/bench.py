@@ -70,6 +70,15 @@ robots drive on the ground: their z and vz are exactly constant, so the vz part 
 NEES is near 0 for any Q), and as an IMM of several Q (cbc_estimation.imm, `--no-imm` to
 skip it), the paper's R.
 
+Free-running cameras (`--camera-delays-ms`, e.g. config/free_running_cameras.yaml's phases):
+camera k's frame is captured its delay before each step, the world drawn as it was then
+(linear between the two steps, as sim_node draws it).  A synthetic detection is where its
+neighbour was when the camera it lies in captured; a detector box is stamped as
+detector_node stamps it (the mean of its two sides' cameras).  The filters take each
+detection's age (tracks.py step 1, the PLKF's measurement model); one more row runs the
+paper-Q PLKF with every detection taken at its frame's stamp, as before the capture stamps.
+The measurements table scores each detection against the truth at its capture.
+
 Goal (issue 6, the paper's figure): mean position error <= 0.078 m, std <= 0.035 m.
 """
 
@@ -89,6 +98,7 @@ from cbc_sim.kinematics import rotate
 from cbc_sim.params import SimParams
 from cbc_sim.results import results_dir, write_results
 from cbc_sim.scenarios import make_swarm
+from cbc_sim.sim_world import capture_poses, checked_camera_delays
 
 from .bearing_only import BearingOnlyKF
 from .consistency import (average_band, axis_nees, bisect_nees, bisection_end, bisection_end_note, clustered_mean_ci,
@@ -135,23 +145,45 @@ class Step:
     odom_cmd: np.ndarray        # [N, 2] body-frame velocity command of the last step (odometry)
     observations: list          # [N] Observation
     group: np.ndarray           # [N] the episode's groups: 1 = group I (flocking), 2 = group II (walkers)
+    previous_pose: tuple | None = None   # (pos [N, 2], yaw [N]) of the step before (free-running cameras)
+
+    def relative_position_at(self, i: int, j: int, age_s: float, center_dz_m: float = CENTER_DZ_M) -> np.ndarray:
+        """j's true position (camera to centre, m) in i's body frame age_s before this step, as a
+        camera captured it then (the poses linear between the two steps: capture_poses)."""
+        pos, yaw = self.pos, self.yaw
+        if age_s:
+            dt_s = SimParams().dt_s
+            (pos, yaw), = capture_poses(self.previous_pose, (pos, yaw), np.array([age_s]), dt_s)
+        return relative_truth(pos, yaw, self.vel, i, j, center_dz_m)[0]
 
 
 class SyntheticCamera:
-    """Detections of every visible neighbour at the PLKF's noise model (cbc_estimation.synthetic)."""
+    """Detections of every visible neighbour at the PLKF's noise model (cbc_estimation.synthetic).
+    delays_s (free-running cameras, one per camera of the cpu rig): each neighbour is measured
+    where it was when the camera it lies in (the nearest optical axis at the step) captured its
+    frame, and carries that age."""
 
-    def __init__(self, params: PLKFParams) -> None:
+    def __init__(self, params: PLKFParams, delays_s: np.ndarray | None = None) -> None:
         self.params = params
+        self.delays_s = delays_s
+        if delays_s is not None:
+            from cbc_sim.camera import load_rig
+            self.rig = load_rig(None, "cpu")
 
-    def observe(self, pos, yaw, vel, visible, rng) -> list:
+    def observe(self, step: Step, visible, rng) -> list:
         out = []
-        for i in range(len(pos)):
+        for i in range(len(step.pos)):
             sources = np.nonzero(visible[i])[0]
-            dets = []
+            dets, ages_s = [], []
             for j in sources:
-                g, th = noisy_detection(relative_truth(pos, yaw, vel, i, j, CENTER_DZ_M)[0], self.params, rng)
+                p = step.relative_position_at(i, j, 0.0)
+                if self.delays_s is not None:
+                    from cbc_perception.stitch import camera_of_bearing
+                    ages_s.append(float(self.delays_s[camera_of_bearing(self.rig, p)]))
+                    p = step.relative_position_at(i, j, ages_s[-1])
+                g, th = noisy_detection(p, self.params, rng)
                 dets.append((g, th, int(j)))
-            out.append(Observation(dets, sources))
+            out.append(Observation(dets, sources, ages_s if self.delays_s is not None else None))
         return out
 
 
@@ -163,7 +195,9 @@ class DetectorCamera:
     (box_robots; -1: a box on no robot, a false detection), for scoring only."""
 
     def __init__(self, model: Path, seed: int, profile: str = "cpu", noise_std: float = 2.0,
-                 threads: int = 2) -> None:
+                 threads: int = 2, delays_s: np.ndarray | None = None) -> None:
+        """delays_s: free-running cameras (one per camera): camera k drawn delays_s[k] before
+        the step, each box stamped as detector_node stamps it (stitch.box_capture_stamps_ns)."""
         from cbc_perception.detector import HeightCue, panorama_measurements
         from cbc_perception.detector_cli import OnnxDetector
         from cbc_perception.stitch import Stitcher
@@ -177,17 +211,26 @@ class DetectorCamera:
                                     self.detector.height_offset_px)
         self.stitcher = Stitcher(self.rig)
         self.renderer = Renderer(self.rig, robot, seed, RenderOptions(randomize=False, noise_std=noise_std))
+        self.delays_s = delays_s
 
-    def observe(self, pos, yaw, vel, visible, rng) -> list:
-        frames, id_frames, _ = self.renderer.render_swarm(pos, yaw)
+    def observe(self, step: Step, visible, rng) -> list:
+        from cbc_perception.stitch import box_capture_stamps_ns
+        if self.delays_s is None:
+            frames, id_frames, _ = self.renderer.render_swarm(step.pos, step.yaw)
+        else:
+            frames, id_frames = self.renderer.render_swarm_per_camera(
+                capture_poses(step.previous_pose, (step.pos, step.yaw), self.delays_s, SimParams().dt_s))
+            stamps_ns = -np.round(self.delays_s * 1e9).astype(np.int64)      # relative to the step
         out = []
-        for i in range(len(pos)):
+        for i in range(len(step.pos)):
             pano, _ = self.stitcher.stitch(list(frames[i]))
             ids = self.stitcher.stitch_ids(id_frames[i])
             boxes, _, bearings, angles = self.panorama_measurements(*self.detector.detect(pano), self.rig.panorama,
                                                                     height_cue=self.height_cue)
             dets = [(g, float(th), j) for g, th, j in zip(bearings, angles, box_robots(ids, boxes))]
-            out.append(Observation(dets, np.nonzero(visible[i])[0]))
+            ages_s = None if self.delays_s is None else \
+                (-1e-9 * box_capture_stamps_ns(self.rig, boxes, stamps_ns)).tolist()
+            out.append(Observation(dets, np.nonzero(visible[i])[0], ages_s))
         return out
 
 
@@ -221,13 +264,16 @@ def record_episode(seed: int, duration_s: float, camera, detection_range_m: floa
     swarm = make_swarm(sim, 1, rng)
     cmd = np.zeros((swarm.n_agents, 3))
     steps = []
+    previous_pose = (swarm.pos[0].copy(), swarm.yaw[0].copy())    # the first step has nothing before it
     for k in range(int(duration_s / sim.dt_s)):
         pos, yaw, vel = swarm.pos[0].copy(), swarm.yaw[0].copy(), swarm.vel[0].copy()
         # odometry measures the rotation that happened (heading disturbance included)
         yaw_rate = np.zeros(len(pos)) if swarm.yaw_rate is None else swarm.yaw_rate[0].copy()
         visible = vision_graph(swarm.pos, swarm.mask, detection_range_m, sim.robot.diameter_m)[0]
-        steps.append(Step(k * sim.dt_s, pos, yaw, vel, yaw_rate, cmd[:, :2].copy(),
-                          camera.observe(pos, yaw, vel, visible, rng), swarm.group[0]))
+        step = Step(k * sim.dt_s, pos, yaw, vel, yaw_rate, cmd[:, :2].copy(), [], swarm.group[0], previous_pose)
+        step.observations = camera.observe(step, visible, rng)
+        steps.append(step)
+        previous_pose = (pos, yaw)
         cmd_all, _ = swarm.expert_command()
         swarm.step(cmd_all)
         cmd = cmd_all[0]
@@ -362,10 +408,12 @@ def measurement_figures(records: list) -> dict:
                 found += sum(j in labels for j in near)
                 boxes += len(obs.detections)
                 false += sum(j < 0 for _, _, j in obs.detections)
-                for g, th, j in obs.detections:
+                ages_s = obs.capture_ages_s or [0.0] * len(obs.detections)
+                for (g, th, j), age_s in zip(obs.detections, ages_s):
                     if j < 0 or j not in near:
                         continue
-                    p = relative_truth(step.pos, step.yaw, step.vel, i, j, CENTER_DZ_M)[0]
+                    # against the truth when its camera captured it, in the body frame then
+                    p = step.relative_position_at(i, j, age_s)
                     true_bearing = p / np.linalg.norm(p)
                     bearing_err.append(np.arccos(np.clip(g @ true_bearing, -1.0, 1.0)))
                     errors[(e, i, j, k)] = angle_errors(g, th, p, diameter)
@@ -379,11 +427,12 @@ def measurement_figures(records: list) -> dict:
     return out
 
 
-def monte_carlo_episodes(seed: int, runs: int, duration_s: float, params: PLKFParams, range_m: float) -> list:
+def monte_carlo_episodes(seed: int, runs: int, duration_s: float, params: PLKFParams, range_m: float,
+                         delays_s: np.ndarray | None = None) -> list:
     """`runs` independent episodes (seeds seed, seed + 1, ...) measured by the synthetic camera:
     each run its own truth (start, walkers' turns) and its own measurement noise, as
     Bar-Shalom's Monte Carlo runs draw both the process and the measurement noise anew."""
-    return [record_episode(seed + r, duration_s, SyntheticCamera(params), range_m) for r in range(runs)]
+    return [record_episode(seed + r, duration_s, SyntheticCamera(params, delays_s), range_m) for r in range(runs)]
 
 
 def monte_carlo_nees(params: PLKFParams, runs: list, range_m: float, min_share: float = 0.9,
@@ -659,13 +708,14 @@ def run(args) -> int:
     if args.mc_runs == 1:
         raise ConfigError("--mc-runs", 1, "0 (off) or at least 2 runs to average over")
     paper = PLKFParams(sigma_p2=args.sigma_p2, sigma_v2=args.sigma_v2).validate()
-    cameras = [("synthetic", lambda seed: SyntheticCamera(paper))]
+    delays_s = camera_delays(args.camera_delays_ms)
+    cameras = [("synthetic", lambda seed: SyntheticCamera(paper, delays_s))]
     if args.detector != "none":
         model = Path(args.detector)
         if not model.is_file():
             raise InputError(model, None, "no such detector model (--detector): expected a detector.onnx made by "
                              "`cbc detector train --out DIR`, or --detector none to leave the detector rows out")
-        cameras.append(("detector", lambda seed: DetectorCamera(model, seed)))
+        cameras.append(("detector", lambda seed: DetectorCamera(model, seed, delays_s=delays_s)))
     t0 = time.monotonic()
     seeds = [args.seed + e for e in range(args.episodes)]
     filters = [("PLKF (paper Q)", "plkf", paper, None)]
@@ -674,7 +724,8 @@ def run(args) -> int:
     if args.tune:
         # tuned on synthetic detections of other episodes: the filter's own noise model
         tune_seeds = [args.seed + 1000 + e for e in range(args.tune_episodes)]
-        tune_records = {s: record_episode(s, args.duration, SyntheticCamera(paper), args.range) for s in tune_seeds}
+        tune_records = {s: record_episode(s, args.duration, SyntheticCamera(paper, delays_s), args.range)
+                        for s in tune_seeds}
         scale, tried = tune_q_scale(paper, tune_records, args.range)
         tuned = scaled_q(paper, scale)
         filters.append((f"PLKF (tuned Q, x{scale:.3g})", "plkf_tuned", tuned, None))
@@ -692,6 +743,12 @@ def run(args) -> int:
                                                figures.setdefault(label, {}))
         runs = [(name, key, p, mm, simulate(p, records, args.range, baselines=(key == "plkf"), imm=mm))
                 for name, key, p, mm in source_filters]
+        if delays_s is not None:
+            # the same measurements, every detection taken at its frame's stamp (as before the
+            # per-camera stamps): what the capture ages are worth
+            runs.append(("PLKF (paper Q), no capture stamps", "plkf_no_capture_stamps", paper, None,
+                         simulate(paper, records, args.range, baselines=False,
+                                  tracker_options={"capture_stamps": False})))
         fig = figures if label == "synthetic" else figures.setdefault(label, {})
         if fit is not None:
             fig["fitted_r_measurements"] = fit             # the tuning episodes' measurements R was fitted to
@@ -701,7 +758,7 @@ def run(args) -> int:
         axis_rows += a
         if label == "synthetic" and args.mc_runs:
             mc_runs = monte_carlo_episodes(args.seed + MONTE_CARLO_SEED_OFFSET, args.mc_runs, args.duration, paper,
-                                           args.range)
+                                           args.range, delays_s)
             for name, key, p, mm in filters:
                 mc = fig[key]["monte_carlo_nees"] = monte_carlo_nees(p, mc_runs, args.range, imm=mm)
                 for by_pairs in mc.values():
@@ -719,6 +776,7 @@ def run(args) -> int:
         plotted[label] = runs[0][4]
     seconds = time.monotonic() - t0
     figures.update({"episodes": args.episodes, "duration_s": args.duration, "seconds": seconds,
+                    "camera_delays_s": None if delays_s is None else delays_s.tolist(),
                     "detector_model": None if args.detector == "none" else str(args.detector),
                     "goal": {"pos_mean_m": GOAL_MEAN_M, "pos_std_m": GOAL_STD_M}})
     if tuned is not None:
@@ -745,6 +803,12 @@ def run(args) -> int:
              f"Goal: mean position error <= {GOAL_MEAN_M} m with std <= {GOAL_STD_M} m, and the average NEES inside "
              f"its 95% band (here over {k} synthetic samples per filter). Paper Q: sigma_p^2 {paper.sigma_p2:g} "
              f"m^2/s, sigma_v^2 {paper.sigma_v2:g} m^2/s^3.")
+    if delays_s is not None:
+        notes += (f" Free-running cameras: camera k's frame captured {', '.join(f'{1e3 * d:.3g}' for d in delays_s)} "
+                  f"ms before each step (the world drawn as it was then, linear between the steps); a synthetic "
+                  f"detection carries its camera's age, a detector box the mean of its two sides' cameras' ages as "
+                  f"detector_node stamps it; the measurements table measures each against the truth at its capture; "
+                  f"'no capture stamps': the paper-Q PLKF with every detection taken at its frame's stamp.")
     if tuned is not None:
         notes += (f" Tuned Q: x{scale:.3g} of the paper's (sigma_p^2 {tuned.sigma_p2:.3g}, sigma_v^2 "
                   f"{tuned.sigma_v2:.3g}), bisected on {len(tune_seeds)} other episodes (seeds "
@@ -827,5 +891,16 @@ def main(argv=None) -> int:
     p.add_argument("--detector", default="models/detector_cpu.onnx",
                    help="detector ONNX model for the detector-measurement rows (default: the committed cpu model, "
                         "relative to the repository root); none = synthetic measurements only")
+    p.add_argument("--camera-delays-ms", dest="camera_delays_ms", type=cli_util.delay_list, default=None,
+                   help="free-running cameras: each camera's frames captured this long before the step, ms, one per "
+                        "camera or one for all (e.g. 25,16.67,8.33,0, as config/free_running_cameras.yaml); adds a "
+                        "paper-Q PLKF row without the capture stamps; default: every camera at the step")
     p.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
     return cli_util.run(p, argv)
+
+
+def camera_delays(delays_ms: list | None) -> np.ndarray | None:
+    """--camera-delays-ms in s, one per camera of the cpu rig (None: every camera at the step)."""
+    from cbc_sim.camera import load_rig
+    return checked_camera_delays(delays_ms, len(load_rig(None, "cpu").cameras), SimParams().dt_s,
+                                 "--camera-delays-ms", "ms")

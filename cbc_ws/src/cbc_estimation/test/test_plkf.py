@@ -651,6 +651,33 @@ def test_bench_refuses_a_missing_detector_model(tmp_path, capsys):
     assert not (tmp_path / "res").exists()                # refused before any work
 
 
+def test_bench_with_free_running_cameras(tmp_path, capsys):
+    """--camera-delays-ms: every synthetic detection is where its neighbour was when its camera
+    captured, with that age; the measurements are scored at the capture (the paper's noise
+    again), and the filter without the ages is off across the line of sight while the robots
+    turn."""
+    import json
+
+    from cbc_estimation import bench
+    delays_ms = [25.0, 16.67, 8.33, 0.0]
+    assert bench.main(["--episodes", "1", "--duration", "4", "--mc-runs", "0", "--no-tune", "--no-imm",
+                       "--detector", "none", "--camera-delays-ms", ",".join(map(str, delays_ms)),
+                       "--results", str(tmp_path)]) == 0
+    figures = json.loads((tmp_path / "bench_plkf" / "bench_plkf.json").read_text())["figures"]
+    assert figures["camera_delays_s"] == pytest.approx([d * 1e-3 for d in delays_ms])
+    synth = figures["measurements"]
+    assert synth["bearing_error_rms_rad"] / np.sqrt(2) == pytest.approx(np.sqrt(P.sigma_mu2), rel=0.1)
+    assert abs(synth["azimuth_error_mean_rad"]) < 2e-4
+    across = {key: figures[key]["nees_axes"]["tangential"]["average"] for key in ("plkf", "plkf_no_capture_stamps")}
+    # measured (seed 0, 4 s): 0.47 with the capture ages, 191 without
+    assert across["plkf"] < 2.0 and across["plkf_no_capture_stamps"] > 10 * across["plkf"], across
+    for bad in ("40", "25,0"):
+        assert bench.main(["--episodes", "1", "--duration", "1", "--detector", "none", "--camera-delays-ms", bad,
+                           "--results", str(tmp_path / "bad")]) == 2
+        assert "--camera-delays-ms" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+
+
 def test_box_robots_are_the_robots_filling_the_boxes():
     from cbc_estimation.bench import box_robots
     ids = np.zeros((20, 40), np.uint8)

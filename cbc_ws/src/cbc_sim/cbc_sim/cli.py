@@ -62,15 +62,6 @@ def cmd_dataset(args) -> int:
     return 0
 
 
-def delay_list(text: str) -> list:
-    """--camera-delays-ms: comma-separated numbers."""
-    try:
-        return [float(x) for x in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated numbers of ms, e.g. 25,16.7,8.3,0") \
-            from None
-
-
 def cmd_record(args) -> int:
     from .record import record_expert_bag
     params = sim_params(args)
@@ -138,7 +129,7 @@ def build_parser():
                    help="followers pushed off their commanded motion by this std, m/s (as for cbc sim dataset; "
                         "attention labels then show them out of place); 0 = off")
     r.add_argument("--push-time", type=float, default=1.0, help="correlation time of the push, s")
-    r.add_argument("--camera-delays-ms", dest="camera_delays_ms", type=delay_list, default=None,
+    r.add_argument("--camera-delays-ms", dest="camera_delays_ms", type=cli_util.delay_list, default=None,
                    help="free-running cameras: each camera's frames captured this long before the step, ms, "
                         "comma-separated, one per camera or one for all (e.g. 25,16.7,8.3,0); default: together")
     r.add_argument("--overwrite", action="store_true", help="replace an existing bag")

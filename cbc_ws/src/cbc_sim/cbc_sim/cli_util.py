@@ -52,3 +52,12 @@ def command_line(program: str) -> str:
     import shlex
     import sys
     return " ".join([program] + [shlex.quote(a) for a in sys.argv[2:]])
+
+
+def delay_list(text: str) -> list:
+    """--camera-delays-ms: comma-separated numbers."""
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated numbers of ms, e.g. 25,16.7,8.3,0") \
+            from None

@@ -13,7 +13,7 @@ from .camera import load_rig
 from .errors import ConfigError, require_range
 from .params import SimParams
 from .render import RenderOptions
-from .sim_world import SimWorld
+from .sim_world import SimWorld, checked_camera_delays
 
 
 def record_expert_bag(out: Path, params: SimParams, duration_s: float, seed: int = 0, profile: str = "cpu",
@@ -30,15 +30,10 @@ def record_expert_bag(out: Path, params: SimParams, duration_s: float, seed: int
     rig = load_rig(camera_file, profile) if frame_every else None
     if out.exists() and not overwrite:
         raise ConfigError("--out", str(out), "a bag path that does not exist yet (or pass --overwrite)")
-    delays_s = None if camera_delays_ms is None else [float(d) * 1e-3 for d in camera_delays_ms]
-    try:
-        world = SimWorld(params, seed, rig, RenderOptions(randomize=randomize, noise_std=noise_std), frame_every or 1,
-                         push_std_mps, push_time_s, delays_s)
-    except ConfigError as exc:
-        if exc.parameter != "camera_delays_s":
-            raise
-        raise ConfigError("--camera-delays-ms", camera_delays_ms, f"one delay for all cameras or one per camera, "
-                          f"each in [0, {params.dt_s * 1e3:g}) ms (one integration step)") from None
+    delays_s = None if rig is None else checked_camera_delays(camera_delays_ms, len(rig.cameras), params.dt_s,
+                                                              "--camera-delays-ms", "ms")
+    world = SimWorld(params, seed, rig, RenderOptions(randomize=randomize, noise_std=noise_std), frame_every or 1,
+                     push_std_mps, push_time_s, delays_s)
     n_steps = int(round(duration_s / params.dt_s))
     from tqdm import tqdm
     with BagWriter(out, overwrite=overwrite) as bag:

@@ -234,3 +234,10 @@ class Renderer:
             out_ids.append(ids)
             out_lab.append(lab)
         return np.stack(out_img), np.stack(out_ids), out_lab
+
+    def render_swarm_per_camera(self, poses: list) -> tuple[np.ndarray, np.ndarray]:
+        """(images [N, K, H, W, 3], id_buffers [N, K, H, W]) of every robot with camera k drawn as
+        the swarm was at poses[k] = (pos [N, 2], yaw [N]): free-running cameras, each captured at
+        its own time (sim_world.capture_poses)."""
+        drawn = [self.render_swarm(pos, yaw, [k])[:2] for k, (pos, yaw) in enumerate(poses)]
+        return np.stack([img[:, 0] for img, _ in drawn], 1), np.stack([ids[:, 0] for _, ids in drawn], 1)

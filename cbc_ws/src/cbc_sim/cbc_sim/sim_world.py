@@ -48,6 +48,28 @@ class Outputs:
     images: list         # (topic, msg)
 
 
+def checked_camera_delays(delays: list | None, n_cameras: int, dt_s: float,
+                          parameter: str = "camera_delays_s", unit: str = "s") -> np.ndarray | None:
+    """Free-running cameras' delays in s [n_cameras], from one delay for all or one per camera,
+    each in [0, dt_s), given in `unit` (s or ms; an error names `parameter`); None where every
+    camera is captured at the step (None, or all zero)."""
+    if delays is None:
+        return None
+    scale = {"s": 1.0, "ms": 1e-3}[unit]
+    d = np.asarray(delays, float).reshape(-1) * scale
+    if len(d) not in (1, n_cameras) or not np.isfinite(d).all() or (d < 0).any() or (d >= dt_s).any():
+        raise ConfigError(parameter, list(delays), f"one delay for all cameras or one per camera ({n_cameras}), "
+                          f"each in [0, {dt_s / scale:g}) {unit} (one integration step)")
+    d = np.broadcast_to(d, (n_cameras,)).copy()
+    return None if not d.any() else d
+
+
+def capture_poses(previous_pose: tuple, pose: tuple, delays_s: np.ndarray, dt_s: float) -> list:
+    """[(pos [N, 2], yaw [N])] per camera: the swarm when camera k captured its frame, delays_s[k]
+    before the step whose poses are `pose`, linear between the previous step's and this one's."""
+    return [interpolate_pose(*previous_pose, *pose, 1.0 - float(d) / dt_s) for d in delays_s]
+
+
 class SimWorld:
     def __init__(self, params: SimParams, seed: int = 0, rig: CameraRig | None = None,
                  render_options: RenderOptions | None = None, frame_every: int = 1,
@@ -95,16 +117,8 @@ class SimWorld:
         return self.renderer is not None and self.step_index % self.frame_every == 0
 
     def _checked_delays(self, delays_s: list | None) -> np.ndarray | None:
-        if delays_s is None or self.rig is None:
-            return None
-        n = len(self.rig.cameras)
-        d = np.asarray(delays_s, float).reshape(-1)
-        dt = self.params.dt_s
-        if len(d) not in (1, n) or not np.isfinite(d).all() or (d < 0).any() or (d >= dt).any():
-            raise ConfigError("camera_delays_s", list(delays_s), f"one delay for all cameras or one per camera ({n}), "
-                              f"each in [0, dt_s = {dt:g}) s")
-        d = np.broadcast_to(d, (n,)).copy()
-        return None if not d.any() else d
+        return None if self.rig is None else checked_camera_delays(delays_s, len(self.rig.cameras),
+                                                                   self.params.dt_s)
 
     def camera_frames(self) -> tuple[np.ndarray, np.ndarray]:
         """(images [N, K, H, W, 3], capture stamps [K] ns) of this step's frames: each camera
@@ -113,13 +127,11 @@ class SimWorld:
         if self.camera_delays_s is None:
             frames, _, _ = self.renderer.render_swarm(sw.pos[0], sw.yaw[0])
             return frames, np.full(len(self.rig.cameras), t, np.int64)
-        frames = []
-        for k, delay_s in enumerate(self.camera_delays_s):
-            # before the first step previous_pose is the current one: every camera draws it
-            pos, yaw = interpolate_pose(*self.previous_pose, sw.pos[0], sw.yaw[0], 1.0 - delay_s / self.params.dt_s)
-            frames.append(self.renderer.render_swarm(pos, yaw, [k])[0][:, 0])
+        # before the first step previous_pose is the current one: every camera draws it
+        poses = capture_poses(self.previous_pose, (sw.pos[0], sw.yaw[0]), self.camera_delays_s, self.params.dt_s)
+        frames, _ = self.renderer.render_swarm_per_camera(poses)
         stamps = t - np.round(self.camera_delays_s * 1e9).astype(np.int64)
-        return np.stack(frames, axis=1), np.maximum(stamps, 0)      # the first step has nothing before it
+        return frames, np.maximum(stamps, 0)      # the first step has nothing before it
 
     def outputs(self, with_images: bool = True) -> Outputs:
         sw, t = self.swarm, self.stamp_ns
