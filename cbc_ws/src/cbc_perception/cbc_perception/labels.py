@@ -43,7 +43,7 @@ from cbc_sim.ros_convert import graph_arrays, image_array, stamp_to_ns
 from cbc_sim.truth import GROUND_TRUTH, TruthSeries, read_truth
 
 from .frame_sync import FrameSync
-from .stitch import Stitcher, camera_of_bearing
+from .stitch import Stitcher, sides_capture_stamps_ns
 
 GRAPH_TOPIC = "/swarm/inferred_graph"
 MAX_TRUTH_GAP_S = 0.1         # ground-truth messages further apart around a frame: frame skipped
@@ -106,16 +106,21 @@ def panorama_sets(reader, image_topics: list) -> list:
 
 def neighbour_centres(rig, truth: TruthSeries, me: int, neighbours: np.ndarray, camera_stamps_ns: list,
                       panorama_stamp_ns: int, robot: RobotParams) -> list | None:
-    """project_neighbours of robot index `me`'s neighbours, each at the capture time of the camera
-    that shows it (where it is at the panorama's stamp); None when the truth has no pose then."""
+    """project_neighbours of robot index `me`'s neighbours, each at its capture time as the
+    detector stamps its box (stitch.sides_capture_stamps_ns: the mean of the stamps of the
+    cameras its two sides lie in, where it is at the panorama's stamp); None when the truth has
+    no pose then."""
     now = truth.at(panorama_stamp_ns, MAX_TRUTH_GAP_S)
     if now is None:
         return None
     centres = []
     for j in neighbours:
         rel = rotate(now[0][j] - now[0][me], -now[1][me])
-        camera = int(camera_of_bearing(rig, np.r_[rel, 0.0]))
-        then = truth.at(camera_stamps_ns[camera], MAX_TRUTH_GAP_S)
+        azimuth = np.arctan2(rel[1], rel[0])
+        half_width = np.arcsin(min(1.0, robot.diameter_m / 2 / max(np.linalg.norm(rel), 1e-9)))
+        left, right = (np.array([[np.cos(azimuth + s * half_width), np.sin(azimuth + s * half_width), 0.0]])
+                       for s in (1, -1))
+        then = truth.at(int(sides_capture_stamps_ns(rig, left, right, camera_stamps_ns)[0]), MAX_TRUTH_GAP_S)
         if then is None:
             return None
         centres += project_neighbours(rig, then[0][me], then[1][me], then[0][j], robot)

@@ -44,22 +44,30 @@ def camera_of_bearing(rig: CameraRig, bearings: np.ndarray) -> np.ndarray:
     return np.argmax(np.asarray(bearings, float) @ axes.T, axis=-1)
 
 
+def sides_capture_stamps_ns(rig: CameraRig, left_bearings: np.ndarray, right_bearings: np.ndarray,
+                            camera_stamps_ns: np.ndarray) -> np.ndarray:
+    """When each robot seen between its side directions left_bearings / right_bearings [K, 3]
+    (body frame) was captured, from the stamps of the frames the panorama was made of
+    (camera_stamps_ns [n_cameras]): the mean of the stamps of the cameras its two sides lie in.
+    Inside one camera that is the camera's stamp.  A robot across the seam of two frames of
+    different times has each side drawn when its camera saw it, so its centre (the mean of the
+    sides' azimuths) is where the robot was at the mean of the two times."""
+    stamps = np.asarray(camera_stamps_ns, np.int64)
+    return (stamps[camera_of_bearing(rig, left_bearings)] + stamps[camera_of_bearing(rig, right_bearings)]) // 2
+
+
 def box_capture_stamps_ns(rig: CameraRig, boxes_px: np.ndarray, camera_stamps_ns: np.ndarray) -> np.ndarray:
-    """When each panorama box [K, 4] (u0, v0, u1, v1 px) was captured, from the stamps of the frames
-    the panorama was made of (camera_stamps_ns [n_cameras]): the mean of the stamps of the cameras
-    its two side edges lie in.  Inside one camera that is the camera's stamp.  A robot across the
-    seam of two frames of different times has each side drawn when its camera saw it, so its box
-    centre (the mean of the sides' azimuths) is where the robot was at the mean of the two times.
-    On flocking runs with free-running simulated cameras (cameras a quarter period apart; 23% of
-    the boxes across a seam) that took the seam boxes' position NEES from 8.3 to 3.4 against the
-    box centre's camera alone (1.4 off the seams); the box's width also changes by the rotation
-    between the two captures, which stays in its field angle (correcting it too gave 2.95)."""
+    """When each panorama box [K, 4] (u0, v0, u1, v1 px) was captured: sides_capture_stamps_ns of
+    its two side edges.  On flocking runs with free-running simulated cameras (cameras a quarter
+    period apart; 23% of the boxes across a seam) that took the seam boxes' position NEES from
+    8.3 to 3.4 against the box centre's camera alone (1.4 off the seams); the box's width also
+    changes by the rotation between the two captures, which stays in its field angle
+    (correcting it too gave 2.95)."""
     boxes = np.asarray(boxes_px, float).reshape(-1, 4)
     v = (boxes[:, 1] + boxes[:, 3]) / 2
-    stamps = np.asarray(camera_stamps_ns, np.int64)
     # half a pixel inside each side, so that a side on a column border belongs to the box's camera
-    sides = [camera_of_bearing(rig, rig.panorama.bearing(u, v)) for u in (boxes[:, 0] + 0.5, boxes[:, 2] - 0.5)]
-    return (stamps[sides[0]] + stamps[sides[1]]) // 2
+    return sides_capture_stamps_ns(rig, rig.panorama.bearing(boxes[:, 0] + 0.5, v),
+                                   rig.panorama.bearing(boxes[:, 2] - 0.5, v), camera_stamps_ns)
 
 
 def build_remap(rig: CameraRig, size: tuple | None = None) -> Remap:

@@ -495,7 +495,8 @@ def test_labels_of_free_running_cameras_lie_where_each_camera_saw_its_robot(tmp_
         off_px.append(apart_px(np.argmax(heat.max(axis=0)) + 0.5, drawn))
         (u_now, _, _), *_ = project_neighbours(rig, np.zeros(2), omega * t, neighbour[None], robot)
         lagged += apart_px(u_now, drawn) > 3
-    # measured: 0-0.5 px (the peak's whole-pixel column), 1.35 px once, the neighbour on a seam
-    # between two cameras, drawn from two capture times
-    assert np.median(off_px) <= 0.5 and max(off_px) <= 1.5, off_px
+    # measured: 0-0.5 px (the peak's whole-pixel column), 0.65 px once, the neighbour on a seam
+    # between two cameras, drawn from two capture times and labelled at their mean (1.35 px at
+    # the centre's camera's time)
+    assert np.median(off_px) <= 0.5 and max(off_px) <= 1.0, off_px
     assert lagged >= 3, lagged    # samples where the panorama's stamp would have put the label 3+ px off
