@@ -326,7 +326,7 @@ def test_replay_scores_each_parameters_file_on_a_bag(tmp_path):
 def test_replay_and_fit_noise_take_each_detection_at_its_own_camera_stamp(tmp_path):
     """The replay runs the tracker as the node does, capture ages included: write_spinning_bag
     with field angles 10 times finer than the paper's, so that the bearings' error shows in the
-    position's; and fit-noise measures the bearings' errors at their frames' stamps."""
+    position's; and fit-noise measures the bearings' errors against the truth at their capture."""
     write_spinning_bag(tmp_path / "bag", frames=150, ground_truth=True, sigma_omega2=1e-6)
     fine = parameters_file(tmp_path / "fine.yaml", sigma_omega2=1e-6)
     at_frame = parameters_file(tmp_path / "at_frame.yaml", capture_stamps=False)
@@ -339,7 +339,8 @@ def test_replay_and_fit_noise_take_each_detection_at_its_own_camera_stamp(tmp_pa
     # measured: 0.005 m; 0.029 m with every detection read at its frame's stamp (capture_stamps false)
     assert figures["filter_fine_converged"]["pos_median_m"] < 0.015
     assert figures["filter_at_frame_stamp_converged"]["pos_median_m"] > 0.02
-    # fit-noise labels and measures each bearing turned to its frame's stamp, as the tracker takes it
+    # fit-noise labels each bearing turned to its frame's stamp, as the tracker takes it, and
+    # measures it against the truth at its capture
     fit = fit_noise(tmp_path, "--bag", str(tmp_path / "bag"), "--topic", "selected")
     assert fit.returncode == 0, fit.stderr
     errors = json.loads((tmp_path / "results" / "noise_fit" / "noise_fit.json").read_text())["figures"]["errors"]

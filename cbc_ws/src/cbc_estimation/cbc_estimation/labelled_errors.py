@@ -19,9 +19,12 @@ a robot is a false box, not a large error of that robot, and would make R descri
 detector's mistakes rather than its noise.
 
 A detection captured before its frame's stamp (free-running cameras: its own header stamp,
-cbc_sim.ros_convert.capture_age_s) is labelled and measured with its bearing turned to the
-frame's stamp by the observer's rotation since (plkf.bearing_at_frame, the odometry's yaw rate
-at the frame), as the tracker takes it; such a bag needs the observers' /robot_<i>/odom.
+cbc_sim.ros_convert.capture_age_s) is labelled with its bearing turned to the frame's stamp by
+the observer's rotation since (plkf.bearing_at_frame, the odometry's yaw rate at the frame), as
+the tracker takes it; such a bag needs the observers' /robot_<i>/odom.  Its errors are measured
+against the truth at its capture, in the observer's body frame then: what the camera and the
+detector get wrong, not the odometry or the motion during the age, which the tracker models
+(tracks.py step 1).
 
 Errors are measured minus true, in rad: azimuth, elevation (of the unit bearing) and the
 field angle, keyed (episode, observer, neighbour, frame) as noise_fit expects, where frame
@@ -85,8 +88,11 @@ class LabelledFrame:
     robot in sight), the bad measurements left out; rel_true {robot: its position in the
     observer's body frame, camera to centre [3] m} of the robots in sight; visible: the robots in
     sight within range_m; capture_ages_s: per detection, how long before t_ns its camera frame was
-    captured (the estimator turns its bearing by the observer's rotation since then; the angle
-    errors here are against the truth at t_ns)."""
+    captured; rel_at_capture {detection index: its robot's position in the observer's body frame
+    at its capture [3] m} of the labelled detections with an age (the angle errors are measured
+    against it); odometry: the observer's (body velocity [2] m/s, yaw rate rad/s) at the latest
+    message at or before t_ns (zeros before the first), None where the bag has no odometry of
+    the observer."""
     observer: int
     frame: int
     t_ns: int
@@ -97,12 +103,8 @@ class LabelledFrame:
     rel_true: dict
     visible: np.ndarray
     capture_ages_s: list = field(default_factory=list)
-    yaw_rate_radps: float = 0.0        # the observer's, from the odometry at or before t_ns
-
-    def detections_at_frame(self) -> list:
-        """detections with each bearing turned to the frame's stamp (plkf.bearing_at_frame)."""
-        ages_s = self.capture_ages_s or [0.0] * len(self.detections)
-        return [(bearing_at_frame(g, a, self.yaw_rate_radps), th, j) for (g, th, j), a in zip(self.detections, ages_s)]
+    rel_at_capture: dict = field(default_factory=dict)
+    odometry: tuple | None = None
 
 
 @dataclass
@@ -162,6 +164,8 @@ def read_odometry(path: Path, observers: list, required: bool = True) -> dict:
         topics = {rid: f"/robot_{rid}/odom" for rid in observers if required or f"/robot_{rid}/odom" in have}
         require_topics(reader, path, {t: "nav_msgs/Odometry: the observer's own motion, which the tracker takes "
                                          "out" for t in topics.values()})
+        if not topics:
+            return {}               # (read_messages of no topic reads them all)
         rows = {rid: [] for rid in topics}
         by_topic = {t: rid for rid, t in topics.items()}
         for topic, _, msg in read_messages(reader, list(topics.values())):
@@ -205,7 +209,6 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
     from cbc_sim.ros_convert import detection_array_arrays, stamp_to_ns
     path = Path(path)
     reader = open_bag(path)
-    odometry = None             # read at the first detection captured before its frame
     try:
         truth = read_truth(reader, path)
         topics = detection_topics(reader, topic)
@@ -219,6 +222,7 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
             raise InputError(path, GROUND_TRUTH, f"no ground truth of observer robot(s) {unknown}: its robot ids "
                              f"are {truth.ids.tolist()}")
         counts.observers = sorted(set(counts.observers) | set(topics))
+        odometry = read_odometry(path, sorted(topics), required=False)
         frames = []
         mask = np.ones((1, len(truth.ids)), bool)
         frame_of = {rid: 0 for rid in topics}
@@ -242,16 +246,14 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
             good = [(dets["bearings"][k] / np.linalg.norm(dets["bearings"][k]), float(dets["field_angles"][k]))
                     for k in kept]
             ages_s = [float(dets["capture_ages_s"][k]) for k in kept]
-            yaw_rate = 0.0
-            if any(ages_s):
-                if odometry is None:
-                    odometry = read_odometry(path, sorted(topics), required=False)
-                if rid not in odometry:
-                    raise InputError(path, f"/robot_{rid}/odom", "nav_msgs/Odometry: its detections were captured "
-                                     "before their frames' stamps (free-running cameras), and the observer's yaw "
-                                     "rate turns their bearings to those stamps")
-                at = odometry_at(odometry[rid], t_ns)
-                yaw_rate = 0.0 if at is None else at[1]
+            own = None
+            if rid in odometry:
+                own = odometry_at(odometry[rid], t_ns) or (np.zeros(2), 0.0)      # none yet: standing still
+            elif any(ages_s):
+                raise InputError(path, f"/robot_{rid}/odom", "nav_msgs/Odometry: its detections were captured "
+                                 "before their frames' stamps (free-running cameras), and the observer's yaw "
+                                 "rate turns their bearings to those stamps")
+            yaw_rate = 0.0 if own is None else own[1]
             at_frame = [(bearing_at_frame(g, a, yaw_rate), th) for (g, th), a in zip(good, ages_s)]
             counts.detections += len(dets["field_angles"])
             counts.rejected += len(dets["field_angles"]) - len(good)
@@ -270,9 +272,15 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
                 if near[m]:
                     counts.labelled += 1
                     counts.bearing_angles_rad.append(angle)
+            rel_at_capture = {}
+            for k, j in robot_of.items():
+                then = truth.at(t_ns - int(round(ages_s[k] * 1e9)), max_truth_gap_s) if ages_s[k] else None
+                if then is not None:
+                    rel_at_capture[k] = np.r_[rotate(then[0][j] - then[0][i], -then[1][i]), center_dz_m]
             frames.append(LabelledFrame(i, frame, t_ns, pos, yaw, vel,
                                         [(g, th, robot_of.get(k, -1)) for k, (g, th) in enumerate(good)],
-                                        {int(j): rel[m] for m, j in enumerate(seen)}, seen[near], ages_s, yaw_rate))
+                                        {int(j): rel[m] for m, j in enumerate(seen)}, seen[near], ages_s,
+                                        rel_at_capture, own))
     finally:
         reader.close()
     return truth, frames
@@ -291,12 +299,16 @@ def bag_errors(path: Path | str, topic: str = "detections", diameter_m: float = 
 def frame_errors(truth: TruthSeries, frames: list[LabelledFrame], diameter_m: float, episode: int,
                  into: LabelledErrors) -> LabelledErrors:
     """The angle errors of bag_frames' labelled detections of robots within range, added to
-    `into`.errors under (episode, observer id, robot id, frame); returns `into`."""
+    `into`.errors under (episode, observer id, robot id, frame); returns `into`.  A detection
+    with a capture age is measured against its robot at its capture (a truth gap then: left
+    out)."""
     ids = truth.ids
     for frame in frames:
         visible = set(frame.visible.tolist())
-        for g, th, j in frame.detections_at_frame():
-            if j in visible:
+        ages_s = frame.capture_ages_s or [0.0] * len(frame.detections)
+        for k, ((g, th, j), age_s) in enumerate(zip(frame.detections, ages_s)):
+            rel = frame.rel_at_capture.get(k) if age_s else frame.rel_true.get(j)
+            if j in visible and rel is not None:
                 key = (episode, int(ids[frame.observer]), int(ids[j]), frame.frame)
-                into.errors[key] = angle_errors(g, th, frame.rel_true[j], diameter_m)
+                into.errors[key] = angle_errors(g, th, rel, diameter_m)
     return into

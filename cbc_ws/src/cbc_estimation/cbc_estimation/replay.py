@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from cbc_sim.errors import read_parameters_file
+from cbc_sim.errors import InputError, read_parameters_file
 
 from .bench import Observation, Step, simulate
 from .estimator_parameters import EstimatorSettings
-from .labelled_errors import LabelledErrors, LabelledFrame, TruthSeries, bag_frames, odometry_at, read_odometry
+from .labelled_errors import LabelledErrors, LabelledFrame, TruthSeries, bag_frames
 
 
 def read_parameter_files(paths: list) -> dict:
@@ -46,22 +46,24 @@ def bag_steps(path: Path | str, topic: str, diameter_m: float, center_dz_m: floa
 
 def frame_steps(path: Path | str, truth: TruthSeries, frames: list[LabelledFrame]) -> list:
     """One list of bench Steps per observer of the bag at `path`: at each of its labelled frames
-    the truth of every robot, its own labelled detections and odometry (the latest message at
-    or before the frame; none yet: standing still), every other robot observing nothing."""
-    observers = sorted({f.observer for f in frames})
-    odometry = read_odometry(Path(path), [int(truth.ids[i]) for i in observers])
+    the truth of every robot, its own labelled detections and odometry (LabelledFrame.odometry:
+    the latest message at or before the frame; none yet: standing still), every other robot
+    observing nothing.  An observer without odometry in the bag is refused by its topic."""
     n = len(truth.ids)
     nobody = Observation([], np.zeros(0, int))
-    steps = {i: [] for i in observers}
+    steps = {}
     for f in frames:
-        at = odometry_at(odometry[int(truth.ids[f.observer])], f.t_ns)
+        if f.odometry is None:
+            rid = int(truth.ids[f.observer])
+            raise InputError(path, f"/robot_{rid}/odom", "no such topic in the bag: expected nav_msgs/Odometry, "
+                             "the observer's own motion, which the tracker takes out")
         odom_cmd, rates = np.zeros((n, 2)), np.zeros(n)
-        if at is not None:
-            odom_cmd[f.observer], rates[f.observer] = at
+        odom_cmd[f.observer], rates[f.observer] = f.odometry
         observations = [nobody] * n
         observations[f.observer] = Observation(f.detections, f.visible, f.capture_ages_s)
-        steps[f.observer].append(Step(f.t_ns * 1e-9, f.pos, f.yaw, f.vel, rates, odom_cmd, observations, truth.group))
-    return [s for s in steps.values() if len(s) >= 2]
+        steps.setdefault(f.observer, []).append(Step(f.t_ns * 1e-9, f.pos, f.yaw, f.vel, rates, odom_cmd,
+                                                     observations, truth.group))
+    return [steps[i] for i in sorted(steps) if len(steps[i]) >= 2]
 
 
 def bag_episodes(step_lists_by_bag: list) -> list:
