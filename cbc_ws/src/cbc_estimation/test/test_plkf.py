@@ -653,15 +653,15 @@ def test_bench_refuses_a_missing_detector_model(tmp_path, capsys):
 
 def test_bench_with_free_running_cameras(tmp_path, capsys):
     """--camera-delays-ms: every synthetic detection is where its neighbour was when its camera
-    captured, with that age; the measurements are scored at the capture (the paper's noise
-    again), and the filter without the ages is off across the line of sight while the robots
-    turn."""
+    captured, with that age, and every detector box comes from frames drawn at their cameras'
+    times; the measurements are scored at the capture (the paper's noise again), and the filter
+    without the ages is off across the line of sight while the robots turn."""
     import json
 
     from cbc_estimation import bench
     delays_ms = [25.0, 16.67, 8.33, 0.0]
     assert bench.main(["--episodes", "1", "--duration", "4", "--mc-runs", "0", "--no-tune", "--no-imm",
-                       "--detector", "none", "--camera-delays-ms", ",".join(map(str, delays_ms)),
+                       "--detector", str(DETECTOR), "--camera-delays-ms", ",".join(map(str, delays_ms)),
                        "--results", str(tmp_path)]) == 0
     figures = json.loads((tmp_path / "bench_plkf" / "bench_plkf.json").read_text())["figures"]
     assert figures["camera_delays_s"] == pytest.approx([d * 1e-3 for d in delays_ms])
@@ -671,6 +671,15 @@ def test_bench_with_free_running_cameras(tmp_path, capsys):
     across = {key: figures[key]["nees_axes"]["tangential"]["average"] for key in ("plkf", "plkf_no_capture_stamps")}
     # measured (seed 0, 4 s): 0.47 with the capture ages, 191 without
     assert across["plkf"] < 2.0 and across["plkf_no_capture_stamps"] > 10 * across["plkf"], across
+    # the detector's boxes from frames drawn at their cameras' times, stamped as detector_node
+    # stamps them: scored at their capture, their azimuth has no bias from the robots' turns
+    # (measured: bias -0.3 mrad, std 3.9 mrad), and the paper-R PLKF's tangential NEES is 7.1
+    # with the capture ages, 190 without
+    detector = figures["detector"]
+    assert abs(detector["measurements"]["azimuth_error_mean_rad"]) < 2e-3
+    assert detector["measurements"]["azimuth_error_std_rad"] < 6e-3
+    assert detector["plkf_no_capture_stamps"]["nees_axes"]["tangential"]["average"] > \
+        5 * detector["plkf"]["nees_axes"]["tangential"]["average"]
     for bad in ("40", "25,0"):
         assert bench.main(["--episodes", "1", "--duration", "1", "--detector", "none", "--camera-delays-ms", bad,
                            "--results", str(tmp_path / "bad")]) == 2
