@@ -115,6 +115,7 @@ GOAL_MEAN_M, GOAL_STD_M = 0.078, 0.035
 MONTE_CARLO_SEED_OFFSET = 2000      # the Monte Carlo runs' seeds: --seed + 2000, + 2001, ...
 CONVERGE_S = 1.0
 CENTER_DZ_M = SimParams().robot.height_m / 2 - 0.2     # robot centre relative to the camera height
+SIM_DT_S = SimParams().dt_s                            # the episodes' step
 
 
 def relative_truth(pos, yaw, vel, i, j, center_dz):
@@ -152,8 +153,7 @@ class Step:
         camera captured it then (the poses linear between the two steps: capture_poses)."""
         pos, yaw = self.pos, self.yaw
         if age_s:
-            dt_s = SimParams().dt_s
-            (pos, yaw), = capture_poses(self.previous_pose, (pos, yaw), np.array([age_s]), dt_s)
+            (pos, yaw), = capture_poses(self.previous_pose, (pos, yaw), np.array([age_s]), SIM_DT_S)
         return relative_truth(pos, yaw, self.vel, i, j, center_dz_m)[0]
 
 
@@ -167,8 +167,10 @@ class SyntheticCamera:
         self.params = params
         self.delays_s = delays_s
         if delays_s is not None:
+            from cbc_perception.stitch import camera_of_bearing
             from cbc_sim.camera import load_rig
-            self.rig = load_rig(None, "cpu")
+            rig = load_rig(None, "cpu")
+            self.camera_of = lambda p: int(camera_of_bearing(rig, p))
 
     def observe(self, step: Step, visible, rng) -> list:
         out = []
@@ -178,8 +180,7 @@ class SyntheticCamera:
             for j in sources:
                 p = step.relative_position_at(i, j, 0.0)
                 if self.delays_s is not None:
-                    from cbc_perception.stitch import camera_of_bearing
-                    ages_s.append(float(self.delays_s[camera_of_bearing(self.rig, p)]))
+                    ages_s.append(float(self.delays_s[self.camera_of(p)]))
                     p = step.relative_position_at(i, j, ages_s[-1])
                 g, th = noisy_detection(p, self.params, rng)
                 dets.append((g, th, int(j)))
@@ -219,7 +220,7 @@ class DetectorCamera:
             frames, id_frames, _ = self.renderer.render_swarm(step.pos, step.yaw)
         else:
             frames, id_frames = self.renderer.render_swarm_per_camera(
-                capture_poses(step.previous_pose, (step.pos, step.yaw), self.delays_s, SimParams().dt_s))
+                capture_poses(step.previous_pose, (step.pos, step.yaw), self.delays_s, SIM_DT_S))
             stamps_ns = -np.round(self.delays_s * 1e9).astype(np.int64)      # relative to the step
         out = []
         for i in range(len(step.pos)):
@@ -297,7 +298,7 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
     camera, m; min_hits: PLKF tracks with fewer measurements are not scored (estimator_node
     does not publish them; 1: every track, the bench's own figures)."""
     n = len(steps[0].pos)
-    dt = steps[1].t_s - steps[0].t_s if len(steps) > 1 else SimParams().dt_s
+    dt = steps[1].t_s - steps[0].t_s if len(steps) > 1 else SIM_DT_S
     trackers = [Tracker(params, imm=imm, **{"timeout_s": 1.0, **(tracker_options or {})}) for _ in range(n)]
     bearing_only = [dict() for _ in range(n)]          # source -> (filter, born_s)
     raw_prev = [dict() for _ in range(n)]              # source -> z
@@ -421,8 +422,8 @@ def measurement_figures(records: list) -> dict:
     out = {"visible_within_range": visible, "recall": found / max(visible, 1), "boxes": boxes,
            "false_boxes": false, "false_box_share": false / max(boxes, 1),
            "bearing_error_rms_rad": float(np.sqrt(np.mean(be ** 2))) if be.size else float("nan"), "n": int(be.size)}
-    window = int(round(LONG_RUN_WINDOW_S / SimParams().dt_s))
-    out.update(error_figures(errors, SimParams().dt_s, window))
+    window = int(round(LONG_RUN_WINDOW_S / SIM_DT_S))
+    out.update(error_figures(errors, SIM_DT_S, window))
     out["long_run_window_frames"] = window
     return out
 
@@ -902,5 +903,5 @@ def main(argv=None) -> int:
 def camera_delays(delays_ms: list | None) -> np.ndarray | None:
     """--camera-delays-ms in s, one per camera of the cpu rig (None: every camera at the step)."""
     from cbc_sim.camera import load_rig
-    return checked_camera_delays(delays_ms, len(load_rig(None, "cpu").cameras), SimParams().dt_s,
+    return checked_camera_delays(delays_ms, len(load_rig(None, "cpu").cameras), SIM_DT_S,
                                  "--camera-delays-ms", "ms")
