@@ -9,8 +9,9 @@ Bad measurements (see cbc_estimation.plkf.check_measurement: NaN/inf, theta outs
 (0, pi), a zero or near-vertical bearing) and frames older than the previous one are
 rejected, counted and logged at most once a second; no filter state is touched by them.
 A detection's own header stamp is its camera frame's capture time (detector_node; zero: the
-frame's stamp): its bearing is turned by the robot's rotation since then (tracks, step 1;
-`capture_stamps:=false` takes every detection at its frame's stamp).
+frame's stamp): its bearing is turned by the robot's rotation since then, and the neighbour is
+taken where the relative motion had it then (tracks, step 1; `capture_stamps:=false` takes
+every detection at its frame's stamp).
 A frame with the previous one's stamp (sim_node's lockstep sends a lost frame again, and
 the chain may repeat one it had answered) gets the previous neighbours again: measuring
 the same detections twice would shrink the covariances for nothing.

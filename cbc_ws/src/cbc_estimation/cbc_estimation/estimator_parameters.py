@@ -60,9 +60,9 @@ ESTIMATOR_PARAMETERS: tuple[Parameter, ...] = (
               "repeats)", 1, 1000),
     Parameter("merge_distance_m", lambda earlier: earlier["diameter_m"], "tracks closer than this follow one robot "
               "and are merged, m (default: diameter_m; 0 = never)", 0.0, 5.0),
-    Parameter("capture_stamps", True, "turn each detection's bearing by the robot's rotation since its own header "
-              "stamp, its camera frame's capture time (free-running cameras); false: every detection is taken at "
-              "its frame's stamp"),
+    Parameter("capture_stamps", True, "take each detection at its own header stamp, its camera frame's capture "
+              "time (free-running cameras): its bearing turned by the robot's rotation since, the neighbour where "
+              "the relative motion had it then; false: every detection is taken at its frame's stamp"),
     Parameter("frame_id", "", "frame of the output; empty = the detections' frame"),
     Parameter("motion_model", "plkf", "plkf: one PLKF per track with sigma_p2, sigma_v2 (the paper's); imm: an IMM "
               "of PLKFs, one per (imm_sigma_p2, imm_sigma_v2) motion mode"),
