@@ -104,7 +104,7 @@ from .bearing_only import BearingOnlyKF
 from .consistency import (average_band, axis_nees, bisect_nees, bisection_end, bisection_end_note, clustered_mean_ci,
                           monte_carlo_cells)
 from .imm import IMMParams
-from .labelled_errors import angle_errors
+from .labelled_errors import angle_errors, body_position
 from .noise_fit import (BIAS_FIT_MAX_LAG_S, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r,
                         has_bias_fit, scaled_r, white_r)
 from .plkf import PLKFParams, bearing_at_frame, pseudo_measurement, yaw_rotation
@@ -119,10 +119,9 @@ SIM_DT_S = SimParams().dt_s                            # the episodes' step
 
 
 def relative_truth(pos, yaw, vel, i, j, center_dz):
-    """True relative position (3-D, camera to centre) and velocity of j in i's body frame."""
-    p = rotate(pos[j] - pos[i], -yaw[i])
-    v = rotate(vel[j] - vel[i], -yaw[i])
-    return np.r_[p, center_dz], np.r_[v, 0.0]
+    """True relative position (3-D, camera to centre: labelled_errors.body_position) and velocity
+    of j in i's body frame."""
+    return body_position(pos, yaw, i, j, center_dz), np.r_[rotate(vel[j] - vel[i], -yaw[i]), 0.0]
 
 
 @dataclass

@@ -62,6 +62,12 @@ def angle_errors(bearing: np.ndarray, field_angle_rad: float, rel_true: np.ndarr
             float(field_angle_rad - true_field_angle(p, diameter_m)))
 
 
+def body_position(pos: np.ndarray, yaw: np.ndarray, i: int, j: int, center_dz_m: float) -> np.ndarray:
+    """Robot j's position [3] m in robot i's body frame, camera to j's centre (center_dz_m: the
+    centre's height above the camera), from world poses pos [N, 2], yaw [N]."""
+    return np.r_[rotate(pos[j] - pos[i], -yaw[i]), center_dz_m]
+
+
 def match_to_truth(bearings: np.ndarray, rel_true: np.ndarray, diameter_m: float,
                    gate_widths: float = 1.0) -> list[tuple[int, int, float]]:
     """(detection k, candidate m, angle rad) triples: the optimal assignment of unit bearings [K, 3] to the
@@ -261,7 +267,7 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
             # every robot in sight is a candidate, so that a box on a robot beyond range_m is
             # counted as such, not as a false box
             seen = np.nonzero(vision_graph(pos[None], mask, np.inf, diameter_m)[0][i])[0]
-            rel = np.array([np.r_[rotate(pos[j] - pos[i], -yaw[i]), center_dz_m] for j in seen]).reshape(-1, 3)
+            rel = np.array([body_position(pos, yaw, i, j, center_dz_m) for j in seen]).reshape(-1, 3)
             near = np.linalg.norm(rel[:, :2], axis=1) <= range_m
             counts.visible += int(near.sum())
             matches = match_to_truth(np.array([g for g, _ in at_frame]), rel, diameter_m, gate_widths)
@@ -276,7 +282,7 @@ def bag_frames(path: Path | str, topic: str, diameter_m: float, center_dz_m: flo
             for k, j in robot_of.items():
                 then = truth.at(t_ns - int(round(ages_s[k] * 1e9)), max_truth_gap_s) if ages_s[k] else None
                 if then is not None:
-                    rel_at_capture[k] = np.r_[rotate(then[0][j] - then[0][i], -then[1][i]), center_dz_m]
+                    rel_at_capture[k] = body_position(then[0], then[1], i, j, center_dz_m)
             frames.append(LabelledFrame(i, frame, t_ns, pos, yaw, vel,
                                         [(g, th, robot_of.get(k, -1)) for k, (g, th) in enumerate(good)],
                                         {int(j): rel[m] for m, j in enumerate(seen)}, seen[near], ages_s,

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from cbc_sim.bag import open_bag, read_messages, require_topics
-from cbc_sim.camera import load_rig, rig_profiles
+from cbc_sim.camera import load_rig, rig_profiles, subtended_angle_rad
 from cbc_sim.dataset import write_npz
 from cbc_sim.errors import ConfigError, InputError
 from cbc_sim.kinematics import rotate
@@ -117,7 +117,7 @@ def neighbour_centres(rig, truth: TruthSeries, me: int, neighbours: np.ndarray, 
     for j in neighbours:
         rel = rotate(now[0][j] - now[0][me], -now[1][me])
         azimuth = np.arctan2(rel[1], rel[0])
-        half_width = np.arcsin(min(1.0, robot.diameter_m / 2 / max(np.linalg.norm(rel), 1e-9)))
+        half_width = float(subtended_angle_rad(np.linalg.norm(rel), robot.diameter_m)) / 2
         left, right = (np.array([[np.cos(azimuth + s * half_width), np.sin(azimuth + s * half_width), 0.0]])
                        for s in (1, -1))
         then = truth.at(int(sides_capture_stamps_ns(rig, left, right, camera_stamps_ns)[0]), MAX_TRUTH_GAP_S)
