@@ -214,22 +214,22 @@ class DetectorCamera:
         self.delays_s = delays_s
 
     def observe(self, step: Step, visible, rng) -> list:
-        from cbc_perception.stitch import box_capture_stamps_ns
+        from cbc_perception.stitch import CameraCaptures
+        captures = None
         if self.delays_s is None:
             frames, id_frames, _ = self.renderer.render_swarm(step.pos, step.yaw)
         else:
             frames, id_frames = self.renderer.render_swarm_per_camera(
                 capture_poses(step.previous_pose, (step.pos, step.yaw), self.delays_s, SIM_DT_S))
-            stamps_ns = -np.round(self.delays_s * 1e9).astype(np.int64)      # relative to the step
+            captures = CameraCaptures(self.rig, -np.round(self.delays_s * 1e9).astype(np.int64))  # relative to the step
         out = []
         for i in range(len(step.pos)):
             pano, _ = self.stitcher.stitch(list(frames[i]))
             ids = self.stitcher.stitch_ids(id_frames[i])
             boxes, _, bearings, angles = self.panorama_measurements(*self.detector.detect(pano), self.rig.panorama,
-                                                                    height_cue=self.height_cue)
+                                                                    height_cue=self.height_cue, captures=captures)
             dets = [(g, float(th), j) for g, th, j in zip(bearings, angles, box_robots(ids, boxes))]
-            ages_s = None if self.delays_s is None else \
-                (-1e-9 * box_capture_stamps_ns(self.rig, boxes, stamps_ns)).tolist()
+            ages_s = None if captures is None else (-1e-9 * captures.box_stamps_ns(boxes)).tolist()
             out.append(Observation(dets, np.nonzero(visible[i])[0], ages_s))
         return out
 

@@ -35,8 +35,12 @@ before any measurement.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .stitch import CameraCaptures
 
 from cbc_sim.camera import subtended_angle_rad, subtended_distance_m, unit_direction
 
@@ -266,6 +270,13 @@ def drop_fragments(boxes: np.ndarray, scores: np.ndarray, panorama, max_aspect: 
 
 
 PARTLY_HIDDEN_GAP = 0.5     # a box this many of its half-widths or closer to a wider one may be cut by it
+# A box whose two sides lie in frames captured further apart than this takes its field angle from
+# its height (HeightCue).  At the robots' turn rates of about 1 rad/s, 4 ms skews its width by 4
+# mrad, the difference between the two cues' errors on seam boxes of cameras triggered together
+# (6.1 and 6.5 mrad, two_groups episode, seed 0) with some margin; cbc bench plkf's free-running
+# cameras differ by 8.3 and 25 ms at their seams, so it checks only that both lie above.
+WIDTH_MAX_CAPTURE_GAP_S = 0.004
+SEAM_MARGIN_PX = 2.0        # a box side this close to such a seam ends at it (boxes are good to about 1 px)
 
 
 @dataclass
@@ -285,12 +296,25 @@ class HeightCue:
     within `gap_half_widths` of its own half-width of a wider box's angular extent.  Replayed
     on those bags with the configuration's PLKF, the converged error went from 0.0195 +- 0.0401
     m to 0.0192 +- 0.0303 m with no offset and 0.0182 +- 0.0249 m with 1.14 px, 2.3% of the boxes
-    taken as cut.  cut_box_measurements applies it, and moves the cut box's azimuth too."""
+    taken as cut.  cut_box_measurements applies it, and moves the cut box's azimuth too.
+
+    The same cue serves a box across the seam of two frames captured at different times
+    (free-running cameras): each side is drawn where the robot was when its camera saw it, so
+    the width gains the robot's azimuth change between the two captures (at 3 rad/s and 25 ms,
+    75 mrad, about the field angle of a robot 4 m away), and the height does not.  On a
+    two_groups episode (seed 0, 8 s, cameras 25 / 16.7 / 8.3 / 0 ms old) the seam boxes' field
+    angle error was 13.9 mrad (std) by the width and 8.3 by the height, 22.1 and 7.6 at the 25-ms
+    seam; inside one frame 6.4 and 7.9 (the width is kept there).  partly_hidden: whether boxes
+    beside a wider one are taken as cut; width_max_capture_gap_s: how far apart a box's sides
+    may be captured for its width to count (a large value keeps every width)."""
     robot_height_m: float
     diameter_m: float
     camera_height_m: float
     offset_px: float = 0.0
     gap_half_widths: float = PARTLY_HIDDEN_GAP
+    partly_hidden: bool = True
+    width_max_capture_gap_s: float = WIDTH_MAX_CAPTURE_GAP_S
+    seam_margin_px: float = SEAM_MARGIN_PX
 
     def usable(self) -> bool:
         """The geometry above holds: the camera lies between the robots' bottom and top."""
@@ -321,43 +345,59 @@ def cutting_sides(bearings: np.ndarray, angles: np.ndarray,
 
 
 def panorama_measurements(boxes: np.ndarray, scores: np.ndarray, panorama, fragment_aspect: float = FRAGMENT_ASPECT,
-                          height_cue: HeightCue | None = None):
+                          height_cue: HeightCue | None = None, captures: CameraCaptures | None = None):
     """Detector boxes of one panorama (px) -> (boxes, scores, unit bearings [K, 3], field
     angles [K] rad), one per robot view (wrap copies and pieces of robots dropped): what
-    detector_node publishes and the PLKF takes.  height_cue: boxes a nearer robot may cut are
-    measured by cut_box_measurements; None: every one by its width and centre."""
+    detector_node publishes and the PLKF takes.  height_cue: boxes a nearer robot may cut, and
+    boxes across two frames captured more than height_cue.width_max_capture_gap_s apart
+    (captures: when the panorama's frames were captured; None: all at once), are measured by
+    cut_box_measurements; None: every one by its width and centre."""
     boxes, scores = drop_duplicate_boxes(boxes, scores, panorama)
     boxes, scores = drop_fragments(boxes, scores, panorama, fragment_aspect)
-    if height_cue is not None and height_cue.usable():
-        return (boxes, scores) + cut_box_measurements(boxes, panorama, height_cue)
-    return (boxes, scores) + box_measurements(boxes, panorama)
+    if height_cue is None or not height_cue.usable():
+        return (boxes, scores) + box_measurements(boxes, panorama)
+    seams = None
+    if captures is not None:
+        across, left, right = (gap > height_cue.width_max_capture_gap_s
+                               for gap in captures.box_gaps_s(boxes, height_cue.seam_margin_px))
+        seams = (across, left & ~across, right & ~across)
+    return (boxes, scores) + cut_box_measurements(boxes, panorama, height_cue, seams)
 
 
-def cut_box_measurements(boxes: np.ndarray, panorama, height_cue: HeightCue) -> tuple[np.ndarray, np.ndarray]:
-    """(unit bearings [K, 3], field angles [K] rad) of one panorama's boxes (px), those a nearer
-    robot may cut (cutting_sides) measured by what the cut leaves whole: the field angle from
-    the box height (HeightCue), and the centre's azimuth moved by half the angle hidden, the
-    height's field angle less the width's, towards the hiding robot (where a wider box lies on
-    one side only).  Why the azimuth: the box centre is the centre of the visible part, an
-    error that lasts as long as the robots stay so and that no filter averages away.  On the
-    flocking bags of seeds 4-6 (2026-12-21) the 528 boxes so taken pointed 14.9 mrad rms off
-    their robots' centres, and 5.7 mrad once moved (it grew, from 3.7 to 4.4 mrad, only on the 56
-    that ended 2 px or more from the wider box); replayed with the configuration's PLKF, the
-    converged error of the partly hidden samples went from 0.079 +- 0.046 m to 0.068 +- 0.050 m
-    and their position NEES from 14.0 to 2.4.  The elevation's near-rim correction
-    (centre_elevation_tan) takes the height's field angle too (elevation error 2.0 -> 1.8 mrad
-    rms on those boxes)."""
+def cut_box_measurements(boxes: np.ndarray, panorama, height_cue: HeightCue,
+                         seams: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(unit bearings [K, 3], field angles [K] rad) of one panorama's boxes (px), those whose
+    width does not hold their range measured by their height (HeightCue): boxes a nearer robot
+    may cut (cutting_sides, where height_cue.partly_hidden), and, with seams = (across [K], left
+    [K], right [K]) bool, boxes across the seam of two frames captured at different times and
+    boxes whose left or right side ends at such a seam.
+
+    A cut box's centre's azimuth also moves by half the angle hidden, the height's field angle
+    less the width's, towards the hiding robot or seam (where the box is cut on one side only).
+    Why the azimuth: the box centre is the centre of the visible part, an error that lasts as
+    long as the robots stay so and that no filter averages away.  On the flocking bags of seeds
+    4-6 (2026-12-21) the 528 boxes taken as cut by a robot pointed 14.9 mrad rms off their robots'
+    centres, and 5.7 mrad once moved (it grew, from 3.7 to 4.4 mrad, only on the 56 that ended 2
+    px or more from the wider box); replayed with the configuration's PLKF, the converged error of
+    the partly hidden samples went from 0.079 +- 0.046 m to 0.068 +- 0.050 m and their position
+    NEES from 14.0 to 2.4.  A box across a seam keeps its centre: its sides moved apart or
+    together by the same angle.  The elevation's near-rim correction (centre_elevation_tan)
+    takes the height's field angle too (elevation error 2.0 -> 1.8 mrad rms on the cut boxes)."""
     bearings, width_angles = box_measurements(boxes, panorama)
-    if len(width_angles) < 2:
-        return bearings, width_angles
-    counter_clockwise, clockwise = cutting_sides(bearings, width_angles, height_cue.gap_half_widths)
+    counter_clockwise = clockwise = across = np.zeros(len(width_angles), bool)
+    if height_cue.partly_hidden and len(width_angles) >= 2:
+        counter_clockwise, clockwise = cutting_sides(bearings, width_angles, height_cue.gap_half_widths)
+    if seams is not None:
+        across, left, right = (np.asarray(side, bool).reshape(-1) for side in seams)
+        # the panorama's u grows clockwise: a box's left side is its counter-clockwise one
+        counter_clockwise, clockwise = counter_clockwise | left, clockwise | right
     cut = counter_clockwise | clockwise
-    if not cut.any():
+    if not (cut | across).any():
         return bearings, width_angles
-    angles = np.where(cut, height_cue.field_angles(boxes, panorama), width_angles)
+    angles = np.where(cut | across, height_cue.field_angles(boxes, panorama), width_angles)
     hidden_half_rad = np.maximum(angles - width_angles, 0.0) / 2
-    shift_rad = np.where(counter_clockwise & ~clockwise, hidden_half_rad,
-                         np.where(clockwise & ~counter_clockwise, -hidden_half_rad, 0.0))
+    one_side = ~across & (counter_clockwise ^ clockwise)
+    shift_rad = np.where(one_side, np.where(counter_clockwise, hidden_half_rad, -hidden_half_rad), 0.0)
     return box_measurements(boxes, panorama, field_angles=angles, azimuth_shift_rad=shift_rad)[0], angles
 
 

@@ -10,7 +10,8 @@ the stitcher's `panorama_stamps` (cbc_msgs/CameraStamps; each panorama waits for
 free-running cameras' frames in one panorama are up to a frame period apart, and the estimator
 turns each bearing by the robot's rotation since its own capture time.  `camera_stamps:=false`
 gives every detection the panorama's stamp and needs no `panorama_stamps` (a bag or a stitcher
-without them).
+without them).  A box across two frames captured more than `width_max_capture_gap_s` apart takes
+its field angle from its height, as a box a nearer robot may cut does (detector.HeightCue).
 
     ros2 run cbc_perception detector_node --ros-args -r __ns:=/robot_1 -p model:=models/detector_cpu.onnx
 """
@@ -29,10 +30,10 @@ from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_report
 from cbc_sim.params import RobotParams
 from cbc_sim.ros_convert import detection_array_msg, image_array, stamp_to_ns
 
-from .detector import FRAGMENT_ASPECT, PARTLY_HIDDEN_GAP, HeightCue, panorama_measurements
+from .detector import FRAGMENT_ASPECT, PARTLY_HIDDEN_GAP, WIDTH_MAX_CAPTURE_GAP_S, HeightCue, panorama_measurements
 from .detector_cli import OnnxDetector
 from .stamp_pairs import StampPairs
-from .stitch import box_capture_stamps_ns
+from .stitch import CameraCaptures
 
 
 class DetectorNode(Node):
@@ -54,6 +55,11 @@ class DetectorNode(Node):
         gap = declare(self, "partly_hidden_gap", PARTLY_HIDDEN_GAP,
                       "a box whose angular extent ends this many of its half-widths or closer to a wider box's "
                       "is taken as cut", 0.0, 10.0)
+        seam_gap = declare(self, "width_max_capture_gap_s", WIDTH_MAX_CAPTURE_GAP_S,
+                           "a box whose two sides lie in camera frames captured further apart than this (s; "
+                           "free-running cameras, from `panorama_stamps`) takes its field angle from its height: "
+                           "its width holds the robot's rotation between the two captures; a large value keeps "
+                           "every width (cbc_perception.detector.HeightCue)", 0.0)
         robot_height = declare(self, "robot_height_m", robot.height_m, "the robots' height, m", 0.0)
         diameter = declare(self, "robot_diameter_m", robot.diameter_m, "the robots' diameter, m", 0.0)
         use_camera_stamps = declare(self, "camera_stamps", True,
@@ -67,10 +73,11 @@ class DetectorNode(Node):
         self.rig = rig = load_rig(camera_file or None, profile)
         self.panorama = rig.panorama
         self.height_cue = HeightCue(robot_height, diameter, rig.camera_height_m, self.detector.height_offset_px,
-                                    gap) if use_height else None
-        if self.height_cue is not None and not self.height_cue.usable():
-            self.get_logger().warning(f"partly_hidden_from_height: off, the camera ({rig.camera_height_m:g} m) is "
-                                      f"not between the robots' bottom and top (robot_height_m {robot_height:g})")
+                                    gap, use_height, seam_gap)
+        if not self.height_cue.usable():
+            self.get_logger().warning(f"partly_hidden_from_height and width_max_capture_gap_s: off, the camera "
+                                      f"({rig.camera_height_m:g} m) is not between the robots' bottom and top "
+                                      f"(robot_height_m {robot_height:g}): every field angle from the box width")
         self.pub = self.create_publisher(DetectionArray, "detections", QoSProfile(depth=10))
         self.create_subscription(Image, "panorama", self.on_panorama, qos_profile_sensor_data)
         self.pairs = None
@@ -114,9 +121,10 @@ class DetectorNode(Node):
                 self.get_logger().warning(f"panorama: dropped a frame: {exc.problem}")
             return
         with Timed(self.stats):
+            captures = None if camera_stamps_ns is None else CameraCaptures(self.rig, camera_stamps_ns)
             boxes, scores, bearings, angles = panorama_measurements(*self.detector.detect(img), self.panorama,
-                                                                      self.fragment_aspect, self.height_cue)
-            capture_ns = None if camera_stamps_ns is None else box_capture_stamps_ns(self.rig, boxes, camera_stamps_ns)
+                                                                      self.fragment_aspect, self.height_cue, captures)
+            capture_ns = None if captures is None else captures.box_stamps_ns(boxes)
             out = detection_array_msg(stamp_to_ns(msg.header.stamp), msg.header.frame_id, boxes, scores, bearings,
                                       angles, None, img.shape[:2], capture_stamps_ns=capture_ns)
             self.pub.publish(out)

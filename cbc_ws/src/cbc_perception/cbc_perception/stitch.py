@@ -56,18 +56,55 @@ def sides_capture_stamps_ns(rig: CameraRig, left_bearings: np.ndarray, right_bea
     return (stamps[camera_of_bearing(rig, left_bearings)] + stamps[camera_of_bearing(rig, right_bearings)]) // 2
 
 
-def box_capture_stamps_ns(rig: CameraRig, boxes_px: np.ndarray, camera_stamps_ns: np.ndarray) -> np.ndarray:
-    """When each panorama box [K, 4] (u0, v0, u1, v1 px) was captured: sides_capture_stamps_ns of
-    its two side edges.  On flocking runs with free-running simulated cameras (cameras a quarter
-    period apart; 23% of the boxes across a seam) that took the seam boxes' position NEES from
-    8.3 to 3.4 against the box centre's camera alone (1.4 off the seams); the box's width also
-    changes by the rotation between the two captures, which stays in its field angle
-    (correcting it too gave 2.95)."""
+def box_side_bearings(rig: CameraRig, boxes_px: np.ndarray, outside_px: float = -0.5) -> tuple[np.ndarray, np.ndarray]:
+    """(left [K, 3], right [K, 3]): body-frame directions of each panorama box's [K, 4] (u0, v0,
+    u1, v1 px) left and right side edges, at the box's middle row, outside_px beyond them (the
+    default, half a pixel inside, puts a side on a column border in the box's own camera)."""
     boxes = np.asarray(boxes_px, float).reshape(-1, 4)
     v = (boxes[:, 1] + boxes[:, 3]) / 2
-    # half a pixel inside each side, so that a side on a column border belongs to the box's camera
-    return sides_capture_stamps_ns(rig, rig.panorama.bearing(boxes[:, 0] + 0.5, v),
-                                   rig.panorama.bearing(boxes[:, 2] - 0.5, v), camera_stamps_ns)
+    return (rig.panorama.bearing(boxes[:, 0] - outside_px, v),
+            rig.panorama.bearing(boxes[:, 2] + outside_px, v))
+
+
+def box_capture_stamps_ns(rig: CameraRig, boxes_px: np.ndarray, camera_stamps_ns: np.ndarray) -> np.ndarray:
+    """When each panorama box [K, 4] (u0, v0, u1, v1 px) was captured: the mean of the stamps of
+    the cameras its two side edges lie in (sides_capture_stamps_ns).  On flocking runs with
+    free-running simulated cameras (cameras a quarter period apart; 23% of the boxes across a
+    seam) that took the seam boxes' position NEES from 8.3 to 3.4 against the box centre's
+    camera alone (1.4 off the seams).  The box's width also changes by the rotation between the
+    two captures (box_capture_gaps_ns; detector.panorama_measurements takes such a box's field
+    angle from its height)."""
+    return sides_capture_stamps_ns(rig, *box_side_bearings(rig, boxes_px), camera_stamps_ns)
+
+
+def box_capture_gaps_ns(rig: CameraRig, boxes_px: np.ndarray, camera_stamps_ns: np.ndarray,
+                        margin_px: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(across [K], left [K], right [K]) ns: how far apart the frames that show each panorama
+    box's two side edges were captured (0 inside one camera, and across every seam of cameras
+    triggered together), and how far apart those of its left and of its right side edge and of
+    the column margin_px beyond it (a box ending at the seam of two frames of different times)."""
+    stamps = np.asarray(camera_stamps_ns, np.int64)
+    stamp = lambda bearings: stamps[camera_of_bearing(rig, bearings)]
+    left_in, right_in = box_side_bearings(rig, boxes_px)
+    left_out, right_out = box_side_bearings(rig, boxes_px, margin_px)
+    return (np.abs(stamp(left_in) - stamp(right_in)), np.abs(stamp(left_out) - stamp(left_in)),
+            np.abs(stamp(right_out) - stamp(right_in)))
+
+
+@dataclass(frozen=True)
+class CameraCaptures:
+    """When the frames of one panorama were captured: stamps_ns [n_cameras], in the order of
+    rig.cameras (cbc_msgs/CameraStamps)."""
+    rig: CameraRig
+    stamps_ns: np.ndarray
+
+    def box_stamps_ns(self, boxes_px: np.ndarray) -> np.ndarray:
+        """[K]: box_capture_stamps_ns."""
+        return box_capture_stamps_ns(self.rig, boxes_px, self.stamps_ns)
+
+    def box_gaps_s(self, boxes_px: np.ndarray, margin_px: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(across [K], left [K], right [K]) s: box_capture_gaps_ns."""
+        return tuple(1e-9 * gaps for gaps in box_capture_gaps_ns(self.rig, boxes_px, self.stamps_ns, margin_px))
 
 
 def build_remap(rig: CameraRig, size: tuple | None = None) -> Remap:

@@ -184,6 +184,53 @@ def test_a_robot_partly_behind_a_nearer_one_is_ranged_by_its_box_height():
     assert np.array_equal(moved[1 - far_k], bearings[1 - far_k])
 
 
+@pytest.mark.parametrize("yaw_rate_rps, offset_deg", [(2.5, 1.0), (-2.5, 1.0), (-2.5, -1.0)])
+def test_a_robot_on_the_seam_of_frames_of_different_times_is_ranged_by_its_height(yaw_rate_rps, offset_deg):
+    """Free-running cameras, camera 0's frame 25 ms older than camera 3's, the observer turning:
+    a robot 2 m away on their seam is drawn in two pieces of different times, so its box is too
+    wide or too narrow (or shows one piece only, ending at the seam).  With the frames' capture
+    times its range comes from its height, within 8% of the truth (measured: 0.5-3.7%), where
+    the width misses by 12% or more (measured 13-85%); a piece's centre moves towards where the
+    robot was when that camera saw it (measured: 30.1 -> 1.8 mrad off)."""
+    from cbc_perception.detector import HeightCue, panorama_measurements
+    from cbc_perception.stitch import CameraCaptures
+    rig = load_rig(None, "cpu")
+    robot = RobotParams()
+    axes = np.stack([c.axes()[2] for c in rig.cameras])
+    yaw = np.arctan2(axes[:, 1], axes[:, 0])
+    seam_rad = yaw[0] + wrap_angle(yaw[3] - yaw[0]) / 2 + np.radians(offset_deg)
+    delays_s = np.array([0.025, 0.01667, 0.00833, 0.0])
+    neighbour = 2.0 * np.array([np.cos(seam_rad), np.sin(seam_rad)])
+    # the observer at the origin turns; camera k saw it delays_s[k] before the panorama's stamp (0)
+    poses = [(np.stack([np.zeros(2), neighbour]), np.array([-yaw_rate_rps * d, 0.0])) for d in delays_s]
+    frames, _ = Renderer(rig, robot, 0, RenderOptions(randomize=False, noise_std=2.0)).render_swarm_per_camera(poses)
+    panorama, _ = Stitcher(rig).stitch(list(frames[0]))
+    detector = OnnxDetector(REPO / "models" / "detector_cpu.onnx")
+    raw = detector.detect(panorama)
+    cue = HeightCue(robot.height_m, robot.diameter_m, rig.camera_height_m, detector.height_offset_px)
+    captures = CameraCaptures(rig, -np.round(delays_s * 1e9).astype(np.int64))
+    boxes, _, by_width_bearings, by_width = panorama_measurements(*raw, rig.panorama, height_cue=cue)
+    same, _, bearings, angles = panorama_measurements(*raw, rig.panorama, height_cue=cue, captures=captures)
+    assert len(boxes) == len(same) == 1 and np.array_equal(boxes, same)
+    to_range = lambda angle: robot.diameter_m / 2 / np.sin(angle / 2)
+    width_error = abs(to_range(by_width[0]) - 2.0)
+    assert width_error > 0.24
+    assert abs(to_range(angles[0]) - 2.0) < 0.16
+    # where the robot was, seen from the observer, when the box was captured
+    age_s = -1e-9 * captures.box_stamps_ns(boxes)[0]
+    azimuth = lambda g: np.arctan2(g[1], g[0])
+    azimuth_error = lambda g: wrap_angle(azimuth(g) - (seam_rad + yaw_rate_rps * age_s))
+    across, left, right = captures.box_gaps_s(boxes)
+    if across[0] > 0:           # the two pieces' sides: the centre stays (its elevation takes the new range)
+        assert azimuth(bearings[0]) == pytest.approx(azimuth(by_width_bearings[0]), abs=1e-9)
+    else:                       # one piece ending at the seam: its centre moves towards the hidden rest
+        assert left[0] > 0 or right[0] > 0
+        assert abs(azimuth_error(bearings[0])) < 0.5 * abs(azimuth_error(by_width_bearings[0]))
+    # cameras triggered together: every width counts
+    triggered = CameraCaptures(rig, np.zeros(4, np.int64))
+    assert np.array_equal(panorama_measurements(*raw, rig.panorama, height_cue=cue, captures=triggered)[3], by_width)
+
+
 def test_a_cut_box_is_measured_from_its_height_and_its_hidden_side():
     """Hand-made boxes: a narrow box touching a wide one is ranged by its height, and its centre
     moves by half the hidden angle towards the wide box; a box between two wide ones keeps its

@@ -4,9 +4,10 @@ camera a panorama direction comes from (stitch.camera_of_bearing)."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from cbc_perception.stamp_pairs import StampPairs
-from cbc_perception.stitch import box_capture_stamps_ns, camera_of_bearing
+from cbc_perception.stitch import CameraCaptures, box_capture_gaps_ns, box_capture_stamps_ns, camera_of_bearing
 from cbc_sim.camera import load_rig
 
 MS = 1_000_000
@@ -61,3 +62,16 @@ def test_a_box_is_captured_when_its_cameras_saw_its_two_sides():
     got = box_capture_stamps_ns(rig, np.array([inside, across]), stamps)
     assert got.tolist() == [100 * MS, 150 * MS]
     assert box_capture_stamps_ns(rig, np.zeros((0, 4)), stamps).shape == (0,)
+    # how far apart its two sides were captured: nothing inside one camera, 100 ms across the seam
+    across_ns, left_ns, right_ns = box_capture_gaps_ns(rig, np.array([inside, across]), stamps)
+    assert across_ns.tolist() == [0, 100 * MS] and left_ns.tolist() == [0, 0] and right_ns.tolist() == [0, 0]
+    # boxes ending 1 px before the seam, either side of it: the 2 px beyond lie in the other camera
+    left_of_seam = [min(seam01 - 11, seam01 - 1), v - 5, max(seam01 - 11, seam01 - 1), v + 5]
+    right_of_seam = [min(seam01 + 1, seam01 + 11), v - 5, max(seam01 + 1, seam01 + 11), v + 5]
+    across_ns, left_ns, right_ns = box_capture_gaps_ns(rig, np.array([left_of_seam, right_of_seam]), stamps)
+    assert across_ns.tolist() == [0, 0] and left_ns.tolist() == [0, 100 * MS] and right_ns.tolist() == [100 * MS, 0]
+    assert box_capture_gaps_ns(rig, np.array([left_of_seam]), stamps, margin_px=0.5)[2].tolist() == [0]
+    captures = CameraCaptures(rig, stamps)
+    assert captures.box_stamps_ns(np.array([across])).tolist() == [150 * MS]
+    assert captures.box_gaps_s(np.array([inside, across]))[0] == pytest.approx([0.0, 0.1])
+    assert box_capture_gaps_ns(rig, np.array([across]), np.full(4, 7 * MS))[0].tolist() == [0]   # triggered
