@@ -105,7 +105,7 @@ from .consistency import (average_band, axis_nees, bisect_nees, bisection_end, b
                           monte_carlo_cells)
 from .imm import IMMParams
 from .labelled_errors import angle_errors, body_position
-from .noise_fit import (BIAS_FIT_MAX_LAG_S, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r,
+from .noise_fit import (ANGLES, BIAS_FIT_MAX_LAG_S, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r,
                         has_bias_fit, scaled_r, white_r)
 from .plkf import PLKFParams, bearing_at_frame, pseudo_measurement, yaw_rotation
 from .synthetic import noisy_detection
@@ -129,10 +129,24 @@ class Observation:
     """What robot i measures at one step: (unit bearing [3], field angle rad, true robot or -1) per
     detection, and the robots it could see (within range, line of sight free); capture_ages_s: per
     detection, how long before the step its camera frame was captured (None: none, every frame
-    of the step captured at once)."""
+    of the step captured at once); seams: per detection, where its box lies against the seams
+    of frames captured at different times (SEAM_KINDS; None: no such seams, or not a detector's
+    boxes)."""
     detections: list
     visible: np.ndarray
     capture_ages_s: list | None = None
+    seams: list | None = None
+
+
+# A detector box on a seam of two frames of different capture times: across it, one side ending
+# at it (within HeightCue.seam_margin_px), or neither (cbc_perception.stitch.box_capture_gaps_ns).
+SEAM_KINDS = ("across a seam", "ending at a seam", "elsewhere")
+
+
+def seam_kinds(across: np.ndarray, left: np.ndarray, right: np.ndarray) -> list[str]:
+    """SEAM_KINDS label per box from its capture gaps (s) across and at its sides."""
+    return [SEAM_KINDS[0] if a > 0 else SEAM_KINDS[1] if (l > 0 or r > 0) else SEAM_KINDS[2]
+            for a, l, r in zip(across, left, right)]
 
 
 @dataclass
@@ -229,8 +243,11 @@ class DetectorCamera:
             boxes, _, bearings, angles = self.panorama_measurements(*self.detector.detect(pano), self.rig.panorama,
                                                                     height_cue=self.height_cue, captures=captures)
             dets = [(g, float(th), j) for g, th, j in zip(bearings, angles, box_robots(ids, boxes))]
-            ages_s = None if captures is None else (-1e-9 * captures.box_stamps_ns(boxes)).tolist()
-            out.append(Observation(dets, np.nonzero(visible[i])[0], ages_s))
+            ages_s = seams = None
+            if captures is not None:
+                ages_s = (-1e-9 * captures.box_stamps_ns(boxes)).tolist()
+                seams = seam_kinds(*captures.box_gaps_s(boxes, self.height_cue.seam_margin_px))
+            out.append(Observation(dets, np.nonzero(visible[i])[0], ages_s, seams))
         return out
 
 
@@ -395,10 +412,12 @@ def measurement_figures(records: list) -> dict:
     range, line of sight free), false boxes, and the bearing and field-angle errors (the R
     model's sigma_mu and sigma_omega, measured).  The errors are broken down into azimuth,
     elevation and field angle: noise_fit.error_figures (their bias, spread, correlation from
-    frame to frame, and the slow bias it fits)."""
+    frame to frame, and the slow bias it fits); "by_seam" (where the observations have seams):
+    per SEAM_KINDS the errors' mean and std (rad) and their number n."""
     diameter = PLKFParams().diameter_m
     visible = found = false = boxes = 0
     bearing_err, errors = [], {}              # errors: (episode, i, j, step) -> (azimuth, elevation, field angle)
+    by_seam = {kind: [] for kind in SEAM_KINDS}
     for e, steps in enumerate(records):
         for k, step in enumerate(steps):
             for i, obs in enumerate(step.observations):
@@ -409,7 +428,8 @@ def measurement_figures(records: list) -> dict:
                 boxes += len(obs.detections)
                 false += sum(j < 0 for _, _, j in obs.detections)
                 ages_s = obs.capture_ages_s or [0.0] * len(obs.detections)
-                for (g, th, j), age_s in zip(obs.detections, ages_s):
+                seams = obs.seams or [None] * len(obs.detections)
+                for (g, th, j), age_s, seam in zip(obs.detections, ages_s, seams):
                     if j < 0 or j not in near:
                         continue
                     # against the truth when its camera captured it, in the body frame then
@@ -417,6 +437,8 @@ def measurement_figures(records: list) -> dict:
                     true_bearing = p / np.linalg.norm(p)
                     bearing_err.append(np.arccos(np.clip(g @ true_bearing, -1.0, 1.0)))
                     errors[(e, i, j, k)] = angle_errors(g, th, p, diameter)
+                    if seam is not None:
+                        by_seam[seam].append(errors[(e, i, j, k)])
     be = np.asarray(bearing_err)
     out = {"visible_within_range": visible, "recall": found / max(visible, 1), "boxes": boxes,
            "false_boxes": false, "false_box_share": false / max(boxes, 1),
@@ -424,6 +446,18 @@ def measurement_figures(records: list) -> dict:
     window = int(round(LONG_RUN_WINDOW_S / SIM_DT_S))
     out.update(error_figures(errors, SIM_DT_S, window))
     out["long_run_window_frames"] = window
+    if any(by_seam.values()):
+        out["by_seam"] = {kind: seam_error_figures(v) for kind, v in by_seam.items()}
+    return out
+
+
+def seam_error_figures(errors: list) -> dict:
+    """Mean and std (rad) of (azimuth, elevation, field angle) errors [n, 3], and n."""
+    x = np.asarray(errors, float).reshape(-1, 3)
+    out = {"n": len(x)}
+    for c, name in enumerate(ANGLES):
+        out[f"{name}_error_mean_rad"] = float(x[:, c].mean()) if len(x) else float("nan")
+        out[f"{name}_error_std_rad"] = float(x[:, c].std()) if len(x) else float("nan")
     return out
 
 
@@ -731,7 +765,7 @@ def run(args) -> int:
         filters.append((f"PLKF (tuned Q, x{scale:.3g})", "plkf_tuned", tuned, None))
     if imm is not None:
         filters.append((f"PLKF-IMM ({len(imm.modes)} modes)", "plkf_imm", paper, imm))
-    rows, consistency, axis_rows, measured, figures, plotted, monte_carlo = [], [], [], [], {}, {}, []
+    rows, consistency, axis_rows, measured, by_seam, figures, plotted, monte_carlo = [], [], [], [], [], {}, {}, []
     for label, camera in cameras:
         records = {s: record_episode(s, args.duration, camera(s), args.range) for s in seeds}
         source_filters, fit = list(filters), None
@@ -773,6 +807,9 @@ def run(args) -> int:
                            for what in ("mean", "std")]
                         + [m[f"{part}_error_lag1_autocorrelation"] for part in ("azimuth", "elevation", "field_angle")]
                         + [m["n"]])
+        for kind, f in m.get("by_seam", {}).items():
+            by_seam.append([label, kind, f["n"]] + [1e3 * f[f"{part}_error_{what}_rad"] for part in
+                                                    ("azimuth", "field_angle") for what in ("mean", "std")])
         plotted[label] = runs[0][4]
     seconds = time.monotonic() - t0
     figures.update({"episodes": args.episodes, "duration_s": args.duration, "seconds": seconds,
@@ -844,7 +881,10 @@ def run(args) -> int:
                                                                    "elevation bias (mrad)", "elevation std (mrad)",
                                                                    "field-angle bias (mrad)", "field-angle std (mrad)",
                                                                    "azimuth lag-1 corr.", "elevation lag-1 corr.",
-                                                                   "field-angle lag-1 corr.", "n"], measured)],
+                                                                   "field-angle lag-1 corr.", "n"], measured)]
+                  + ([("Detector measurements by seam of frames captured at different times (free-running cameras)",
+                       ["measurements", "boxes", "n", "azimuth bias (mrad)", "azimuth std (mrad)",
+                        "field-angle bias (mrad)", "field-angle std (mrad)"], by_seam)] if by_seam else []),
                   figures, args.results, notes)
     return 0
 
