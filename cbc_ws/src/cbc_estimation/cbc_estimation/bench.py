@@ -130,22 +130,21 @@ class Observation:
     detection, and the robots it could see (within range, line of sight free); capture_ages_s: per
     detection, how long before the step its camera frame was captured (None: none, every frame
     of the step captured at once); seams: per detection, where its box lies against the seams
-    of frames captured at different times (SEAM_KINDS; None: no such seams, or not a detector's
-    boxes)."""
+    of two cameras (SEAM_KINDS; None: not a detector's boxes)."""
     detections: list
     visible: np.ndarray
     capture_ages_s: list | None = None
     seams: list | None = None
 
 
-# A detector box on a seam of two frames of different capture times: across it, one side ending
-# at it (within HeightCue.seam_margin_px), or neither (cbc_perception.stitch.box_capture_gaps_ns).
+# A detector box against the seams of two cameras: across one, one side ending at one (within
+# HeightCue.seam_margin_px), or neither (cbc_perception.stitch.box_seams).
 SEAM_KINDS = ("across a seam", "ending at a seam", "elsewhere")
 
 
 def seam_kinds(across: np.ndarray, left: np.ndarray, right: np.ndarray) -> list[str]:
-    """SEAM_KINDS label per box from its capture gaps (s) across and at its sides."""
-    return [SEAM_KINDS[0] if a > 0 else SEAM_KINDS[1] if (l > 0 or r > 0) else SEAM_KINDS[2]
+    """SEAM_KINDS label per box from whether it lies across a seam and whether its sides end at one."""
+    return [SEAM_KINDS[0] if a else SEAM_KINDS[1] if (l or r) else SEAM_KINDS[2]
             for a, l, r in zip(across, left, right)]
 
 
@@ -229,9 +228,9 @@ class DetectorCamera:
 
     def observe(self, step: Step, visible, rng) -> list:
         from cbc_perception.stitch import CameraCaptures
-        captures = None
         if self.delays_s is None:
             frames, id_frames, _ = self.renderer.render_swarm(step.pos, step.yaw)
+            captures = CameraCaptures(self.rig, np.zeros(len(self.rig.cameras), np.int64))
         else:
             frames, id_frames = self.renderer.render_swarm_per_camera(
                 capture_poses(step.previous_pose, (step.pos, step.yaw), self.delays_s, SIM_DT_S))
@@ -243,10 +242,8 @@ class DetectorCamera:
             boxes, _, bearings, angles = self.panorama_measurements(*self.detector.detect(pano), self.rig.panorama,
                                                                     height_cue=self.height_cue, captures=captures)
             dets = [(g, float(th), j) for g, th, j in zip(bearings, angles, box_robots(ids, boxes))]
-            ages_s = seams = None
-            if captures is not None:
-                ages_s = (-1e-9 * captures.box_stamps_ns(boxes)).tolist()
-                seams = seam_kinds(*captures.box_gaps_s(boxes, self.height_cue.seam_margin_px))
+            ages_s = None if self.delays_s is None else (-1e-9 * captures.box_stamps_ns(boxes)).tolist()
+            seams = seam_kinds(*captures.box_seams(boxes, self.height_cue.seam_margin_px))
             out.append(Observation(dets, np.nonzero(visible[i])[0], ages_s, seams))
         return out
 
@@ -882,7 +879,7 @@ def run(args) -> int:
                                                                    "field-angle bias (mrad)", "field-angle std (mrad)",
                                                                    "azimuth lag-1 corr.", "elevation lag-1 corr.",
                                                                    "field-angle lag-1 corr.", "n"], measured)]
-                  + ([("Detector measurements by seam of frames captured at different times (free-running cameras)",
+                  + ([("Detector measurements by where the box lies against the seams of two cameras",
                        ["measurements", "boxes", "n", "azimuth bias (mrad)", "azimuth std (mrad)",
                         "field-angle bias (mrad)", "field-angle std (mrad)"], by_seam)] if by_seam else []),
                   figures, args.results, notes)

@@ -680,13 +680,13 @@ def test_bench_with_free_running_cameras(tmp_path, capsys):
     assert detector["measurements"]["azimuth_error_std_rad"] < 6e-3
     assert detector["plkf_no_capture_stamps"]["nees_axes"]["tangential"]["average"] > \
         5 * detector["plkf"]["nees_axes"]["tangential"]["average"]
-    # every scored box is counted in one place against the seams of frames of different times
+    # every scored box is counted in one place against the cameras' seams
     by_seam = detector["measurements"]["by_seam"]
     assert set(by_seam) == set(bench.SEAM_KINDS) and "by_seam" not in synth
     assert sum(f["n"] for f in by_seam.values()) == detector["measurements"]["n"]
     assert by_seam["across a seam"]["n"] > 0 and by_seam["elsewhere"]["n"] > by_seam["across a seam"]["n"]
     text = (tmp_path / "bench_plkf" / "bench_plkf.md").read_text()
-    assert "Detector measurements by seam" in text and "| detector | across a seam |" in text
+    assert "Detector measurements by where the box lies" in text and "| detector | across a seam |" in text
     for bad in ("40", "25,0"):
         assert bench.main(["--episodes", "1", "--duration", "1", "--detector", "none", "--camera-delays-ms", bad,
                            "--results", str(tmp_path / "bad")]) == 2
@@ -696,8 +696,8 @@ def test_bench_with_free_running_cameras(tmp_path, capsys):
 
 def test_seam_kinds_say_where_a_box_lies_against_the_seams():
     from cbc_estimation.bench import SEAM_KINDS, seam_kinds
-    across, left, right = np.array([0.025, 0.0, 0.0, 0.0]), np.array([0.025, 0.0, 0.0083, 0.0]), np.zeros(4)
-    right[1] = 0.0083
+    across, left, right = np.array([True, False, False, False]), np.array([True, False, True, False]), np.zeros(4, bool)
+    right[1] = True
     assert seam_kinds(across, left, right) == [SEAM_KINDS[0], SEAM_KINDS[1], SEAM_KINDS[1], SEAM_KINDS[2]]
 
 

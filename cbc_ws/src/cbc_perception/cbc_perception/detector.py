@@ -304,9 +304,15 @@ class HeightCue:
     75 mrad, about the field angle of a robot 4 m away), and the height does not.  On a
     two_groups episode (seed 0, 8 s, cameras 25 / 16.7 / 8.3 / 0 ms old) the seam boxes' field
     angle error was 13.9 mrad (std) by the width and 8.3 by the height, 22.1 and 7.6 at the 25-ms
-    seam; inside one frame 6.4 and 7.9 (the width is kept there).  partly_hidden: whether boxes
-    beside a wider one are taken as cut; width_max_capture_gap_s: how far apart a box's sides
-    may be captured for its width to count (a large value keeps every width)."""
+    seam; inside one frame 6.4 and 7.9 (the width is kept there).  With each of the four seams'
+    frames g apart (seeds 1-2, 8 s, 909-918 boxes across a seam), the field angle's rms error
+    across a seam was 4.8 / 5.6 mrad by width / by height at g = 0, 5.2 / 5.7 at 2 ms, 6.5 / 5.9
+    at 4 ms and 9.9 / 6.3 at 8.3 ms: the 4-ms threshold sits near where they cross.  Boxes
+    ending at a seam of frames captured together were tried as cut there too (seeds 0-2, 8 s,
+    78-97 boxes each): rms 10.2 / 4.3 / 6.1 mrad by width, 10.4 / 5.0 / 4.1 as cut, no
+    consistent gain, so their width is kept.  partly_hidden: whether boxes beside a wider one
+    are taken as cut; width_max_capture_gap_s: how far apart a box's sides may be captured for
+    its width to count (a large value keeps every width)."""
     robot_height_m: float
     diameter_m: float
     camera_height_m: float

@@ -77,6 +77,21 @@ def box_capture_stamps_ns(rig: CameraRig, boxes_px: np.ndarray, camera_stamps_ns
     return sides_capture_stamps_ns(rig, *box_side_bearings(rig, boxes_px), camera_stamps_ns)
 
 
+def box_side_cameras(rig: CameraRig, boxes_px: np.ndarray, margin_px: float = 2.0) -> tuple[np.ndarray, ...]:
+    """(left, right, beyond left, beyond right) [K] each: the camera that shows each panorama
+    box's [K, 4] left and right side edges, and the one that shows the column margin_px beyond
+    each."""
+    cameras = lambda bearings: camera_of_bearing(rig, bearings)
+    return tuple(map(cameras, box_side_bearings(rig, boxes_px) + box_side_bearings(rig, boxes_px, margin_px)))
+
+
+def box_seams(rig: CameraRig, boxes_px: np.ndarray, margin_px: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(across [K], left [K], right [K]) bool: whether each panorama box lies across the seam of
+    two cameras, and whether its left or right side ends at one (within margin_px)."""
+    left, right, beyond_left, beyond_right = box_side_cameras(rig, boxes_px, margin_px)
+    return left != right, beyond_left != left, beyond_right != right
+
+
 def box_capture_gaps_ns(rig: CameraRig, boxes_px: np.ndarray, camera_stamps_ns: np.ndarray,
                         margin_px: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(across [K], left [K], right [K]) ns: how far apart the frames that show each panorama
@@ -84,11 +99,8 @@ def box_capture_gaps_ns(rig: CameraRig, boxes_px: np.ndarray, camera_stamps_ns: 
     triggered together), and how far apart those of its left and of its right side edge and of
     the column margin_px beyond it (a box ending at the seam of two frames of different times)."""
     stamps = np.asarray(camera_stamps_ns, np.int64)
-    stamp = lambda bearings: stamps[camera_of_bearing(rig, bearings)]
-    left_in, right_in = box_side_bearings(rig, boxes_px)
-    left_out, right_out = box_side_bearings(rig, boxes_px, margin_px)
-    return (np.abs(stamp(left_in) - stamp(right_in)), np.abs(stamp(left_out) - stamp(left_in)),
-            np.abs(stamp(right_out) - stamp(right_in)))
+    left, right, beyond_left, beyond_right = (stamps[c] for c in box_side_cameras(rig, boxes_px, margin_px))
+    return np.abs(left - right), np.abs(beyond_left - left), np.abs(beyond_right - right)
 
 
 @dataclass(frozen=True)
@@ -105,6 +117,10 @@ class CameraCaptures:
     def box_gaps_s(self, boxes_px: np.ndarray, margin_px: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(across [K], left [K], right [K]) s: box_capture_gaps_ns."""
         return tuple(1e-9 * gaps for gaps in box_capture_gaps_ns(self.rig, boxes_px, self.stamps_ns, margin_px))
+
+    def box_seams(self, boxes_px: np.ndarray, margin_px: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(across [K], left [K], right [K]) bool: box_seams, whatever the stamps."""
+        return box_seams(self.rig, boxes_px, margin_px)
 
 
 def build_remap(rig: CameraRig, size: tuple | None = None) -> Remap:

@@ -75,3 +75,7 @@ def test_a_box_is_captured_when_its_cameras_saw_its_two_sides():
     assert captures.box_stamps_ns(np.array([across])).tolist() == [150 * MS]
     assert captures.box_gaps_s(np.array([inside, across]))[0] == pytest.approx([0.0, 0.1])
     assert box_capture_gaps_ns(rig, np.array([across]), np.full(4, 7 * MS))[0].tolist() == [0]   # triggered
+    # where the seams are does not depend on the stamps
+    seams = CameraCaptures(rig, np.zeros(4, np.int64)).box_seams(np.array([inside, across, left_of_seam, right_of_seam]))
+    assert [x.tolist() for x in seams] == [[False, True, False, False], [False, False, False, True],
+                                           [False, False, True, False]]
