@@ -39,10 +39,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from cbc_sim.camera import subtended_angle_rad, subtended_distance_m, unit_direction
+
 if TYPE_CHECKING:
     from .stitch import CameraCaptures
-
-from cbc_sim.camera import subtended_angle_rad, subtended_distance_m, unit_direction
 
 
 @dataclass
@@ -271,10 +271,8 @@ def drop_fragments(boxes: np.ndarray, scores: np.ndarray, panorama, max_aspect: 
 
 PARTLY_HIDDEN_GAP = 0.5     # a box this many of its half-widths or closer to a wider one may be cut by it
 # A box whose two sides lie in frames captured further apart than this takes its field angle from
-# its height (HeightCue).  At the robots' turn rates of about 1 rad/s, 4 ms skews its width by 4
-# mrad, the difference between the two cues' errors on seam boxes of cameras triggered together
-# (6.1 and 6.5 mrad, two_groups episode, seed 0) with some margin; cbc bench plkf's free-running
-# cameras differ by 8.3 and 25 ms at their seams, so it checks only that both lie above.
+# its height (HeightCue).  Measured against a sweep of the seams' capture gap (HeightCue's
+# docstring): across a seam the width's error is the smaller up to about 3 ms, the height's from 4.
 WIDTH_MAX_CAPTURE_GAP_S = 0.004
 SEAM_MARGIN_PX = 2.0        # a box side this close to such a seam ends at it (boxes are good to about 1 px)
 
