@@ -211,7 +211,7 @@ class DetectorCamera:
                  threads: int = 2, delays_s: np.ndarray | None = None) -> None:
         """delays_s: free-running cameras (one per camera): camera k drawn delays_s[k] before
         the step, each box stamped as detector_node stamps it (stitch.box_capture_stamps_ns)."""
-        from cbc_perception.detector import HeightCue, panorama_measurements
+        from cbc_perception.detector import panorama_measurements
         from cbc_perception.detector_cli import OnnxDetector
         from cbc_perception.stitch import Stitcher
         from cbc_sim.camera import load_rig
@@ -220,8 +220,7 @@ class DetectorCamera:
         self.detector = OnnxDetector(model, threads)
         self.rig = load_rig(None, profile)
         robot = SimParams().robot       # as detector_node's defaults
-        self.height_cue = HeightCue(robot.height_m, robot.diameter_m, self.rig.camera_height_m,
-                                    self.detector.height_offset_px)
+        self.height_cue = self.detector.height_cue(self.rig, robot.height_m, robot.diameter_m)
         self.stitcher = Stitcher(self.rig)
         self.renderer = Renderer(self.rig, robot, seed, RenderOptions(randomize=False, noise_std=noise_std))
         self.delays_s = delays_s

@@ -34,7 +34,7 @@ before any measurement.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -275,12 +275,14 @@ PARTLY_HIDDEN_GAP = 0.5     # a box this many of its half-widths or closer to a 
 # docstring): across a seam the width's error is the smaller up to about 3 ms, the height's from 4.
 WIDTH_MAX_CAPTURE_GAP_S = 0.004
 SEAM_MARGIN_PX = 2.0        # a box side this close to such a seam ends at it (boxes are good to about 1 px)
+CLIP_MARGIN_PX = 1.0        # a box top or bottom this close to the first or last row a camera sees is cut by it
 
 
 @dataclass
 class HeightCue:
-    """The field angle of a box that a nearer robot may cut, from the box's height instead of
-    its width.
+    """What a box's height tells of its robot's range: the field angle of a box that a nearer
+    robot may cut, or that lies across two frames captured apart, from its height instead of
+    its width; and of every other box, the mean of both, the height weighted `height_weight`.
 
     A robot partly behind a nearer one shows a narrower box, and its field angle, the PLKF's
     range, reads it too far: on flocking bags (seeds 4-6, 2026-12-21) those 0.25% of the
@@ -294,7 +296,7 @@ class HeightCue:
     within `gap_half_widths` of its own half-width of a wider box's angular extent.  Replayed
     on those bags with the configuration's PLKF, the converged error went from 0.0195 +- 0.0401
     m to 0.0192 +- 0.0303 m with no offset and 0.0182 +- 0.0249 m with 1.14 px, 2.3% of the boxes
-    taken as cut.  cut_box_measurements applies it, and moves the cut box's azimuth too.
+    taken as cut.  height_cue_measurements applies it, and moves the cut box's azimuth too.
 
     The same cue serves a box across the seam of two frames captured at different times
     (free-running cameras): each side is drawn where the robot was when its camera saw it, so
@@ -308,9 +310,25 @@ class HeightCue:
     at 4 ms and 9.9 / 6.3 at 8.3 ms: the 4-ms threshold sits near where they cross.  Boxes
     ending at a seam of frames captured together were tried as cut there too (seeds 0-2, 8 s,
     78-97 boxes each): rms 10.2 / 4.3 / 6.1 mrad by width, 10.4 / 5.0 / 4.1 as cut, no
-    consistent gain, so their width is kept.  partly_hidden: whether boxes beside a wider one
-    are taken as cut; width_max_capture_gap_s: how far apart a box's sides may be captured for
-    its width to count (a large value keeps every width)."""
+    consistent gain, so their width is kept.
+
+    A whole box's height and width are two measurements of one range whose errors are only
+    loosely related (both are 1-px box edges): on 300 nominal-look calibration scenes (cbc
+    detector calibrate's, 1042 boxes of whole robots, their height not cut) the field angle's
+    rms error was 5.21 mrad by the width, 5.42 by the height (correlation +0.2 to +0.5 by size)
+    and 4.07 by their mean with the height weighted 0.475 (fit_height_weight; 0.39-0.69 in each
+    band of box height from 4 to 48 px).  The model's metadata `height_weight` holds the weight
+    cbc detector calibrate fits; 0 keeps every whole box's width.
+
+    Wherever the box's top or bottom lies within `clip_margin_px` of the first or last row a
+    camera sees in its columns (seen_rows_px, stitch.seen_rows; None: the panorama's height), a
+    robot nearer than about 0.6 m on the cpu rig, its height is cut and its width is used,
+    whatever else holds: on those scenes the 110 such boxes (9%) read 49 mrad (rms) off by the
+    width and 180 by the height.
+
+    partly_hidden: whether boxes beside a wider one are taken as cut; width_max_capture_gap_s:
+    how far apart a box's sides may be captured for its width to count (a large value keeps
+    every width)."""
     robot_height_m: float
     diameter_m: float
     camera_height_m: float
@@ -319,6 +337,9 @@ class HeightCue:
     partly_hidden: bool = True
     width_max_capture_gap_s: float = WIDTH_MAX_CAPTURE_GAP_S
     seam_margin_px: float = SEAM_MARGIN_PX
+    height_weight: float = 0.0
+    seen_rows_px: tuple | None = field(default=None, repr=False)     # (first [W], end [W]) rows per column
+    clip_margin_px: float = CLIP_MARGIN_PX
 
     def usable(self) -> bool:
         """The geometry above holds: the camera lies between the robots' bottom and top."""
@@ -333,6 +354,22 @@ class HeightCue:
         boxes = np.asarray(boxes, float).reshape(-1, 4)
         dtan = np.maximum(boxes[:, 3] - boxes[:, 1] - self.offset_px, 1.0) / panorama.focal_px
         return subtended_angle_rad(self.robot_height_m / dtan + self.diameter_m / 2, self.diameter_m)
+
+    def height_cut(self, boxes: np.ndarray, panorama) -> np.ndarray:
+        """[K] bool: boxes whose top or bottom lies within clip_margin_px of the first or last row
+        a camera sees anywhere in their columns: their height shows only part of the robot."""
+        boxes = np.asarray(boxes, float).reshape(-1, 4)
+        if self.seen_rows_px is None:
+            first = np.zeros(panorama.width_px)
+            end = np.full(panorama.width_px, float(panorama.height_px))
+        else:
+            first, end = (np.asarray(rows, float) for rows in self.seen_rows_px)
+        cut = np.zeros(len(boxes), bool)
+        for k, (u0, v0, u1, v1) in enumerate(boxes):
+            lo = int(np.clip(np.floor(u0), 0, len(first) - 1))
+            hi = int(np.clip(np.ceil(u1), lo + 1, len(first)))
+            cut[k] = (v0 <= first[lo:hi].max() + self.clip_margin_px) or (v1 >= end[lo:hi].min() - self.clip_margin_px)
+        return cut
 
 
 def cutting_sides(bearings: np.ndarray, angles: np.ndarray,
@@ -352,10 +389,10 @@ def panorama_measurements(boxes: np.ndarray, scores: np.ndarray, panorama, fragm
                           height_cue: HeightCue | None = None, captures: CameraCaptures | None = None):
     """Detector boxes of one panorama (px) -> (boxes, scores, unit bearings [K, 3], field
     angles [K] rad), one per robot view (wrap copies and pieces of robots dropped): what
-    detector_node publishes and the PLKF takes.  height_cue: boxes a nearer robot may cut, and
-    boxes across two frames captured more than height_cue.width_max_capture_gap_s apart
-    (captures: when the panorama's frames were captured; None: all at once), are measured by
-    cut_box_measurements; None: every one by its width and centre."""
+    detector_node publishes and the PLKF takes.  height_cue: the boxes' heights are measured
+    too (height_cue_measurements), boxes across two frames captured more than
+    height_cue.width_max_capture_gap_s apart among them (captures: when the panorama's frames
+    were captured; None: all at once); None: every box by its width and centre."""
     boxes, scores = drop_duplicate_boxes(boxes, scores, panorama)
     boxes, scores = drop_fragments(boxes, scores, panorama, fragment_aspect)
     if height_cue is None or not height_cue.usable():
@@ -365,16 +402,19 @@ def panorama_measurements(boxes: np.ndarray, scores: np.ndarray, panorama, fragm
         across, left, right = (gap > height_cue.width_max_capture_gap_s
                                for gap in captures.box_gaps_s(boxes, height_cue.seam_margin_px))
         seams = (across, left & ~across, right & ~across)
-    return (boxes, scores) + cut_box_measurements(boxes, panorama, height_cue, seams)
+    return (boxes, scores) + height_cue_measurements(boxes, panorama, height_cue, seams)
 
 
-def cut_box_measurements(boxes: np.ndarray, panorama, height_cue: HeightCue,
-                         seams: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(unit bearings [K, 3], field angles [K] rad) of one panorama's boxes (px), those whose
-    width does not hold their range measured by their height (HeightCue): boxes a nearer robot
-    may cut (cutting_sides, where height_cue.partly_hidden), and, with seams = (across [K], left
-    [K], right [K]) bool, boxes across the seam of two frames captured at different times and
-    boxes whose left or right side ends at such a seam.
+def height_cue_measurements(boxes: np.ndarray, panorama, height_cue: HeightCue,
+                            seams: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(unit bearings [K, 3], field angles [K] rad) of one panorama's boxes (px), their heights
+    measured too (HeightCue).  Boxes whose width does not hold their range take their field
+    angle from their height: boxes a nearer robot may cut (cutting_sides, where
+    height_cue.partly_hidden), and, with seams = (across [K], left [K], right [K]) bool, boxes
+    across the seam of two frames captured at different times and boxes whose left or right
+    side ends at such a seam.  Every other box takes the mean of its width's and its height's,
+    the height weighted height_cue.height_weight.  A box whose height the cameras' view cuts
+    (HeightCue.height_cut) keeps its width's.
 
     A cut box's centre's azimuth also moves by half the angle hidden, the height's field angle
     less the width's, towards the hiding robot or seam (where the box is cut on one side only).
@@ -395,10 +435,15 @@ def cut_box_measurements(boxes: np.ndarray, panorama, height_cue: HeightCue,
         across, left, right = (np.asarray(side, bool).reshape(-1) for side in seams)
         # the panorama's u grows clockwise: a box's left side is its counter-clockwise one
         counter_clockwise, clockwise = counter_clockwise | left, clockwise | right
-    cut = counter_clockwise | clockwise
-    if not (cut | across).any():
+    height_whole = ~height_cue.height_cut(boxes, panorama)
+    counter_clockwise, clockwise, across = counter_clockwise & height_whole, clockwise & height_whole, across & height_whole
+    by_height = counter_clockwise | clockwise | across
+    blended = height_whole & ~by_height & (height_cue.height_weight > 0)
+    if not (by_height | blended).any():
         return bearings, width_angles
-    angles = np.where(cut | across, height_cue.field_angles(boxes, panorama), width_angles)
+    height_angles = height_cue.field_angles(boxes, panorama)
+    mean_angles = (1.0 - height_cue.height_weight) * width_angles + height_cue.height_weight * height_angles
+    angles = np.where(by_height, height_angles, np.where(blended, mean_angles, width_angles))
     hidden_half_rad = np.maximum(angles - width_angles, 0.0) / 2
     one_side = ~across & (counter_clockwise ^ clockwise)
     shift_rad = np.where(one_side, np.where(counter_clockwise, hidden_half_rad, -hidden_half_rad), 0.0)
@@ -409,7 +454,7 @@ def box_measurements(boxes: np.ndarray, panorama, scale_x: float = 1.0, scale_y:
                      field_angles: np.ndarray | None = None, azimuth_shift_rad: np.ndarray | float = 0.0):
     """(unit bearings [K, 3], field angles [K] rad) of boxes given in detector-input pixels,
     with (scale_x, scale_y) = panorama pixels per input pixel.  field_angles: the boxes' field
-    angles where known otherwise (cut_box_measurements), None: from their widths; they set the
+    angles where known otherwise (height_cue_measurements), None: from their widths; they set the
     elevation's near-rim correction.  azimuth_shift_rad: added to each box centre's azimuth."""
     boxes = np.asarray(boxes, float).reshape(-1, 4)
     u = (boxes[:, 0] + boxes[:, 2]) / 2 * scale_x
@@ -466,12 +511,38 @@ def matched_boxes(predictions: list, truths: list, iou_threshold: float = 0.5,
 def fit_height_offset(boxes: np.ndarray, whole_widths_px: np.ndarray, panorama, cue: HeightCue) -> float:
     """The median px by which box heights exceed the geometric height of their robots (cue's
     geometry, its offset left out), from matched boxes [M, 4] and their robots' whole widths [M]
-    px (their distances); 0 with none."""
+    px (their distances), boxes whose height the cameras' view cuts (HeightCue.height_cut) left
+    out; 0 with none."""
     boxes = np.asarray(boxes, float).reshape(-1, 4)
-    if not len(boxes):
+    whole = ~cue.height_cut(boxes, panorama)
+    if not whole.any():
         return 0.0
-    distance_m = subtended_distance_m(panorama.angle_of_width(whole_widths_px), cue.diameter_m)
-    return float(np.median(boxes[:, 3] - boxes[:, 1] - cue.geometric_height_px(distance_m, panorama)))
+    distance_m = subtended_distance_m(panorama.angle_of_width(np.asarray(whole_widths_px, float)[whole]), cue.diameter_m)
+    heights_px = boxes[whole, 3] - boxes[whole, 1]
+    return float(np.median(heights_px - cue.geometric_height_px(distance_m, panorama)))
+
+
+def fit_height_weight(boxes: np.ndarray, whole_widths_px: np.ndarray, panorama, cue: HeightCue) -> tuple[float, dict]:
+    """(weight, figures): the weight on the height's field angle (HeightCue.height_weight, in [0,
+    1]) whose mean with the width's has the least mean squared error against the field angle of
+    the robots' whole widths [M] px, over matched boxes [M, 4] px (widths calibrated) whose
+    height the cameras' view does not cut, cue's offset taken out; and the rms errors (mrad) by
+    the width, by the height and by that mean, with the number of boxes.  Weight 0 with fewer
+    than 2 boxes."""
+    boxes = np.asarray(boxes, float).reshape(-1, 4)
+    whole = ~cue.height_cut(boxes, panorama)
+    boxes = boxes[whole]
+    true_rad = panorama.angle_of_width(np.asarray(whole_widths_px, float)[whole])
+    by_width = panorama.angle_of_width(boxes[:, 2] - boxes[:, 0]) - true_rad
+    by_height = cue.field_angles(boxes, panorama) - true_rad
+    apart = by_width - by_height
+    weight = 0.0
+    if len(boxes) >= 2 and np.mean(apart ** 2) > 0:
+        weight = float(np.clip(np.mean(by_width * apart) / np.mean(apart ** 2), 0.0, 1.0))
+    rms_mrad = lambda e: float(1e3 * np.sqrt(np.mean(e ** 2))) if len(e) else float("nan")
+    return weight, {"boxes": int(len(boxes)), "height_cut_boxes": int((~whole).sum()),
+                    "rms_by_width_mrad": rms_mrad(by_width), "rms_by_height_mrad": rms_mrad(by_height),
+                    "rms_by_mean_mrad": rms_mrad(by_width - weight * apart)}
 
 
 def fit_width_calibration(pred_w_px: np.ndarray, true_w_px: np.ndarray, bins: int = 8,

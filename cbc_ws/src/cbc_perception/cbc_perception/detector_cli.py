@@ -10,7 +10,8 @@ held-out scenes of the simulator's nominal look, the one sim_node renders; it is
 in the ONNX file's metadata ("width_calibration") and applied by OnnxDetector.detect.
 The same scenes give the px by which boxes run taller than their robots' geometric height
 (detector.fit_height_offset, metadata "height_offset_px"), which detector.HeightCue takes
-out when it ranges a robot partly behind a nearer one by its box height.
+out when it ranges a robot by its box height, and the weight of the height's field angle in
+its mean with the width's for a whole box (detector.fit_height_weight, metadata "height_weight").
 On real cameras, recalibrate on labelled frames of their look.
 
 Held-out scenes use seeds the training never saw (different worlds, looks and poses).
@@ -32,9 +33,10 @@ from cbc_sim.errors import InputError
 from cbc_sim.params import SimParams
 
 from .detector import (DetectorConfig, HeightCue, average_precision, build_net, calibrate_box_widths, decode,
-                       detector_loss, encode_targets, fit_height_offset, fit_width_calibration, matched_boxes,
-                       matched_widths)
+                       detector_loss, encode_targets, fit_height_offset, fit_height_weight, fit_width_calibration,
+                       matched_boxes, matched_widths)
 from .scenes import random_scenes
+from .stitch import seen_rows
 
 TRAIN_SEED_BASE, EVAL_SEED, CALIBRATION_SEED = 1000, 999, 998
 
@@ -156,6 +158,17 @@ class OnnxDetector:
         # px the boxes run taller than the robots' geometric height (detector.HeightCue); 0 when
         # the model was calibrated before that was fitted
         self.height_offset_px = float(self.model.meta.get("height_offset_px", 0.0))
+        # weight of a whole box's height in its field angle; 0 (widths only) when calibrated
+        # before it was fitted
+        self.height_weight = float(self.model.meta.get("height_weight", 0.0))
+
+    def height_cue(self, rig, robot_height_m: float, diameter_m: float, **options) -> HeightCue:
+        """The detector.HeightCue of this model's boxes on `rig` (options: HeightCue's other fields;
+        height_weight=None: the model's)."""
+        if options.get("height_weight") is None:
+            options["height_weight"] = self.height_weight
+        return HeightCue(robot_height_m, diameter_m, rig.camera_height_m, self.height_offset_px,
+                         seen_rows_px=seen_rows(rig), **options)
 
     def detect(self, panorama: np.ndarray, calibrated: bool = True):
         """(boxes [K, 4] in panorama px, scores [K]) of one RGB panorama; box widths corrected by
@@ -195,10 +208,14 @@ def calibrate(model_path: Path, profile: str, scenes: int, seed: int, progress: 
     knots = fit_width_calibration(*raw_widths)
     corrected = [(calibrate_box_widths(b, knots), s) for b, s in raw]
     robot = SimParams().robot
-    height_offset_px = fit_height_offset(*matched_boxes(raw, truths, truth_widths=physical), rig.panorama,
-                                         HeightCue(robot.height_m, robot.diameter_m, rig.camera_height_m))
-    set_metadata(model_path, {"width_calibration": json.dumps(knots), "height_offset_px": repr(height_offset_px)})
-    return {"knots": knots, "height_offset_px": height_offset_px, "scenes": scenes, "seed": seed,
+    whole_boxes = matched_boxes(corrected, truths, truth_widths=physical)
+    cue = HeightCue(robot.height_m, robot.diameter_m, rig.camera_height_m, seen_rows_px=seen_rows(rig))
+    cue.offset_px = fit_height_offset(*whole_boxes, rig.panorama, cue)
+    cue.height_weight, field_angle = fit_height_weight(*whole_boxes, rig.panorama, cue)
+    set_metadata(model_path, {"width_calibration": json.dumps(knots), "height_offset_px": repr(cue.offset_px),
+                              "height_weight": repr(cue.height_weight)})
+    return {"knots": knots, "height_offset_px": cue.offset_px, "height_weight": cue.height_weight,
+            "field_angle": field_angle, "scenes": scenes, "seed": seed,
             "look": "nominal (randomize=False)",
             "target": "physical width of whole robots (scenes.whole_robot_widths_px)",
             "before": width_figures(*raw_widths),
@@ -241,11 +258,13 @@ def cmd_eval(args) -> int:
 
 def cmd_calibrate(args) -> int:
     r = calibrate(Path(args.model), args.profile, args.scenes, args.seed, not args.quiet)
-    b, a = r["before"], r["after"]
+    b, a, f = r["before"], r["after"], r["field_angle"]
     print(f"width calibration -> {args.model}: {len(r['knots'])} knots from {a['matched_boxes']} boxes; "
           f"predicted/physical width median {b['width_ratio_median']:.3f} -> {a['width_ratio_median']:.3f}, "
           f"|error| median {b['width_error_abs_median']:.3f} -> {a['width_error_abs_median']:.3f}; "
-          f"box height offset {r['height_offset_px']:.2f} px")
+          f"box height offset {r['height_offset_px']:.2f} px; field angle of whole boxes as the mean of width and "
+          f"height, the height weighted {r['height_weight']:.3f}: rms error {f['rms_by_width_mrad']:.2f} (width) / "
+          f"{f['rms_by_height_mrad']:.2f} (height) -> {f['rms_by_mean_mrad']:.2f} mrad on {f['boxes']} boxes")
     return 0
 
 

@@ -11,7 +11,9 @@ free-running cameras' frames in one panorama are up to a frame period apart, and
 turns each bearing by the robot's rotation since its own capture time.  `camera_stamps:=false`
 gives every detection the panorama's stamp and needs no `panorama_stamps` (a bag or a stitcher
 without them).  A box across two frames captured more than `width_max_capture_gap_s` apart takes
-its field angle from its height, as a box a nearer robot may cut does (detector.HeightCue).
+its field angle from its height, as a box a nearer robot may cut does; every other box whose
+height the cameras see whole takes the mean of its width's and its height's field angles, the
+height weighted as the model's calibration says (`field_angle_height_weight`, detector.HeightCue).
 
     ros2 run cbc_perception detector_node --ros-args -r __ns:=/robot_1 -p model:=models/detector_cpu.onnx
 """
@@ -30,7 +32,7 @@ from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_report
 from cbc_sim.params import RobotParams
 from cbc_sim.ros_convert import detection_array_msg, image_array, stamp_to_ns
 
-from .detector import FRAGMENT_ASPECT, PARTLY_HIDDEN_GAP, WIDTH_MAX_CAPTURE_GAP_S, HeightCue, panorama_measurements
+from .detector import FRAGMENT_ASPECT, PARTLY_HIDDEN_GAP, WIDTH_MAX_CAPTURE_GAP_S, panorama_measurements
 from .detector_cli import OnnxDetector
 from .stamp_pairs import StampPairs
 from .stitch import CameraCaptures
@@ -51,7 +53,7 @@ class DetectorNode(Node):
         use_height = declare(self, "partly_hidden_from_height", True,
                              "a box beside a wider one (a robot a nearer one may cut) takes its field angle from "
                              "its height, not its width, and its centre moves by half the hidden angle towards "
-                             "the wider box (cbc_perception.detector.cut_box_measurements)")
+                             "the wider box (cbc_perception.detector.height_cue_measurements)")
         gap = declare(self, "partly_hidden_gap", PARTLY_HIDDEN_GAP,
                       "a box whose angular extent ends this many of its half-widths or closer to a wider box's "
                       "is taken as cut", 0.0, 10.0)
@@ -60,6 +62,10 @@ class DetectorNode(Node):
                            "free-running cameras, from `panorama_stamps`) takes its field angle from its height: "
                            "its width holds the robot's rotation between the two captures; a large value keeps "
                            "every width (cbc_perception.detector.HeightCue)", 0.0)
+        height_weight = declare(self, "field_angle_height_weight", -1.0,
+                                "weight of the height's field angle in its mean with the width's, for a box whose "
+                                "width and height both hold its range; < 0 = the model's calibration (metadata "
+                                "height_weight, cbc detector calibrate), 0 = the width alone", -1.0, 1.0)
         robot_height = declare(self, "robot_height_m", robot.height_m, "the robots' height, m", 0.0)
         diameter = declare(self, "robot_diameter_m", robot.diameter_m, "the robots' diameter, m", 0.0)
         use_camera_stamps = declare(self, "camera_stamps", True,
@@ -72,10 +78,12 @@ class DetectorNode(Node):
             self.detector.config.score_threshold = score
         self.rig = rig = load_rig(camera_file or None, profile)
         self.panorama = rig.panorama
-        self.height_cue = HeightCue(robot_height, diameter, rig.camera_height_m, self.detector.height_offset_px,
-                                    gap, use_height, seam_gap)
+        self.height_cue = self.detector.height_cue(rig, robot_height, diameter, gap_half_widths=gap,
+                                                   partly_hidden=use_height, width_max_capture_gap_s=seam_gap,
+                                                   height_weight=None if height_weight < 0 else height_weight)
         if not self.height_cue.usable():
-            self.get_logger().warning(f"partly_hidden_from_height and width_max_capture_gap_s: off, the camera "
+            self.get_logger().warning(f"partly_hidden_from_height, width_max_capture_gap_s and "
+                                      f"field_angle_height_weight: off, the camera "
                                       f"({rig.camera_height_m:g} m) is not between the robots' bottom and top "
                                       f"(robot_height_m {robot_height:g}): every field angle from the box width")
         self.pub = self.create_publisher(DetectionArray, "detections", QoSProfile(depth=10))

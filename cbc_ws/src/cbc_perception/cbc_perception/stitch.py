@@ -123,6 +123,36 @@ class CameraCaptures:
         return box_seams(self.rig, boxes_px, margin_px)
 
 
+def panorama_sources(rig: CameraRig, rays: np.ndarray) -> tuple[np.ndarray, list]:
+    """Where the panorama takes each body-frame ray [..., 3] from: (camera index [...], and per
+    camera k the (u px, v px, seen) [n_k] of the rays it shows, seen False where the ray falls
+    outside its image).  build_remap and seen_rows share it."""
+    best = camera_of_bearing(rig, rays)
+    sources = []
+    for k, cam in enumerate(rig.cameras):
+        cu, cv_, depth = cam.project(cam.mount_xyz_m + rays[best == k])
+        sources.append((cu, cv_, (depth > 0) & (cu >= 0) & (cu < cam.width_px) & (cv_ >= 0) & (cv_ < cam.height_px)))
+    return best, sources
+
+
+def seen_rows(rig: CameraRig) -> tuple[np.ndarray, np.ndarray]:
+    """(first [W], end [W]) px: the rows of each panorama column that a camera sees, from the
+    first to one past the last (rows outside stay black).  A pinhole camera sees less of the
+    cylinder towards its image's sides: on the cpu rig (frames 192 x 96, 90 degrees wide) a
+    column on a seam shows rows 13-82 of 96, so the bottom of a robot nearer than about 0.6 m is
+    cut there, and the box's height no longer holds its range (detector.HeightCue)."""
+    pano = rig.panorama
+    v, u = np.mgrid[0:pano.height_px, 0:pano.width_px].astype(np.float64) + 0.5
+    best, sources = panorama_sources(rig, pano.bearing(u, v))
+    seen = np.zeros(best.shape, bool)
+    for k, (_, _, ok) in enumerate(sources):
+        seen[best == k] = ok
+    first = np.argmax(seen, axis=0)
+    end = pano.height_px - np.argmax(seen[::-1], axis=0)
+    none = ~seen.any(axis=0)
+    return np.where(none, pano.height_px, first), np.where(none, 0, end)
+
+
 def build_remap(rig: CameraRig, size: tuple | None = None) -> Remap:
     """Remap of the panorama (size None) or of a (height, width) view over the same angles."""
     pano = rig.panorama
@@ -134,17 +164,13 @@ def build_remap(rig: CameraRig, size: tuple | None = None) -> Remap:
     sx, sy = W / w, H / h
     scale = max(1, int(round(min(sx, sy)))) if size else 1
     v, u = np.mgrid[0:h, 0:w].astype(np.float64) + 0.5
-    rays = pano.bearing(u * sx, v * sy)                                      # [h, w, 3]
-    best = camera_of_bearing(rig, rays)
+    best, sources = panorama_sources(rig, pano.bearing(u * sx, v * sy))
     map_x = np.full((h, w), -1.0, np.float32)
     map_y = np.full((h, w), -1.0, np.float32)
-    for k, cam in enumerate(rig.cameras):
+    for k, (cam, (cu, cv_, ok)) in enumerate(zip(rig.cameras, sources)):
         sel = best == k
-        cu, cv_, depth = cam.project(cam.mount_xyz_m + rays[sel])
-        ok = (depth > 0) & (cu >= 0) & (cu < cam.width_px) & (cv_ >= 0) & (cv_ < cam.height_px)
-        xs = np.where(ok, cu / scale - 0.5, -1.0)
-        ys = np.where(ok, cv_ / scale - 0.5 + k * (cam.height_px // scale), -1.0)
-        map_x[sel], map_y[sel] = xs, ys
+        map_x[sel] = np.where(ok, cu / scale - 0.5, -1.0)
+        map_y[sel] = np.where(ok, cv_ / scale - 0.5 + k * (cam.height_px // scale), -1.0)
     m1, m2 = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
     return Remap(m1, m2, (h, w), scale, best[h // 2])
 

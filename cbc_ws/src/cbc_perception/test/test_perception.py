@@ -157,7 +157,7 @@ def test_a_robot_partly_behind_a_nearer_one_is_ranged_by_its_box_height():
     """A robot at 2.5 m, a third of it behind one at 0.8 m: its box is narrower, so its width reads
     it too far; its height, which the nearer robot does not cut, reads it closer to the truth,
     and its azimuth, moved towards the nearer robot, too."""
-    from cbc_perception.detector import HeightCue, panorama_measurements
+    from cbc_perception.detector import panorama_measurements
     rig = load_rig(None, "cpu")
     robot = RobotParams()
     near, far = np.array([0.8, 0.0]), 2.5 * np.array([np.cos(np.radians(14.0)), np.sin(np.radians(14.0))])
@@ -166,8 +166,8 @@ def test_a_robot_partly_behind_a_nearer_one_is_ranged_by_its_box_height():
     panorama, _ = Stitcher(rig).stitch(list(images))
     detector = OnnxDetector(REPO / "models" / "detector_cpu.onnx")
     raw = detector.detect(panorama)
-    cue = HeightCue(robot.height_m, robot.diameter_m, rig.camera_height_m, detector.height_offset_px)
-    _, _, bearings, by_width = panorama_measurements(*raw, rig.panorama)
+    cue = detector.height_cue(rig, robot.height_m, robot.diameter_m)
+    boxes, _, bearings, by_width = panorama_measurements(*raw, rig.panorama)
     _, _, moved, with_cue = panorama_measurements(*raw, rig.panorama, height_cue=cue)
     assert len(by_width) == 2
     far_k = int(np.argmax(np.arctan2(bearings[:, 1], bearings[:, 0])))
@@ -175,7 +175,11 @@ def test_a_robot_partly_behind_a_nearer_one_is_ranged_by_its_box_height():
     width_error = to_range(by_width[far_k]) - 2.5
     assert width_error > 0.25                          # the cut box: 10% too far or more
     assert abs(to_range(with_cue[far_k]) - 2.5) < width_error / 2
-    assert with_cue[1 - far_k] == by_width[1 - far_k]  # the nearer, whole one keeps its width
+    # the nearer, whole one takes the model's mean of its width's and height's field angles
+    near_k = 1 - far_k
+    by_height = cue.field_angles(boxes[near_k], rig.panorama)[0]
+    assert with_cue[near_k] == pytest.approx((1 - cue.height_weight) * by_width[near_k] + cue.height_weight * by_height)
+    assert abs(to_range(with_cue[near_k]) - 0.8) < 0.03
     # the cut box's centre is its visible part's, off towards the open side; moved by half the
     # hidden angle, it points closer to the robot's centre (measured: 10.2 -> 4.4 mrad)
     azimuth_error = lambda g: wrap_angle(np.arctan2(g[1], g[0]) - np.radians(14.0))
@@ -192,7 +196,7 @@ def test_a_robot_on_the_seam_of_frames_of_different_times_is_ranged_by_its_heigh
     times its range comes from its height, within 8% of the truth (measured: 0.5-3.7%), where
     the width misses by 12% or more (measured 13-85%); a piece's centre moves towards where the
     robot was when that camera saw it (measured: 30.1 -> 1.8 mrad off)."""
-    from cbc_perception.detector import HeightCue, panorama_measurements
+    from cbc_perception.detector import panorama_measurements
     from cbc_perception.stitch import CameraCaptures
     rig = load_rig(None, "cpu")
     robot = RobotParams()
@@ -207,7 +211,7 @@ def test_a_robot_on_the_seam_of_frames_of_different_times_is_ranged_by_its_heigh
     panorama, _ = Stitcher(rig).stitch(list(frames[0]))
     detector = OnnxDetector(REPO / "models" / "detector_cpu.onnx")
     raw = detector.detect(panorama)
-    cue = HeightCue(robot.height_m, robot.diameter_m, rig.camera_height_m, detector.height_offset_px)
+    cue = detector.height_cue(rig, robot.height_m, robot.diameter_m, height_weight=0.0)   # the widths as they are
     captures = CameraCaptures(rig, -np.round(delays_s * 1e9).astype(np.int64))
     boxes, _, by_width_bearings, by_width = panorama_measurements(*raw, rig.panorama, height_cue=cue)
     same, _, bearings, angles = panorama_measurements(*raw, rig.panorama, height_cue=cue, captures=captures)
@@ -235,13 +239,13 @@ def test_a_cut_box_is_measured_from_its_height_and_its_hidden_side():
     """Hand-made boxes: a narrow box touching a wide one is ranged by its height, and its centre
     moves by half the hidden angle towards the wide box; a box between two wide ones keeps its
     centre; a lone box is measured by its width and centre alone."""
-    from cbc_perception.detector import HeightCue, box_measurements, centre_elevation_tan, cut_box_measurements
+    from cbc_perception.detector import HeightCue, box_measurements, centre_elevation_tan, height_cue_measurements
     pano = load_rig(None, "cpu").panorama
     cue = HeightCue(0.25, 0.3, 0.2, offset_px=1.0)
     height_px = pano.focal_px * 0.25 / (2.0 - 0.15) + 1.0        # a robot 2 m away ...
     wide = [200.0, 30.0, 240.0, 70.0]
     cut = [240.0, 40.0, 245.0, 40.0 + height_px]                  # ... showing 5 px, right of the wide box
-    bearings, angles = cut_box_measurements(np.array([wide, cut]), pano, cue)
+    bearings, angles = height_cue_measurements(np.array([wide, cut]), pano, cue)
     true_angle = 2 * np.arcsin(0.15 / 2.0)
     assert angles[1] == pytest.approx(true_angle) and angles[0] == pytest.approx(pano.angle_of_width(40.0))
     centre_az = pano.azimuth(242.5)
@@ -253,10 +257,82 @@ def test_a_cut_box_is_measured_from_its_height_and_its_hidden_side():
     by_width = box_measurements(np.array([wide, cut]), pano)
     assert np.allclose(bearings[0], by_width[0][0])               # the wide one is not cut
     # the same box between two wide ones: which side hides it is unknown, the centre stays
-    between, _ = cut_box_measurements(np.array([wide, cut, [245.0, 30.0, 285.0, 70.0]]), pano, cue)
+    between, _ = height_cue_measurements(np.array([wide, cut, [245.0, 30.0, 285.0, 70.0]]), pano, cue)
     assert np.arctan2(between[1, 1], between[1, 0]) == pytest.approx(centre_az)
-    alone = cut_box_measurements(np.array([cut]), pano, cue)
+    alone = height_cue_measurements(np.array([cut]), pano, cue)
     assert np.allclose(alone[0], box_measurements(np.array([cut]), pano)[0])
+
+
+def test_a_whole_box_takes_the_weighted_mean_of_its_width_and_height_unless_its_height_is_cut():
+    """Hand-made boxes: a lone box takes (1 - w) times its width's field angle plus w times its
+    height's; one whose bottom reaches the last row the cameras see in its columns keeps its
+    width's; weight 0 keeps every width."""
+    from cbc_perception.detector import HeightCue, box_measurements, height_cue_measurements
+    from cbc_perception.stitch import seen_rows
+    rig = load_rig(None, "cpu")
+    pano = rig.panorama
+    first, end = seen_rows(rig)
+    seam_u = int(np.argmin(end))                                   # a column on a seam sees the fewest rows
+    cue = HeightCue(0.25, 0.3, 0.2, offset_px=1.0, height_weight=0.4, seen_rows_px=(first, end))
+    whole = [300.0, 40.0, 310.0, 52.0]
+    low = [seam_u - 20.0, 50.0, seam_u + 20.0, float(end[seam_u]) - 0.5]   # a near robot, its bottom out of view
+    boxes = np.array([whole, low])
+    assert cue.height_cut(boxes, pano).tolist() == [False, True]
+    bearings, angles = height_cue_measurements(boxes, pano, cue)
+    width_angles = box_measurements(boxes, pano)[1]
+    assert angles[0] == pytest.approx(0.6 * width_angles[0] + 0.4 * cue.field_angles(boxes[:1], pano)[0])
+    assert angles[1] == width_angles[1]
+    assert np.allclose(bearings, box_measurements(boxes, pano, field_angles=angles)[0])   # the centres stay
+    cue.height_weight = 0.0
+    assert np.array_equal(height_cue_measurements(boxes, pano, cue)[1], width_angles)
+    # without the cameras' view the panorama's own rows bound the boxes
+    assert HeightCue(0.25, 0.3, 0.2).height_cut(np.array([[10.0, 0.5, 20.0, 30.0], [10.0, 5.0, 20.0, 30.0]]),
+                                                pano).tolist() == [True, False]
+
+
+def test_seen_rows_are_where_the_stitched_panorama_shows_camera_pixels():
+    from cbc_perception.stitch import seen_rows
+    rig = load_rig(None, "cpu")
+    cam = rig.cameras[0]
+    white = [np.full((cam.height_px, cam.width_px, 3), 255, np.uint8)] * len(rig.cameras)
+    lit = Stitcher(rig).stitch(white)[0].max(axis=2) > 0
+    first, end = seen_rows(rig)
+    rows = np.arange(rig.panorama.height_px)[:, None]
+    assert np.array_equal(lit, (rows >= first) & (rows < end))
+    assert first.min() == 0 and end.max() == rig.panorama.height_px       # on a camera's axis: every row
+    assert 10 <= first.max() <= 16 and 80 <= end.min() <= 86               # on a seam (90-degree frames): fewer
+
+
+def test_the_height_weight_fit_follows_the_two_noises():
+    """Boxes of robots 2 m away with width and height noise: no height noise -> weight 1, no width
+    noise -> weight 0, both noises alike in field angle -> about 0.5, its rms below both; boxes
+    whose height is cut are left out."""
+    from cbc_perception.detector import HeightCue, fit_height_weight
+    pano = load_rig(None, "cpu").panorama
+    cue = HeightCue(0.25, 0.3, 0.2, offset_px=1.0)
+    true_rad = 2 * np.arcsin(0.15 / 2.0)
+    width_px, height_px = true_rad / pano.rad_per_px, pano.focal_px * 0.25 / (2.0 - 0.15) + 1.0
+    box = np.array([[300.0, 40.0, 300.0 + width_px, 40.0 + height_px]])
+    step = 1e-3       # field angle per px of height, against per px of width
+    rad_per_height_px = abs(cue.field_angles(box + [0, 0, 0, step], pano)[0] - true_rad) / step
+    rng = np.random.default_rng(0)
+
+    def boxes(width_noise_rad: float, height_noise_rad: float, n: int = 4000) -> np.ndarray:
+        out = np.repeat(box, n, 0)
+        out[:, 2] += rng.normal(0, width_noise_rad / pano.rad_per_px, n)
+        out[:, 3] -= rng.normal(0, height_noise_rad / rad_per_height_px, n)   # taller reads nearer
+        return out
+
+    whole_px = np.full(4000, width_px)
+    assert fit_height_weight(boxes(5e-3, 0.0), whole_px, pano, cue)[0] == pytest.approx(1.0, abs=0.02)
+    assert fit_height_weight(boxes(0.0, 5e-3), whole_px, pano, cue)[0] == pytest.approx(0.0, abs=0.02)
+    weight, figures = fit_height_weight(boxes(5e-3, 5e-3), whole_px, pano, cue)
+    assert weight == pytest.approx(0.5, abs=0.06)
+    assert figures["boxes"] == 4000 and figures["height_cut_boxes"] == 0
+    assert figures["rms_by_mean_mrad"] < 0.8 * min(figures["rms_by_width_mrad"], figures["rms_by_height_mrad"])
+    # a box whose top lies on the panorama's first row (its height cut) is left out
+    cut_top = np.vstack([boxes(5e-3, 5e-3), [[300.0, 0.0, 300.0 + width_px, 40.0 + height_px]]])
+    assert fit_height_weight(cut_top, np.append(whole_px, width_px), pano, cue)[1]["height_cut_boxes"] == 1
 
 
 def test_partly_hidden_boxes_and_the_field_angle_of_a_box_height():
