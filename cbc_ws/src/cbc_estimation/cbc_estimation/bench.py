@@ -208,9 +208,11 @@ class DetectorCamera:
     (box_robots; -1: a box on no robot, a false detection), for scoring only."""
 
     def __init__(self, model: Path, seed: int, profile: str = "cpu", noise_std: float = 2.0,
-                 threads: int = 2, delays_s: np.ndarray | None = None) -> None:
+                 threads: int = 2, delays_s: np.ndarray | None = None, height_weight: float | None = None) -> None:
         """delays_s: free-running cameras (one per camera): camera k drawn delays_s[k] before
-        the step, each box stamped as detector_node stamps it (stitch.box_capture_stamps_ns)."""
+        the step, each box stamped as detector_node stamps it (stitch.box_capture_stamps_ns).
+        height_weight: a whole box's height's weight in its field angle (detector.HeightCue;
+        None: the model's, as detector_node's field_angle_height_weight -1)."""
         from cbc_perception.detector import panorama_measurements
         from cbc_perception.detector_cli import OnnxDetector
         from cbc_perception.stitch import Stitcher
@@ -220,7 +222,8 @@ class DetectorCamera:
         self.detector = OnnxDetector(model, threads)
         self.rig = load_rig(None, profile)
         robot = SimParams().robot       # as detector_node's defaults
-        self.height_cue = self.detector.height_cue(self.rig, robot.height_m, robot.diameter_m)
+        self.height_cue = self.detector.height_cue(self.rig, robot.height_m, robot.diameter_m,
+                                                   height_weight=height_weight)
         self.stitcher = Stitcher(self.rig)
         self.renderer = Renderer(self.rig, robot, seed, RenderOptions(randomize=False, noise_std=noise_std))
         self.delays_s = delays_s
@@ -745,7 +748,13 @@ def run(args) -> int:
         if not model.is_file():
             raise InputError(model, None, "no such detector model (--detector): expected a detector.onnx made by "
                              "`cbc detector train --out DIR`, or --detector none to leave the detector rows out")
-        cameras.append(("detector", lambda seed: DetectorCamera(model, seed, delays_s=delays_s)))
+        from cbc_perception.detector_cli import OnnxDetector
+        height_weight = args.field_angle_height_weight
+        if height_weight is None:
+            height_weight = OnnxDetector(model).height_weight
+        require_range("--field-angle-height-weight", height_weight, 0.0, 1.0)
+        cameras.append(("detector", lambda seed: DetectorCamera(model, seed, delays_s=delays_s,
+                                                                  height_weight=height_weight)))
     t0 = time.monotonic()
     seeds = [args.seed + e for e in range(args.episodes)]
     filters = [("PLKF (paper Q)", "plkf", paper, None)]
@@ -811,6 +820,7 @@ def run(args) -> int:
     figures.update({"episodes": args.episodes, "duration_s": args.duration, "seconds": seconds,
                     "camera_delays_s": None if delays_s is None else delays_s.tolist(),
                     "detector_model": None if args.detector == "none" else str(args.detector),
+                    "detector_height_weight": None if args.detector == "none" else height_weight,
                     "goal": {"pos_mean_m": GOAL_MEAN_M, "pos_std_m": GOAL_STD_M}})
     if tuned is not None:
         figures["tuning"] = {"seeds": tune_seeds, "scale": scale,
@@ -927,6 +937,9 @@ def main(argv=None) -> int:
     p.add_argument("--detector", default="models/detector_cpu.onnx",
                    help="detector ONNX model for the detector-measurement rows (default: the committed cpu model, "
                         "relative to the repository root); none = synthetic measurements only")
+    p.add_argument("--field-angle-height-weight", dest="field_angle_height_weight", type=float, default=None,
+                   help="detector rows: weight of a whole box's height in its field angle, 0-1 (0 = its width "
+                        "alone; default: the model's calibration, as detector_node)")
     p.add_argument("--camera-delays-ms", dest="camera_delays_ms", type=cli_util.delay_list, default=None,
                    help="free-running cameras: each camera's frames captured this long before the step, ms, one per "
                         "camera or one for all (e.g. 25,16.67,8.33,0, as config/free_running_cameras.yaml); adds a "

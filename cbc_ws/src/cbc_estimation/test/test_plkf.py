@@ -648,6 +648,10 @@ def test_bench_refuses_a_missing_detector_model(tmp_path, capsys):
                        "--results", str(tmp_path / "res")]) == 2
     err = capsys.readouterr().err
     assert str(missing) in err and "--detector" in err
+    for weight in ("1.5", "-0.1", "nan"):
+        assert bench.main(["--episodes", "1", "--duration", "1", "--detector", str(DETECTOR),
+                           "--field-angle-height-weight", weight, "--results", str(tmp_path / "res")]) == 2
+        assert "--field-angle-height-weight" in capsys.readouterr().err
     assert not (tmp_path / "res").exists()                # refused before any work
 
 
@@ -665,6 +669,8 @@ def test_bench_with_free_running_cameras(tmp_path, capsys):
                        "--results", str(tmp_path)]) == 0
     figures = json.loads((tmp_path / "bench_plkf" / "bench_plkf.json").read_text())["figures"]
     assert figures["camera_delays_s"] == pytest.approx([d * 1e-3 for d in delays_ms])
+    from cbc_perception.detector_cli import OnnxDetector
+    assert figures["detector_height_weight"] == OnnxDetector(DETECTOR).height_weight > 0   # the model's calibration
     synth = figures["measurements"]
     assert synth["bearing_error_rms_rad"] / np.sqrt(2) == pytest.approx(np.sqrt(P.sigma_mu2), rel=0.1)
     assert abs(synth["azimuth_error_mean_rad"]) < 2e-4
