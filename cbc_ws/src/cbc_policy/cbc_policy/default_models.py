@@ -96,7 +96,11 @@ RECIPES = [
              "half-pixel drawing offset; the train command ends with a width calibration on 300 scenes, the "
              "second command refits it on the same scenes. Recalibrated on 2026-12-21 with that second command, "
              "which since then also fits the box height offset (height_offset_px 1.14) for ranging partly hidden "
-             "robots; the weights and mAP are unchanged"),
+             "robots; the weights and mAP are unchanged. Recalibrated again later that day with the same command, "
+             "which since then also fits the height's weight in a whole box's field angle (height_weight 0.476: "
+             "rms field-angle error 5.21 mrad by width, 5.41 by height, 4.07 by the mean, 1086 boxes) and leaves "
+             "boxes whose height the cameras' view cuts out of the offset fit (1.14 -> 1.19 px); knots, weights "
+             "and mAP unchanged"),
     Recipe(
         model="attention_cpu.onnx",
         commands=["cbc sim record --scenario two_groups --duration 90 --frame-rate 5 --seed 11 "
