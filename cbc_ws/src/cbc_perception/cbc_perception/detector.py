@@ -385,6 +385,54 @@ def cutting_sides(bearings: np.ndarray, angles: np.ndarray,
     return (beside_wider & (towards > 0)).any(axis=1), (beside_wider & (towards <= 0)).any(axis=1)
 
 
+TORN_MAX_RATE_RAD_S = 4.0       # how fast a neighbour's azimuth turns at most (yaw rate, disturbance included)
+
+
+def drop_torn_slivers(boxes: np.ndarray, scores: np.ndarray, panorama, captures: CameraCaptures, min_gap_s: float,
+                      margin_px: float = SEAM_MARGIN_PX, max_aspect: float = FRAGMENT_ASPECT,
+                      max_rate_rad_s: float = TORN_MAX_RATE_RAD_S) -> tuple[np.ndarray, np.ndarray]:
+    """(boxes [K', 4], scores [K']) px without the second view of a robot that moved across the
+    seam of two frames captured apart.
+
+    Free-running cameras draw a robot on the seam of two frames captured apart where it was when
+    each camera saw it; as it moves across the seam between the captures (the observer turning),
+    it shows whole on one side and again as a sliver on the other, or in two pieces, and the
+    detector sometimes boxes both: in 8-s two_groups episodes (seeds 0 and 1, cameras 25 / 16.7 /
+    8.3 / 0 ms old) 15 of 4,392 and 9 of 4,398 kept boxes were such a second box, one robot
+    reaching the tracker twice.  A sliver (narrower than max_aspect of its height) with a side within margin_px of a
+    seam of frames captured more than min_gap_s apart (CameraCaptures.seams_apart), and a wider
+    box beyond that seam within the robot's possible motion between the two captures (margin_px
+    plus max_rate_rad_s times their gap) that overlaps it vertically by half its height, is that
+    robot's second view and dropped, as drop_fragments drops a piece touching its robot's box
+    (there within 2 px; across such a seam the views lie up to that motion apart).  That took 8
+    of the 15 and 4 of the 9 away, and no other box; on seed 1 the field-angle error std of the
+    boxes ending at a seam went from 13.9 to 5.7 mrad, of their azimuth from 8.5 to 4.7 (bench.
+    measurement_figures, which scores one box per robot and frame).  Two whole-looking boxes on
+    the two sides of a seam stay: beyond 3 m two robots side by side a few px apart look the same
+    (joining every such pair whose inner sides both ended at the seam joined 3 pairs on seed 0,
+    one of them two robots, 43 mrad off)."""
+    boxes = np.asarray(boxes, float).reshape(-1, 4)
+    scores = np.asarray(scores, float).reshape(-1)
+    seams_u, gaps_s = captures.seams_apart(min_gap_s)
+    if len(boxes) < 2 or not len(seams_u):
+        return boxes, scores
+    width, height = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
+    centre = (boxes[:, 0] + boxes[:, 2]) / 2
+    keep = np.ones(len(boxes), bool)
+    for k in np.nonzero(width < max_aspect * height)[0]:
+        overlap = np.minimum(boxes[:, 3], boxes[k, 3]) - np.maximum(boxes[:, 1], boxes[k, 1])
+        wider_beside = (width >= max_aspect * height) & (overlap >= 0.5 * height[k])
+        for u, gap_s in zip(seams_u, gaps_s):
+            if not boxes[k, 0] - margin_px <= u <= boxes[k, 2] + margin_px:
+                continue                                    # the sliver does not reach the seam
+            reach_px = margin_px + max_rate_rad_s * gap_s / panorama.rad_per_px
+            apart_px = np.maximum(boxes[k, 0] - boxes[:, 2], boxes[:, 0] - boxes[k, 2])
+            other_side = np.sign(centre - u) == -np.sign(centre[k] - u)
+            if (wider_beside & other_side & (apart_px <= reach_px)).any():
+                keep[k] = False
+    return boxes[keep], scores[keep]
+
+
 def panorama_measurements(boxes: np.ndarray, scores: np.ndarray, panorama, fragment_aspect: float = FRAGMENT_ASPECT,
                           height_cue: HeightCue | None = None, captures: CameraCaptures | None = None):
     """Detector boxes of one panorama (px) -> (boxes, scores, unit bearings [K, 3], field
@@ -392,13 +440,16 @@ def panorama_measurements(boxes: np.ndarray, scores: np.ndarray, panorama, fragm
     detector_node publishes and the PLKF takes.  height_cue: the boxes' heights are measured
     too (height_cue_measurements), boxes across two frames captured more than
     height_cue.width_max_capture_gap_s apart among them (captures: when the panorama's frames
-    were captured; None: all at once); None: every box by its width and centre."""
+    were captured; None: all at once), and the second view of a robot that moved across such a
+    seam is dropped (drop_torn_slivers); None: every box by its width and centre."""
     boxes, scores = drop_duplicate_boxes(boxes, scores, panorama)
     boxes, scores = drop_fragments(boxes, scores, panorama, fragment_aspect)
     if height_cue is None or not height_cue.usable():
         return (boxes, scores) + box_measurements(boxes, panorama)
     seams = None
     if captures is not None:
+        boxes, scores = drop_torn_slivers(boxes, scores, panorama, captures, height_cue.width_max_capture_gap_s,
+                                          height_cue.seam_margin_px, fragment_aspect)
         across, left, right = (gap > height_cue.width_max_capture_gap_s
                                for gap in captures.box_gaps_s(boxes, height_cue.seam_margin_px))
         seams = (across, left & ~across, right & ~across)

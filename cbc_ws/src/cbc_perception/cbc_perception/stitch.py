@@ -122,6 +122,26 @@ class CameraCaptures:
         """(across [K], left [K], right [K]) bool: box_seams, whatever the stamps."""
         return box_seams(self.rig, boxes_px, margin_px)
 
+    def seams_apart(self, min_gap_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(u [S] px, gap [S] s): the panorama columns of the seams between two frames captured
+        more than min_gap_s apart, and how far apart (seam_columns)."""
+        u, left, right = seam_columns(self.rig)
+        stamps = np.asarray(self.stamps_ns, np.int64)
+        gap_s = 1e-9 * np.abs(stamps[left] - stamps[right])
+        apart = gap_s > min_gap_s
+        return u[apart], gap_s[apart]
+
+
+def seam_columns(rig: CameraRig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(u [S] px, left camera [S], right camera [S]): where, along the panorama's horizon row
+    (wrap copies included), the camera it shows changes, at a column border."""
+    pano = rig.panorama
+    borders = np.arange(1, pano.width_px)
+    cameras = camera_of_bearing(rig, pano.bearing(np.arange(pano.width_px) + 0.5, np.full(pano.width_px,
+                                                                                            pano.height_px / 2)))
+    change = cameras[1:] != cameras[:-1]
+    return borders[change].astype(float), cameras[:-1][change], cameras[1:][change]
+
 
 def panorama_sources(rig: CameraRig, rays: np.ndarray) -> tuple[np.ndarray, list]:
     """Where the panorama takes each body-frame ray [..., 3] from: (camera index [...], and per

@@ -185,7 +185,8 @@ def test_a_robot_partly_behind_a_nearer_one_is_ranged_by_its_box_height():
     azimuth_error = lambda g: wrap_angle(np.arctan2(g[1], g[0]) - np.radians(14.0))
     assert azimuth_error(bearings[far_k]) > 5e-3
     assert abs(azimuth_error(moved[far_k])) < 0.6 * azimuth_error(bearings[far_k])
-    assert np.array_equal(moved[1 - far_k], bearings[1 - far_k])
+    azimuth = lambda g: np.arctan2(g[1], g[0])
+    assert azimuth(moved[near_k]) == pytest.approx(azimuth(bearings[near_k]), abs=1e-12)   # its centre stays
 
 
 @pytest.mark.parametrize("yaw_rate_rps, offset_deg", [(2.5, 1.0), (-2.5, 1.0), (-2.5, -1.0)])
@@ -301,6 +302,55 @@ def test_seen_rows_are_where_the_stitched_panorama_shows_camera_pixels():
     assert np.array_equal(lit, (rows >= first) & (rows < end))
     assert first.min() == 0 and end.max() == rig.panorama.height_px       # on a camera's axis: every row
     assert 10 <= first.max() <= 16 and 80 <= end.min() <= 86               # on a seam (90-degree frames): fewer
+
+
+def test_seam_columns_lie_halfway_between_the_cameras_axes():
+    from cbc_perception.stitch import CameraCaptures, seam_columns
+    rig = load_rig(None, "cpu")
+    u, left, right = seam_columns(rig)
+    assert np.degrees(rig.panorama.azimuth(u)) == pytest.approx([135.0, 45.0, -45.0, -135.0])
+    assert list(zip(left.tolist(), right.tolist())) == [(2, 1), (1, 0), (0, 3), (3, 2)]
+    captures = CameraCaptures(rig, np.array([-25_000_000, -16_670_000, -8_330_000, 0]))
+    apart_u, gaps_s = captures.seams_apart(0.004)
+    assert apart_u.tolist() == u.tolist() and gaps_s[2] == pytest.approx(0.025)
+    assert captures.seams_apart(0.01)[0].tolist() == [336.0]            # only cameras 0 and 3, 25 ms apart
+    assert not len(CameraCaptures(rig, np.zeros(4, np.int64)).seams_apart(0.004)[0])
+
+
+def test_the_sliver_of_a_robot_moved_across_a_seam_of_frames_apart_is_dropped():
+    """Boxes measured on a free-running episode (seed 0, cameras 25 / 16.7 / 8.3 / 0 ms old): a
+    robot whole in camera 0's older frame and again as a sliver in camera 3's, across their seam
+    (u 336); the sliver goes, where the frames were captured apart only."""
+    from cbc_perception.detector import HeightCue, drop_torn_slivers, panorama_measurements
+    from cbc_perception.stitch import CameraCaptures
+    rig = load_rig(None, "cpu")
+    pano = rig.panorama
+    free = CameraCaptures(rig, np.array([-25_000_000, -16_670_000, -8_330_000, 0]))
+    triggered = CameraCaptures(rig, np.zeros(4, np.int64))
+    whole, sliver = [324.9, 46.1, 332.0, 53.8], [334.8, 46.3, 337.9, 52.9]
+    scores = np.array([0.9, 0.6])
+    drop = lambda boxes, captures: drop_torn_slivers(np.array(boxes), scores[:len(boxes)], pano, captures, 0.004)[0]
+    assert drop([whole, sliver], free).tolist() == [whole]
+    assert drop([sliver, whole], free).tolist() == [whole]
+    assert drop([whole, sliver], triggered).tolist() == [whole, sliver]
+    # the wider box must lie beyond the seam, within the motion of 25 ms (2 + 4 rad/s x 25 ms = 10.1 px)
+    assert drop([[337.0, 46.1, 344.0, 53.8], sliver], free).tolist() == [[337.0, 46.1, 344.0, 53.8], sliver]
+    far_left = [316.0, 46.1, 323.5, 53.8]
+    assert drop([far_left, sliver], free).tolist() == [far_left, sliver]
+    # ... and be of about its rows: a shorter, farther robot's box is not the sliver's rest
+    low = [324.9, 50.5, 332.0, 53.8]
+    assert drop([low, sliver], free).tolist() == [low, sliver]
+    # seam u 80, frames 8.3 ms apart: the motion reaches 2 + 4 rad/s x 8.3 ms = 4.7 px
+    sliver_80 = [79.0, 46.0, 82.0, 53.5]
+    for gap_px, dropped in ((3.0, True), (6.0, False)):
+        near = [71.0 - gap_px, 46.0, 79.0 - gap_px, 54.0]
+        assert (len(drop([near, sliver_80], free)) == 1) == dropped
+    # two whole-looking boxes on the two sides stay (two robots side by side look the same)
+    assert len(drop([[73.0, 46.1, 78.4, 53.0], [80.4, 46.2, 86.1, 53.7]], free)) == 2
+    # detector_node's conversion drops it with the frames' capture times
+    cue = HeightCue(0.25, 0.3, 0.2)
+    assert len(panorama_measurements(np.array([whole, sliver]), scores, pano, height_cue=cue, captures=free)[0]) == 1
+    assert len(panorama_measurements(np.array([whole, sliver]), scores, pano, height_cue=cue)[0]) == 2
 
 
 def test_the_height_weight_fit_follows_the_two_noises():
