@@ -8,6 +8,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
 from cbc_sim.bag import BagWriter, open_bag, read_messages
 from cbc_sim.camera import load_rig
@@ -15,7 +16,7 @@ from cbc_sim.kinematics import rotate
 from cbc_sim.params import SimParams
 from cbc_perception.stitch import box_capture_stamps_ns, camera_of_bearing
 from cbc_sim.render import Renderer, RenderOptions
-from cbc_sim.ros_convert import image_msg, stamp_to_ns
+from cbc_sim.ros_convert import image_array, image_msg, stamp_to_ns
 from cbc_sim.scenarios import make_swarm
 
 from conftest import REPO, play_bag_through
@@ -117,6 +118,20 @@ def test_stitcher_detector_attention_nodes_on_a_bag(ros_processes, tmp_path):
             assert abs(np.linalg.norm([d.bearing.x, d.bearing.y, d.bearing.z]) - 1) < 1e-6 and d.field_angle_rad > 0
             errors.append(np.degrees(np.abs(np.angle(np.exp(1j * (truth[period_of[t]] - az)))).min()))
     assert len(cameras_seen) >= 2, cameras_seen       # stamps that differ within one panorama
+    # each detection's field angle is the core's for its panorama and camera stamps, with the
+    # model's calibrated height weight (field_angle_height_weight -1)
+    from cbc_perception.detector import panorama_measurements
+    from cbc_perception.detector_cli import OnnxDetector
+    from cbc_perception.stitch import CameraCaptures
+    model = OnnxDetector(REPO / "models" / "detector_cpu.onnx")
+    robot = SimParams().robot
+    cue = model.height_cue(rig, robot.height_m, robot.diameter_m)
+    assert cue.height_weight > 0
+    for t, m in detections.items():
+        image = image_array(panoramas[t], (rig.panorama.height_px, rig.panorama.width_px), "rgb8")
+        angles = panorama_measurements(*model.detect(image), rig.panorama, height_cue=cue,
+                                       captures=CameraCaptures(rig, np.array(camera_stamps[t], np.int64)))[3]
+        assert sorted(d.field_angle_rad for d in m.detections) == pytest.approx(sorted(angles), rel=1e-6)   # float32 in the message
     assert errors and np.median(errors) < 3.0, f"detection bearings off by {np.median(errors):.1f} deg (median)"
     maps = {stamp_to_ns(m.header.stamp): m for m in got[f"{ns}/attention"]}
     assert set(maps) == set(panoramas) and all(m.encoding == "32FC1" for m in maps.values())
