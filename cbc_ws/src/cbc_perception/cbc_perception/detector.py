@@ -314,10 +314,10 @@ class HeightCue:
 
     A whole box's height and width are two measurements of one range whose errors are only
     loosely related (both are 1-px box edges): on 300 nominal-look calibration scenes (cbc
-    detector calibrate's, 1042 boxes of whole robots, their height not cut) the field angle's
-    rms error was 5.21 mrad by the width, 5.42 by the height (correlation +0.2 to +0.5 by size)
-    and 4.07 by their mean with the height weighted 0.475 (fit_height_weight; 0.39-0.69 in each
-    band of box height from 4 to 48 px).  The model's metadata `height_weight` holds the weight
+    detector calibrate's, 1086 boxes of whole robots, their height not cut) the field angle's
+    rms error was 5.21 mrad by the width, 5.41 by the height (correlation +0.18; 0.0-0.4 in bands
+    of box height) and 4.07 by their mean with the height weighted 0.476 (fit_height_weight;
+    0.39-0.69 in each band of box height from 4 to 48 px).  The model's metadata `height_weight` holds the weight
     cbc detector calibrate fits; 0 keeps every whole box's width.
 
     Wherever the box's top or bottom lies within `clip_margin_px` of the first or last row a
@@ -399,12 +399,13 @@ def drop_torn_slivers(boxes: np.ndarray, scores: np.ndarray, panorama, captures:
     it shows whole on one side and again as a sliver on the other, or in two pieces, and the
     detector sometimes boxes both: in 8-s two_groups episodes (seeds 0 and 1, cameras 25 / 16.7 /
     8.3 / 0 ms old) 15 of 4,392 and 9 of 4,398 kept boxes were such a second box, one robot
-    reaching the tracker twice.  A sliver (narrower than max_aspect of its height) with a side within margin_px of a
-    seam of frames captured more than min_gap_s apart (CameraCaptures.seams_apart), and a wider
-    box beyond that seam within the robot's possible motion between the two captures (margin_px
-    plus max_rate_rad_s times their gap) that overlaps it vertically by half its height, is that
-    robot's second view and dropped, as drop_fragments drops a piece touching its robot's box
-    (there within 2 px; across such a seam the views lie up to that motion apart).  That took 8
+    reaching the tracker twice.  A sliver (narrower than max_aspect of its height) reaching
+    within margin_px of a seam of frames captured more than min_gap_s apart (CameraCaptures.
+    seams_apart), with a wider box on the seam's other side (by their centres) within the
+    robot's possible motion between the two captures (margin_px plus max_rate_rad_s times their
+    gap) that overlaps it vertically by half its height, is that robot's second view and
+    dropped, as drop_fragments drops a piece touching its robot's box (there within 2 px; across
+    such a seam the views lie up to that motion apart).  That took 8
     of the 15 and 4 of the 9 away, and no other box; on seed 1 the field-angle error std of the
     boxes ending at a seam went from 13.9 to 5.7 mrad, of their azimuth from 8.5 to 4.7 (bench.
     measurement_figures, which scores one box per robot and frame).  Two whole-looking boxes on
@@ -422,11 +423,11 @@ def drop_torn_slivers(boxes: np.ndarray, scores: np.ndarray, panorama, captures:
     for k in np.nonzero(width < max_aspect * height)[0]:
         overlap = np.minimum(boxes[:, 3], boxes[k, 3]) - np.maximum(boxes[:, 1], boxes[k, 1])
         wider_beside = (width >= max_aspect * height) & (overlap >= 0.5 * height[k])
+        apart_px = np.maximum(boxes[k, 0] - boxes[:, 2], boxes[:, 0] - boxes[k, 2])
         for u, gap_s in zip(seams_u, gaps_s):
             if not boxes[k, 0] - margin_px <= u <= boxes[k, 2] + margin_px:
                 continue                                    # the sliver does not reach the seam
             reach_px = margin_px + max_rate_rad_s * gap_s / panorama.rad_per_px
-            apart_px = np.maximum(boxes[k, 0] - boxes[:, 2], boxes[:, 0] - boxes[k, 2])
             other_side = np.sign(centre - u) == -np.sign(centre[k] - u)
             if (wider_beside & other_side & (apart_px <= reach_px)).any():
                 keep[k] = False
@@ -487,7 +488,7 @@ def height_cue_measurements(boxes: np.ndarray, panorama, height_cue: HeightCue,
         # the panorama's u grows clockwise: a box's left side is its counter-clockwise one
         counter_clockwise, clockwise = counter_clockwise | left, clockwise | right
     height_whole = ~height_cue.height_cut(boxes, panorama)
-    counter_clockwise, clockwise, across = counter_clockwise & height_whole, clockwise & height_whole, across & height_whole
+    counter_clockwise, clockwise, across = (side & height_whole for side in (counter_clockwise, clockwise, across))
     by_height = counter_clockwise | clockwise | across
     blended = height_whole & ~by_height & (height_cue.height_weight > 0)
     if not (by_height | blended).any():
