@@ -412,10 +412,15 @@ def measurement_figures(records: list) -> dict:
     model's sigma_mu and sigma_omega, measured).  The errors are broken down into azimuth,
     elevation and field angle: noise_fit.error_figures (their bias, spread, correlation from
     frame to frame, and the slow bias it fits); "by_seam" (where the observations have seams):
-    per SEAM_KINDS the errors' mean and std (rad) and their number n."""
+    per SEAM_KINDS the errors' mean and std (rad) and their number n.  Every box on a robot is
+    scored: a robot boxed twice in a frame (a torn robot on a seam of free-running cameras)
+    reaches the tracker twice, so both boxes' errors count ("second_boxes": how many such
+    boxes); a second box's errors form a series of their own for the correlations."""
     diameter = PLKFParams().diameter_m
     visible = found = false = boxes = 0
-    bearing_err, errors = [], {}              # errors: (episode, i, j, step) -> (azimuth, elevation, field angle)
+    # errors: (episode, i, j, box, step) -> (azimuth, elevation, field angle); box counts j's boxes
+    # in that frame (0: its first), so that a robot boxed twice has both boxes scored, each its own series
+    bearing_err, errors = [], {}
     by_seam = {kind: [] for kind in SEAM_KINDS}
     for e, steps in enumerate(records):
         for k, step in enumerate(steps):
@@ -428,6 +433,7 @@ def measurement_figures(records: list) -> dict:
                 false += sum(j < 0 for _, _, j in obs.detections)
                 ages_s = obs.capture_ages_s or [0.0] * len(obs.detections)
                 seams = obs.seams or [None] * len(obs.detections)
+                boxes_on = defaultdict(int)
                 for (g, th, j), age_s, seam in zip(obs.detections, ages_s, seams):
                     if j < 0 or j not in near:
                         continue
@@ -435,11 +441,13 @@ def measurement_figures(records: list) -> dict:
                     p = step.relative_position_at(i, j, age_s)
                     true_bearing = p / np.linalg.norm(p)
                     bearing_err.append(np.arccos(np.clip(g @ true_bearing, -1.0, 1.0)))
-                    errors[(e, i, j, k)] = angle_errors(g, th, p, diameter)
+                    error = errors[(e, i, j, boxes_on[j], k)] = angle_errors(g, th, p, diameter)
+                    boxes_on[j] += 1
                     if seam is not None:
-                        by_seam[seam].append(errors[(e, i, j, k)])
+                        by_seam[seam].append(error)
     be = np.asarray(bearing_err)
     out = {"visible_within_range": visible, "recall": found / max(visible, 1), "boxes": boxes,
+           "second_boxes": sum(key[3] > 0 for key in errors),
            "false_boxes": false, "false_box_share": false / max(boxes, 1),
            "bearing_error_rms_rad": float(np.sqrt(np.mean(be ** 2))) if be.size else float("nan"), "n": int(be.size)}
     window = int(round(LONG_RUN_WINDOW_S / SIM_DT_S))
@@ -806,7 +814,7 @@ def run(args) -> int:
                                             f["band_low"], f["band_high"], f["share_in_band"], f["share_below"],
                                             f["share_above"]])
         m = fig["measurements"] = measurement_figures(list(records.values()))
-        measured.append([label, m["boxes"], m["false_box_share"], m["recall"],
+        measured.append([label, m["boxes"], m["false_box_share"], m["second_boxes"], m["recall"],
                          1e3 * m["bearing_error_rms_rad"] / np.sqrt(2)]
                         + [1e3 * m[f"{part}_error_{what}_rad"] for part in ("azimuth", "elevation", "field_angle")
                            for what in ("mean", "std")]
@@ -882,7 +890,7 @@ def run(args) -> int:
     write_results("bench_plkf", "cbc bench plkf: neighbour estimation from synthetic and detector measurements",
                   tables + [
                    ("Measurements of the neighbours within 3 m", ["measurements", "boxes", "false-box share",
-                                                                   "recall of visible", "bearing error per axis (mrad)",
+                                                                   "second boxes on a robot", "recall of visible", "bearing error per axis (mrad)",
                                                                    "azimuth bias (mrad)", "azimuth std (mrad)",
                                                                    "elevation bias (mrad)", "elevation std (mrad)",
                                                                    "field-angle bias (mrad)", "field-angle std (mrad)",

@@ -7,9 +7,10 @@ part of them is a slowly varying bias.  This module measures that from labelled 
 turns it into PLKFParams (cbc_estimation.plkf), for `cbc bench plkf` or for a robot's own
 detector calibrated on labelled frames.
 
-Input everywhere: errors {(episode, observer, neighbour, step): (azimuth, elevation, field
-angle)} in rad, measured minus true; consecutive steps of one (episode, observer, neighbour)
-are consecutive frames.
+Input everywhere: errors {(episode, observer, neighbour, ..., step): (azimuth, elevation, field
+angle)} in rad, measured minus true.  A key's last element is the frame; the elements before it
+name one series (an (episode, observer, neighbour) pair, and in `cbc bench plkf` which of that
+neighbour's boxes in the frame), whose consecutive steps are consecutive frames.
 
   error_figures          per angle: mean, std, lag-1 autocorrelation, the variance of 2-s
                          means, and a white-noise-plus-Gauss-Markov-bias fit (gauss_markov_fit)
@@ -37,13 +38,12 @@ LONG_RUN_WINDOW_S = 2.0         # the error means of window_long_run_variance (c
 
 
 def lagged_pairs(keys: list, lags: list) -> list:
-    """Per lag in `lags`, the [n, 2] indices into keys ((episode, i, j, step) of one
-    measurement each) of the measurement pairs of one (observer, neighbour) pair that many
-    frames apart."""
+    """Per lag in `lags`, the [n, 2] indices into keys ((series..., step) of one measurement
+    each: the module's key) of the measurement pairs of one series that many frames apart."""
     position = {key: n for n, key in enumerate(keys)}
     out = []
     for lag in lags:
-        later = [position.get(key[:3] + (key[3] + lag,), -1) for key in keys]
+        later = [position.get(key[:-1] + (key[-1] + lag,), -1) for key in keys]
         out.append(np.asarray([(a, b) for a, b in enumerate(later) if b >= 0], int).reshape(-1, 2))
     return out
 
@@ -98,16 +98,16 @@ def window_long_run_variance(errors: dict, window: int) -> np.ndarray:
     """W times the mean square of the means of W consecutive frames' errors, per error part.
     For independent errors this is their second moment at any W; errors that persist (a
     slowly varying bias of one pair) make it grow with W, which a lag-1 (first-order
-    autoregressive) model misses.  The window means take consecutive frames of one pair only;
+    autoregressive) model misses.  The window means take consecutive frames of one series only;
     nan when no pair has W of them."""
     runs = defaultdict(list)
     for key in sorted(errors):
-        runs[key[:3]].append(key)
+        runs[key[:-1]].append(key)
     means = []
     for keys in runs.values():
         start = 0
         for n in range(1, len(keys) + 1):
-            if n == len(keys) or keys[n][3] != keys[n - 1][3] + 1:      # a contiguous run ends
+            if n == len(keys) or keys[n][-1] != keys[n - 1][-1] + 1:    # a contiguous run ends
                 for lo in range(start, n - window + 1, window):
                     means.append(np.mean([errors[k] for k in keys[lo:lo + window]], 0))
                 start = n

@@ -128,3 +128,43 @@ def test_gauss_markov_fit_splits_white_noise_from_a_slow_bias():
     assert r_fast.sigma_omega2 == pytest.approx((fast_fit["second_moment_rad2"][2] - r_fast.bias_sigma_omega2)
                                                 * (1 + rho) / (1 - rho))
     assert r_fast.sigma_omega2 > 2 * (fast_fit["second_moment_rad2"][2] - r_fast.bias_sigma_omega2)
+
+
+def test_lagged_pairs_take_every_element_but_the_last_as_the_series():
+    """Keys of any length: (episode, i, j, box, step) pairs a box's frames with its own series."""
+    from cbc_estimation.noise_fit import lagged_pairs
+    keys = [(0, 1, 2, 0, 5), (0, 1, 2, 0, 6), (0, 1, 2, 1, 6), (0, 1, 2, 1, 8), (0, 1, 3, 0, 7)]
+    lag1, lag2 = lagged_pairs(keys, [1, 2])
+    assert lag1.tolist() == [[0, 1]]
+    assert lag2.tolist() == [[2, 3]]
+
+
+def test_bench_measurement_figures_score_a_robots_second_box():
+    """A neighbour boxed twice in one frame (a torn robot on a seam) reaches the tracker twice:
+    both boxes' errors count in the measurement figures, the second in a series of its own, so
+    the first boxes' lag-1 pairs stay consecutive frames of the first box."""
+    from cbc_estimation.bench import CENTER_DZ_M, Observation, Step, measurement_figures
+    from cbc_estimation.labelled_errors import body_position
+    from cbc_estimation.synthetic import true_field_angle
+
+    pos, yaw = np.array([[0.0, 0.0], [1.0, 0.0]]), np.zeros(2)
+    p = body_position(pos, yaw, 0, 1, CENTER_DZ_M)
+    theta = float(true_field_angle(p, P.diameter_m))
+
+    def box(azimuth_error_rad: float) -> tuple:
+        az = np.arctan2(p[1], p[0]) + azimuth_error_rad
+        el = np.arcsin(p[2] / np.linalg.norm(p))
+        return np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]), theta, 1
+
+    errors_mrad = [[1.0], [2.0, 20.0], [3.0]]          # frame 1: the robot's second box is 20 mrad off
+    steps = []
+    for k, frame in enumerate(errors_mrad):
+        observations = [Observation([box(1e-3 * e) for e in frame], np.array([1])), Observation([], np.array([], int))]
+        steps.append(Step(k / 30, pos, yaw, np.zeros((2, 2)), np.zeros(2), np.zeros((2, 2)), observations,
+                          np.array([1, 1])))
+    m = measurement_figures([steps])
+    assert m["boxes"] == 4 and m["second_boxes"] == 1 and m["n"] == 4
+    assert m["azimuth_error_mean_rad"] == pytest.approx(1e-3 * np.mean([1, 2, 20, 3]), abs=1e-7)
+    d = 1e-3 * np.array([1, 2, 20, 3]) - m["azimuth_error_mean_rad"]
+    lag1 = (d[0] * d[1] + d[1] * d[3]) / 2 / d.var()     # the first box's frames 0-1 and 1-2 only
+    assert m["azimuth_error_lag1_autocorrelation"] == pytest.approx(lag1, rel=1e-4)

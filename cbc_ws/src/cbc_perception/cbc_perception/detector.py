@@ -408,7 +408,7 @@ def drop_torn_slivers(boxes: np.ndarray, scores: np.ndarray, panorama, captures:
     such a seam the views lie up to that motion apart).  That took 8
     of the 15 and 4 of the 9 away, and no other box; on seed 1 the field-angle error std of the
     boxes ending at a seam went from 13.9 to 5.7 mrad, of their azimuth from 8.5 to 4.7 (bench.
-    measurement_figures, which scores one box per robot and frame).  Two whole-looking boxes on
+    measurement_figures' seam rows, every box scored).  Two whole-looking boxes on
     the two sides of a seam stay: beyond 3 m two robots side by side a few px apart look the same
     (joining every such pair whose inner sides both ended at the seam joined 3 pairs on seed 0,
     one of them two robots, 43 mrad off)."""
