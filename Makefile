@@ -2,6 +2,7 @@
 SHELL := /bin/bash
 PYTHON ?= python3.11
 ENV := source $(CURDIR)/env.sh
+LINT_PATHS := cbc_ws/src tests tools conftest.py
 
 .PHONY: setup demo test lint clean-build help
 
@@ -9,6 +10,7 @@ help:
 	@echo "make demo   set up if needed, then run the main job on the embedded default"
 	@echo "make test   set up if needed, then run every test"
 	@echo "make setup  create .venv, install pinned packages, build cbc_ws (idempotent)"
+	@echo "make lint   pyflakes over the packages, tests and tools (make test runs it too)"
 
 setup:
 	@command -v $(PYTHON) >/dev/null 2>&1 && $(PYTHON) -c 'import sys' >/dev/null 2>&1 || { \
@@ -22,6 +24,10 @@ test: setup
 	@$(ENV) && python -m pytest $(PYTEST_ARGS); rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5); failing" >&2; exit 1; fi; \
 	  exit $$rc
+
+# The same check as tests/test_foundation.py::test_sources_pass_pyflakes, for a quick look.
+lint: setup
+	@$(ENV) && python -m pyflakes $(LINT_PATHS)
 
 demo: setup
 	@$(ENV) && cbc demo

@@ -9,9 +9,6 @@ from __future__ import annotations
 import re
 import shutil
 import subprocess
-import time
-
-import pytest
 
 from conftest import executable
 

@@ -9,7 +9,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from conftest import INSTALL, REPO
@@ -20,9 +19,10 @@ PACKAGES = {
 
 
 def test_interfaces_import():
-    from cbc_msgs.msg import DetectionArray, InteractionGraph, NeighborArray, SwarmState  # noqa: F401
-    n = NeighborArray()
-    assert len(n.neighbors) == 0
+    from cbc_msgs.msg import DetectionArray, InteractionGraph, NeighborArray, SwarmState
+    for message in (DetectionArray, InteractionGraph, NeighborArray, SwarmState):
+        assert message.get_fields_and_field_types(), f"{message.__name__} has no fields"
+    assert len(NeighborArray().neighbors) == 0
 
 
 @pytest.mark.parametrize("package", sorted(PACKAGES))
@@ -95,3 +95,11 @@ def test_cbc_help_lists_subcommands():
     assert "sim" in proc.stdout and "bench" in proc.stdout
     proc = subprocess.run(["cbc", "nonsense"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "unknown command" in proc.stderr
+
+
+def test_sources_pass_pyflakes():
+    """No unused import or variable, no undefined name, no f-string without a field in the
+    packages, tests and tools (`make lint` runs the same check)."""
+    paths = ["cbc_ws/src", "tests", "tools", "conftest.py"]
+    proc = subprocess.run([sys.executable, "-m", "pyflakes", *paths], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, "pyflakes found:\n" + proc.stdout + proc.stderr

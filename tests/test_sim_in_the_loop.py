@@ -6,13 +6,11 @@ captured at their own phase (sim_node camera_delays_s), as on a robot."""
 from __future__ import annotations
 
 import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import REPO, running_nodes
+from conftest import running_nodes
 
 DURATION_S = 20.0
 COLLISION_M = 0.3

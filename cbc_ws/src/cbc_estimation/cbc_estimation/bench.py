@@ -868,7 +868,7 @@ def run(args) -> int:
               f"field-angle error of {1e3 * np.sqrt(paper.sigma_omega2):.3g} mrad (the paper's sigma_mu^2, "
               f"sigma_omega^2); the measurements table gives what each source really has.")
     if imm is not None:
-        notes += (f" PLKF-IMM: the paper's R, one PLKF per motion mode (sigma_p^2, sigma_v^2: "
+        notes += (" PLKF-IMM: the paper's R, one PLKF per motion mode (sigma_p^2, sigma_v^2: "
                   + ", ".join(f"{m.name} {m.sigma_p2:g}, {m.sigma_v2:g}" for m in imm.modes)
                   + f"), modes left at {imm.switch_rate_hz:g}/s (cbc_estimation.imm).")
     if monte_carlo:

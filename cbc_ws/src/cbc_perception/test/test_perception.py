@@ -532,7 +532,6 @@ def test_whole_robot_widths_are_the_subtended_width_and_nan_where_a_box_cannot_s
 
 
 def test_cbc_detector_calibrate_stores_knots_in_the_model(tmp_path, capsys):
-    import json
     import shutil
     from cbc_perception import detector_cli
     model = tmp_path / "detector.onnx"
@@ -632,7 +631,7 @@ def test_labels_of_free_running_cameras_lie_where_each_camera_saw_its_robot(tmp_
     panorama's stamp)."""
     from cbc_sim.ros_convert import image_msg, swarm_state_msg
     rig = load_rig(None, "cpu")
-    pano, (h, w) = rig.panorama, rig.attention_size
+    pano, w = rig.panorama, rig.attention_size[1]
     robot = RobotParams()
     renderer = Renderer(rig, robot, 0, RenderOptions(noise_std=0.0))
     omega, delays_s, neighbour = 3.0, np.array([0.025, 1 / 60, 1 / 120, 0.0]), np.array([1.0, 0.8])

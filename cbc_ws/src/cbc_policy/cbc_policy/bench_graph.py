@@ -26,7 +26,7 @@ import numpy as np
 from cbc_sim import cli_util
 from cbc_sim.results import machine_info, results_dir, write_results
 
-from .edge_metric import EdgeCounts, best_threshold, count_edges, counts_by_agent_number
+from .edge_metric import best_threshold, count_edges, counts_by_agent_number
 
 LEARNED_METHODS = ("gvae", "gvae_exact", "dnri", "nri", "gat")
 SCORE_METHODS = ("pair_law", "velocity_correlation", "distance_oracle", "expert_law_oracle", "all_positive")

@@ -6,10 +6,8 @@ import json
 import os
 from pathlib import Path
 
-import numpy as np
-
 from cbc_sim import cli_util
-from cbc_sim.errors import ConfigError, InputError
+from cbc_sim.errors import InputError
 
 MIN_STEPS = 8
 

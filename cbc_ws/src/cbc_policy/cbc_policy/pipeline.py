@@ -311,7 +311,7 @@ def write_report(p: Pipeline) -> None:
         ("Per-node compute (closed loop)", ["node", "median ms", "p95 ms", "CPU share", "callbacks"], stats_rows),
     ]
     info = machine_info()
-    md = [f"# CBC demo report", "", f"Machine: {info['cpu']}, {info['cores']} cores; commit {info['git_commit']}; {info['date']}.",
+    md = ["# CBC demo report", "", f"Machine: {info['cpu']}, {info['cores']} cores; commit {info['git_commit']}; {info['date']}.",
           f"Total {sum(s[1] for s in p.stages):.0f} s; slowest stage: {slowest[0]} ({slowest[1]:.0f} s).", ""]
     body = [f"<h1>CBC demo report</h1><p>{html.escape(md[2])}<br>{html.escape(md[3])}</p>"]
     for head, cols, rows in sections:
