@@ -236,7 +236,9 @@ def test_bench_graph_writes_the_table_with_the_non_learning_rows(data, tmp_path)
     assert bench_graph.main(["--data", str(data), "--methods", "pair_law,nope", "--results", str(tmp_path)]) == 2
 
 
-@pytest.mark.xfail(strict=True, reason="known defect (issue 4): after 250 steps on one batch of 8 simulations "
+# The known defects' xfails take an AssertionError only: a timeout (pytest-timeout's 900 s, which
+# both reached beside a benchmark on 2026-12-21), a crash or an import error fails the run.
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known defect (issue 4): after 250 steps on one batch of 8 simulations "
                    "the GVAE's edge F1 is 0.42 (precision 0.31, recall 0.62): it keeps edges the pull decoder "
                    "tolerates instead of the graph")
 def test_overfits_one_small_batch(data):
@@ -281,7 +283,7 @@ def test_infer_writes_graph_bag_from_sample(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known defect (issue 4): with 160 training simulations (24 epochs, "
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known defect (issue 4): with 160 training simulations (24 epochs, "
                    "under a minute) the posterior is still 'every edge on', F1 equal to all positive; on the "
                    "1600-simulation benchmark it leaves that state after 2 epochs and reaches F1 0.52")
 def test_beats_all_positive_on_a_small_dataset_within_two_minutes(tmp_path):
