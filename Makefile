@@ -2,7 +2,6 @@
 SHELL := /bin/bash
 PYTHON ?= python3.11
 ENV := source $(CURDIR)/env.sh
-LINT_PATHS := cbc_ws/src tests tools conftest.py
 
 .PHONY: setup demo test lint clean-build help
 
@@ -25,9 +24,9 @@ test: setup
 	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5); failing" >&2; exit 1; fi; \
 	  exit $$rc
 
-# The same check as tests/test_foundation.py::test_sources_pass_pyflakes, for a quick look.
+# The pyflakes check of `make test` alone (its paths live in that test, in one place).
 lint: setup
-	@$(ENV) && python -m pyflakes $(LINT_PATHS)
+	@$(ENV) && python -m pytest -q tests/test_foundation.py::test_sources_pass_pyflakes
 
 demo: setup
 	@$(ENV) && cbc demo

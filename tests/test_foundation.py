@@ -99,7 +99,7 @@ def test_cbc_help_lists_subcommands():
 
 def test_sources_pass_pyflakes():
     """No unused import or variable, no undefined name, no f-string without a field in the
-    packages, tests and tools (`make lint` runs the same check)."""
+    packages, tests and tools (`make lint` runs this test alone)."""
     paths = ["cbc_ws/src", "tests", "tools", "conftest.py"]
     proc = subprocess.run([sys.executable, "-m", "pyflakes", *paths], cwd=REPO, capture_output=True, text=True)
     assert proc.returncode == 0, "pyflakes found:\n" + proc.stdout + proc.stderr
