@@ -99,7 +99,7 @@ def build_parser():
     p = cli_util.parser("cbc sim", __doc__)
     sub = cli_util.subparsers(p)
     d = cli_util.add_command(sub, "dataset", cmd_dataset,
-                             "write DIR/{train,val,test}.npz of expert trajectories (format: README, 'Datasets')")
+                             "write DIR/{train,val,test}.npz of expert trajectories (format: README, 'Dataset format')")
     add_world_options(d)
     d.add_argument("--out", required=True, help="output directory (refused if it exists, unless --overwrite)")
     d.add_argument("--sims", type=int, default=5000, help="number of simulations S")
