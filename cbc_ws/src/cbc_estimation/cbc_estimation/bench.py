@@ -107,6 +107,7 @@ from .imm import IMMParams
 from .labelled_errors import angle_errors, body_position
 from .noise_fit import (ANGLES, BIAS_FIT_MAX_LAG_S, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r,
                         has_bias_fit, scaled_r, white_r)
+from .parallel import add_jobs_option, call_all, jobs_note, with_jobs
 from .plkf import PLKFParams, bearing_at_frame, pseudo_measurement, yaw_rotation
 from .synthetic import noisy_detection
 from .tracks import Detection, Tracker
@@ -488,8 +489,9 @@ def monte_carlo_nees(params: PLKFParams, runs: list, range_m: float, min_share: 
     parts = [part for part in NEES_PARTS if part[0] in MONTE_CARLO_PARTS]
     cells = defaultdict(lambda: defaultdict(list))
     pairs_of = {}
-    for run, steps in enumerate(runs):
-        merged = run_filters(steps, params, range_m, baselines=False, episode=run, imm=imm)
+    by_run = call_all(run_filters, [((steps, params, range_m), {"baselines": False, "episode": run, "imm": imm})
+                                    for run, steps in enumerate(runs)])
+    for merged in by_run:
         for cell, pairs in zip(merged["plkf_cell"], merged["plkf_pairs"]):
             pairs_of[cell] = pairs                  # the robots' roles are the same in every run
         for key, _, _ in parts:
@@ -512,11 +514,25 @@ def simulate(params: PLKFParams, records: dict | list, range_m: float, baselines
     """Every filter over recorded episodes {seed: steps} (or (episode, steps) pairs, where one
     episode may hold several step lists), the figures pooled; run_options: run_filters'
     tracker_options, center_dz_m and min_hits."""
-    merged = defaultdict(list)
-    for seed, steps in (records.items() if isinstance(records, dict) else records):
-        for key, val in run_filters(steps, params, range_m, baselines, seed, imm, **run_options).items():
-            merged[key] += val
-    return merged
+    return simulate_all(records, range_m, [dict(params=params, baselines=baselines, imm=imm, **run_options)])[0]
+
+
+def simulate_all(records: dict | list, range_m: float, settings: list[dict]) -> list[dict]:
+    """simulate for each of several filter settings (run_filters' keywords: params, and
+    baselines, imm, tracker_options, center_dz_m, min_hits) over the same episodes, every
+    (setting, episode) pair a call of its own on the workers (cbc_estimation.parallel);
+    the pooled figures in the order of `settings`."""
+    episodes = list(records.items() if isinstance(records, dict) else records)
+    per_episode = call_all(run_filters, [((steps,), {**setting, "detection_range_m": range_m, "episode": seed})
+                                         for setting in settings for seed, steps in episodes])
+    pooled = []
+    for k in range(len(settings)):
+        merged = defaultdict(list)
+        for out in per_episode[k * len(episodes):(k + 1) * len(episodes)]:
+            for key, val in out.items():
+                merged[key] += val
+        pooled.append(merged)
+    return pooled
 
 
 def scaled_q(params: PLKFParams, scale: float) -> PLKFParams:
@@ -788,14 +804,15 @@ def run(args) -> int:
             fit = measurement_figures(list(tune_source.values()))
             source_filters += fitted_r_filters(paper, imm, fit, tune_source, args.range,
                                                figures.setdefault(label, {}))
-        runs = [(name, key, p, mm, simulate(p, records, args.range, baselines=(key == "plkf"), imm=mm))
-                for name, key, p, mm in source_filters]
+        rows_to_run = [(name, key, p, mm, dict(params=p, baselines=(key == "plkf"), imm=mm))
+                       for name, key, p, mm in source_filters]
         if delays_s is not None:
             # the same measurements, every detection taken at its frame's stamp (as before the
             # per-camera stamps): what the capture ages are worth
-            runs.append(("PLKF (paper Q), no capture stamps", "plkf_no_capture_stamps", paper, None,
-                         simulate(paper, records, args.range, baselines=False,
-                                  tracker_options={"capture_stamps": False})))
+            rows_to_run.append(("PLKF (paper Q), no capture stamps", "plkf_no_capture_stamps", paper, None,
+                                dict(params=paper, baselines=False, tracker_options={"capture_stamps": False})))
+        pooled = simulate_all(records, args.range, [setting for *_, setting in rows_to_run])
+        runs = [(name, key, p, mm, merged) for (name, key, p, mm, _), merged in zip(rows_to_run, pooled)]
         fig = figures if label == "synthetic" else figures.setdefault(label, {})
         if fit is not None:
             fig["fitted_r_measurements"] = fit             # the tuning episodes' measurements R was fitted to
@@ -825,7 +842,7 @@ def run(args) -> int:
                                                     ("azimuth", "field_angle") for what in ("mean", "std")])
         plotted[label] = runs[0][4]
     seconds = time.monotonic() - t0
-    figures.update({"episodes": args.episodes, "duration_s": args.duration, "seconds": seconds,
+    figures.update({"episodes": args.episodes, "duration_s": args.duration, "seconds": seconds, "jobs": args.jobs,
                     "camera_delays_s": None if delays_s is None else delays_s.tolist(),
                     "detector_model": None if args.detector == "none" else str(args.detector),
                     "detector_height_weight": None if args.detector == "none" else height_weight,
@@ -839,7 +856,8 @@ def run(args) -> int:
              f"(seeds {seeds[0]}..{seeds[-1]}), every robot observing its neighbours within {args.range} m; "
              f"{figures['plkf']['tracks_started']} PLKF tracks started on the synthetic detections ('gate misses': "
              f"detections outside the gate of their own robot's coasting track, which took them, "
-             f"cbc_estimation.tracks step 6); computed in {seconds:.0f} s. Measurements: 'synthetic' = every "
+             f"cbc_estimation.tracks step 6); computed in {seconds:.0f} s "
+             f"({jobs_note(args.jobs)}). Measurements: 'synthetic' = every "
              f"visible neighbour (line of sight free) at the "
              f"PLKF's noise model; 'detector' = every robot's four cameras rendered as sim_node renders them "
              f"(noise std 2), stitched and run through {args.detector}, boxes turned into bearings and field "
@@ -926,7 +944,7 @@ def plot(out, by_source: dict) -> None:
 
 def main(argv=None) -> int:
     p = cli_util.parser("cbc bench plkf", __doc__)
-    p.set_defaults(func=run)
+    p.set_defaults(func=with_jobs(run))
     p.add_argument("--episodes", type=int, default=4, help="simulated episodes")
     p.add_argument("--duration", type=float, default=40.0, help="episode length, s of sim time")
     p.add_argument("--range", type=float, default=3.0, help="detection range, m")
@@ -952,6 +970,7 @@ def main(argv=None) -> int:
                    help="free-running cameras: each camera's frames captured this long before the step, ms, one per "
                         "camera or one for all (e.g. 25,16.67,8.33,0, as config/free_running_cameras.yaml); adds a "
                         "paper-Q PLKF row without the capture stamps; default: every camera at the step")
+    add_jobs_option(p)
     p.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
     return cli_util.run(p, argv)
 

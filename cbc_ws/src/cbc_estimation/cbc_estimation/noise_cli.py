@@ -56,6 +56,7 @@ from .labelled_errors import LabelledErrors, bag_frames, frame_errors
 from .noise_fit import (ANGLES, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r, has_bias_fit,
                         white_r)
 from .imm import IMMParams
+from .parallel import add_jobs_option, with_jobs
 from .plkf import PLKFParams
 from .replay import bag_episodes, bag_steps, frame_steps, read_parameter_files, replay, replay_options
 
@@ -252,13 +253,14 @@ def add_labelling_options(p) -> None:
     p.add_argument("--camera-file", dest="camera_file", default=None,
                    help="camera YAML for the camera height (default: the simulator's rig)")
     p.add_argument("--profile", default="cpu", help="camera profile in the camera YAML")
+    add_jobs_option(p)
     p.add_argument("--results", default=None, help="results root (default: $CBC_RESULTS or ./results)")
 
 
 def main(argv=None) -> int:
     p = cli_util.parser("cbc plkf", __doc__)
     sub = cli_util.subparsers(p)
-    f = cli_util.add_command(sub, "fit-noise", run_fit, "fit the PLKF's measurement noise to a bag's detections "
+    f = cli_util.add_command(sub, "fit-noise", with_jobs(run_fit), "fit the PLKF's measurement noise to a bag's detections "
                              "against its ground truth")
     add_labelling_options(f)
     f.add_argument("--tune-switch-rate", dest="tune_switch_rate", action="store_true",
@@ -267,7 +269,7 @@ def main(argv=None) -> int:
                         "estimator_bias_considered_imm.yaml")
     f.add_argument("--estimator-params", dest="estimator_params", type=Path, default=DEFAULT_ESTIMATOR_FILE,
                    help="the estimator's parameters file the switch-rate tuning starts from")
-    r = cli_util.add_command(sub, "replay", run_replay, "replay a bag's detections through the estimator with "
+    r = cli_util.add_command(sub, "replay", with_jobs(run_replay), "replay a bag's detections through the estimator with "
                              "the settings of parameters files; errors and NEES against the ground truth")
     add_labelling_options(r)
     r.add_argument("--filter", action="append", metavar="NAME=FILE[,FILE...]",

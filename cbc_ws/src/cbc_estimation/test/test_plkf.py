@@ -419,6 +419,31 @@ REPO = Path(__file__).resolve().parents[4]
 DETECTOR = REPO / "models" / "detector_cpu.onnx"
 
 
+def test_the_figures_do_not_depend_on_the_number_of_workers():
+    # every (filter, episode) run in a worker process comes back in its place: the pooled
+    # figures and the Monte Carlo cells are those of the same runs in this process
+    from cbc_estimation import bench
+    from cbc_estimation.parallel import workers
+    records = {s: bench.record_episode(s, 2.0, bench.SyntheticCamera(P), 3.0) for s in (3, 4)}
+    settings = [dict(params=P), dict(params=replace(P, sigma_p2=0.01), baselines=False, imm=IMMParams())]
+    alone = bench.simulate_all(records, 3.0, settings)
+    mc_alone = bench.monte_carlo_nees(P, list(records.values()), 3.0)
+    with workers(2):
+        side_by_side = bench.simulate_all(records, 3.0, settings)
+        mc_side_by_side = bench.monte_carlo_nees(P, list(records.values()), 3.0)
+    assert [dict(m) for m in side_by_side] == [dict(m) for m in alone] and alone[0]["plkf_pos"]
+    assert alone[0]["plkf_pos"] != alone[1]["plkf_pos"]          # two settings, two runs: not one copied
+    assert mc_side_by_side == mc_alone
+    # ... and one setting over its episodes is simulate's pooled figure
+    assert dict(bench.simulate(P, records, 3.0)) == dict(alone[0])
+
+
+def test_jobs_must_be_at_least_one(tmp_path, capsys):
+    from cbc_estimation import bench
+    assert bench.main(["--jobs", "0", "--detector", "none", "--results", str(tmp_path)]) == 2
+    assert "--jobs" in capsys.readouterr().err and not (tmp_path / "bench_plkf").exists()
+
+
 def test_bench_writes_its_tables_and_figures(tmp_path):
     import json
 
