@@ -108,7 +108,7 @@ from .labelled_errors import angle_errors, body_position
 from .noise_fit import (ANGLES, BIAS_FIT_MAX_LAG_S, LONG_RUN_WINDOW_S, bias_model_r, error_figures, frame_correlated_r,
                         has_bias_fit, scaled_r, white_r)
 from .parallel import add_jobs_option, call_all, jobs_note, with_jobs
-from .plkf import PLKFParams, bearing_at_frame, pseudo_measurement, yaw_rotation
+from .plkf import PLKFParams, bearing_at_frame, pseudo_measurement, vector_length, yaw_rotation
 from .synthetic import noisy_detection
 from .tracks import Detection, Tracker
 
@@ -122,7 +122,7 @@ SIM_DT_S = SimParams().dt_s                            # the episodes' step
 def relative_truth(pos, yaw, vel, i, j, center_dz):
     """True relative position (3-D, camera to centre: labelled_errors.body_position) and velocity
     of j in i's body frame."""
-    return body_position(pos, yaw, i, j, center_dz), np.r_[rotate(vel[j] - vel[i], -yaw[i]), 0.0]
+    return body_position(pos, yaw, i, j, center_dz), np.append(rotate(vel[j] - vel[i], -yaw[i]), 0.0)
 
 
 @dataclass
@@ -340,11 +340,11 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
                 if track.detection_index < 0 or labels[track.detection_index] < 0 or track.hits < min_hits:
                     continue                     # coasting, measured by a false box, or not published yet
                 p_true, v_true = truths[labels[track.detection_index]]
-                if np.linalg.norm(p_true[:2]) > detection_range_m:
+                if vector_length(p_true[:2]) > detection_range_m:
                     continue
-                err = np.r_[track.filter.position - p_true, track.filter.velocity - v_true]
-                out["plkf_pos"].append(np.linalg.norm(err[:3]))
-                out["plkf_vel"].append(np.linalg.norm(err[3:5]))
+                err = np.concatenate((track.filter.position - p_true, track.filter.velocity - v_true))
+                out["plkf_pos"].append(vector_length(err[:3]))
+                out["plkf_vel"].append(vector_length(err[3:5]))
                 out["plkf_conv"].append(t - track.born_s >= CONVERGE_S)
                 out["plkf_hidden"].append(bool(partly_hidden[i, labels[track.detection_index]]))
                 out["plkf_track"].append((episode, i, track.track_id))
@@ -381,16 +381,16 @@ def run_filters(steps: list, params: PLKFParams, detection_range_m: float, basel
                 f, born = bo[j]
                 z = pseudo_measurement(g, th, params.diameter_m)
                 new[j] = z
-                if np.linalg.norm(p_true[:2]) > detection_range_m:
+                if vector_length(p_true[:2]) > detection_range_m:
                     continue
-                out["bo_pos"].append(np.linalg.norm(f.position - p_true))
-                out["bo_vel"].append(np.linalg.norm((f.velocity - v_true)[:2]))
+                out["bo_pos"].append(vector_length(f.position - p_true))
+                out["bo_vel"].append(vector_length((f.velocity - v_true)[:2]))
                 out["bo_conv"].append(t - born >= CONVERGE_S)
                 # raw per-frame triangulation
-                out["raw_pos"].append(np.linalg.norm(z - p_true))
+                out["raw_pos"].append(vector_length(z - p_true))
                 if j in rp:
                     z_prev = yaw_rotation(-dyaw) @ rp[j]
-                    out["raw_vel"].append(np.linalg.norm(((z - z_prev) / dt - v_true)[:2]))
+                    out["raw_vel"].append(vector_length(((z - z_prev) / dt - v_true)[:2]))
             raw_prev[i] = new
         odom_before = step.odom_cmd
     out["rejections"] = [sum(tr.rejections.total for tr in trackers)]

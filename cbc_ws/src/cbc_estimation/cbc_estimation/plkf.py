@@ -88,6 +88,7 @@ sigma_omega^2 = 1e-4.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -142,6 +143,14 @@ class MeasurementError(ValueError):
 
 
 MIN_LEVEL = 0.1     # |g_xy| of the steepest usable bearing (84 deg elevation)
+IDENTITY_3 = np.eye(3)
+IDENTITY_3.setflags(write=False)
+
+
+def vector_length(v: np.ndarray) -> float:
+    """|v| of a 1-D float array, the value np.linalg.norm gives (sqrt(v . v)) without its
+    argument handling: the filters take millions of these per bench run, on 2- and 3-vectors."""
+    return math.sqrt(v @ v)
 
 
 def check_measurement(bearing: np.ndarray, theta: float) -> np.ndarray:
@@ -154,10 +163,10 @@ def check_measurement(bearing: np.ndarray, theta: float) -> np.ndarray:
         raise MeasurementError(f"field angle {theta:.4g} rad is not positive")
     if theta >= np.pi:
         raise MeasurementError(f"field angle {theta:.4g} rad is not below pi (nothing spans that)")
-    norm = np.linalg.norm(g)
+    norm = vector_length(g)
     if norm < 1e-9:
         raise MeasurementError("zero bearing vector")
-    if np.linalg.norm(g[:2]) < MIN_LEVEL * norm:
+    if vector_length(g[:2]) < MIN_LEVEL * norm:
         raise MeasurementError(f"bearing {np.round(g / norm, 3).tolist()} is within 6 deg of vertical")
     return g / norm
 
@@ -171,7 +180,7 @@ def horizontal_range(theta: float, diameter_m: float) -> float:
 def pseudo_measurement(bearing: np.ndarray, theta: float, diameter_m: float) -> np.ndarray:
     """z = (rho / |g_xy|) g (m): the point along the bearing at horizontal distance rho."""
     g = np.asarray(bearing, float).reshape(3)
-    return horizontal_range(theta, diameter_m) / np.linalg.norm(g[:2]) * g
+    return horizontal_range(theta, diameter_m) / vector_length(g[:2]) * g
 
 
 def field_angle_sensitivity(range_m: float, diameter_m: float) -> tuple[float, float]:
@@ -191,10 +200,10 @@ def angular_covariance(range_m: float, bearing: np.ndarray, diameter_m: float, m
     theta = 2 asin(l / (2 rho)); rho is held at >= l (field_angle_sensitivity) so that it
     stays positive definite when an estimate drifts inside that."""
     g = np.asarray(bearing, float).reshape(3, 1)
-    level = np.linalg.norm(g[:2])
+    level = vector_length(g[:2, 0])
     rho, drho_dtheta = field_angle_sensitivity(range_m, diameter_m)
     u = g / level
-    angular = (rho / level) ** 2 * mu2 * np.eye(3)
+    angular = (rho / level) ** 2 * mu2 * IDENTITY_3
     if el2 > 0:
         # An elevation error moves z vertically.  A ground robot's relative z never changes, so a
         # filter with a long memory averages it over seconds, and the detector's elevation errors
@@ -224,14 +233,18 @@ def bias_jacobian(position: np.ndarray, diameter_m: float) -> np.ndarray:
     (drho/dtheta) g / |g_xy|, with t the horizontal unit vector across the line of sight.
     rho is held at >= l (field_angle_sensitivity)."""
     position = np.asarray(position, float).reshape(3)
-    norm = np.linalg.norm(position)
+    norm = vector_length(position)
     g = position / norm if norm > 1e-9 else np.array([1.0, 0.0, 0.0])
-    if np.linalg.norm(g[:2]) < MIN_LEVEL:
+    if vector_length(g[:2]) < MIN_LEVEL:
         g = np.array([MIN_LEVEL, 0.0, np.sqrt(1 - MIN_LEVEL ** 2)])
-    level = np.linalg.norm(g[:2])
-    rho, drho_dtheta = field_angle_sensitivity(np.linalg.norm(position[:2]), diameter_m)
+    level = vector_length(g[:2])
+    rho, drho_dtheta = field_angle_sensitivity(vector_length(position[:2]), diameter_m)
     across = np.array([-g[1], g[0], 0.0]) / level
-    return np.column_stack([rho * across, np.array([0.0, 0.0, rho / level ** 2]), drho_dtheta * g / level])
+    J = np.zeros((3, 3))
+    J[:, 0] = rho * across
+    J[2, 1] = rho / level ** 2
+    J[:, 2] = drho_dtheta * g / level
+    return J
 
 
 def observation_matrix(state_dim: int, bias_jacobian_m: np.ndarray | None = None,
@@ -241,8 +254,8 @@ def observation_matrix(state_dim: int, bias_jacobian_m: np.ndarray | None = None
     where the relative motion puts it that long ago (its bearing already turned to the state's
     body frame: bearing_at_frame)."""
     H = np.zeros((3, state_dim))
-    H[:, :3] = np.eye(3)
-    H[:, 3:6] = -capture_age_s * np.eye(3)
+    H[:, :3] = IDENTITY_3
+    H[:, 3:6] = -capture_age_s * IDENTITY_3
     if state_dim == STATE_DIM_WITH_BIAS:
         if bias_jacobian_m is None:
             raise ValueError("a state with the angle biases needs their Jacobian (bias_jacobian)")
@@ -263,7 +276,7 @@ def measurement_model(position: np.ndarray, bearing: np.ndarray, theta: float,
     taken at the estimate's horizontal distance, not the frame's own."""
     g = check_measurement(bearing, theta)
     return pseudo_measurement(g, theta, params.diameter_m), \
-        measurement_covariance(np.linalg.norm(np.asarray(position)[:2]), g, params)
+        measurement_covariance(vector_length(np.asarray(position, float)[:2]), g, params)
 
 
 def innovation(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
@@ -353,13 +366,13 @@ def predict_relative_state(kf, dt_s: float, params: PLKFParams, yaw_change_rad: 
     u_before = u if own_velocity_before is None else np.asarray(own_velocity_before, float)
     kf.x[3:6, 0] += u_before - u
     F = np.eye(n)
-    F[:3, 3:6] = dt_s * np.eye(3)
+    F[:3, 3:6] = dt_s * IDENTITY_3
     Q = np.zeros((n, n))
     Q[:6, :6] = np.diag([params.sigma_p2] * 3 + [params.sigma_v2] * 3) * dt_s
     if n == STATE_DIM_WITH_BIAS:
         # the bias decays towards 0 with its correlation time and is renewed at its stationary level
         decay = np.exp(-dt_s / params.bias_time_s)
-        F[6:, 6:] = decay * np.eye(3)
+        F[6:, 6:] = decay * IDENTITY_3
         Q[6:, 6:] = np.diag((1.0 - decay ** 2) * bias_variances(params))
     kf.F = F
     if params.sigma_yaw2 > 0:
@@ -395,8 +408,8 @@ class PLKF:
         kf.x = np.zeros((n, 1))
         kf.x[:3, 0] = z
         kf.P = np.zeros((n, n))
-        kf.P[:3, :3] = measurement_covariance(np.linalg.norm(z[:2]), g, params)
-        kf.P[3:6, 3:6] = params.sigma_v0 ** 2 * np.eye(3)
+        kf.P[:3, :3] = measurement_covariance(vector_length(z[:2]), g, params)
+        kf.P[3:6, 3:6] = params.sigma_v0 ** 2 * IDENTITY_3
         if n == STATE_DIM_WITH_BIAS:
             # z = p + J beta + n, beta ~ N(0, Sigma): p = z - J beta - n
             J, Sigma = bias_jacobian(z, params.diameter_m), np.diag(bias_variances(params))

@@ -57,7 +57,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
 from .imm import IMMPLKF, IMMParams
-from .plkf import PLKF, MeasurementError, PLKFParams, bearing_at_frame, check_measurement, pseudo_measurement
+from .plkf import (PLKF, MeasurementError, PLKFParams, bearing_at_frame, check_measurement, pseudo_measurement,
+                   vector_length)
 
 DEFAULT_GATE_PROBABILITY = 0.9999
 
@@ -203,9 +204,9 @@ class Tracker:
         """Step 6: detection d (pseudo-measurement z, m) fell outside the gate of its robot's
         coasting track tr."""
         self.association.gate_misses += 1
-        miss_m = np.linalg.norm(tr.filter.position - z)
+        miss_m = vector_length(tr.filter.position - z)
         self._take(tr, index, d, t_s)
-        if np.linalg.norm(tr.filter.position - z) > miss_m:
+        if vector_length(tr.filter.position - z) > miss_m:
             tr.filter, tr.born_s = self._new_filter(d), t_s
             self.association.restarts += 1
 
@@ -215,7 +216,7 @@ class Tracker:
         z = pseudo_measurement(d.bearing, d.field_angle_rad, self.params.diameter_m)
         if self.merge_distance_m <= 0 or not self.tracks:
             return None, z
-        distance_m = [np.linalg.norm(tr.filter.position - z) for tr in self.tracks]
+        distance_m = [vector_length(tr.filter.position - z) for tr in self.tracks]
         nearest = int(np.argmin(distance_m))
         return (self.tracks[nearest] if distance_m[nearest] < self.merge_distance_m else None), z
 
@@ -230,7 +231,7 @@ class Tracker:
             return
         kept = []
         for tr in sorted(self.tracks, key=lambda t: (t.detection_index < 0, -t.hits, t.track_id)):
-            if all(np.linalg.norm(tr.filter.position - k.filter.position) >= self.merge_distance_m for k in kept):
+            if all(vector_length(tr.filter.position - k.filter.position) >= self.merge_distance_m for k in kept):
                 kept.append(tr)
         keep_ids = {tr.track_id for tr in kept}
         self.tracks = [tr for tr in self.tracks if tr.track_id in keep_ids]
