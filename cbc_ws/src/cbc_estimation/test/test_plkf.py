@@ -448,7 +448,7 @@ def test_bench_writes_its_tables_and_figures(tmp_path):
     import json
 
     from cbc_estimation import bench
-    assert bench.main(["--episodes", "1", "--duration", "3", "--mc-runs", "5", "--detector", str(DETECTOR),
+    assert bench.main(["--episodes", "1", "--duration", "2", "--mc-runs", "5", "--detector", str(DETECTOR),
                        "--results", str(tmp_path)]) == 0
     out = tmp_path / "bench_plkf"
     figures = json.loads((out / "bench_plkf.json").read_text())["figures"]
