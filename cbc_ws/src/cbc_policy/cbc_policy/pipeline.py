@@ -87,6 +87,8 @@ class Pipeline:
         self.out, self.cache, self.s = out, cache, settings
         self.stages = []
         self.commands = []
+        self.loop = None            # stage 5's closed-loop metrics (None: not run, --models-only)
+        self.policy_table = None    # stage 6's bench policy figures (None: not run)
 
     def sh(self, args: list, log: str) -> None:
         """Run one cbc command (its output to a log file); stop the demo on failure."""
@@ -276,40 +278,44 @@ def write_report(p: Pipeline) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     out = p.out
-    t = np.arange(len(p.loop["group_distance"])) / 30.0
-    fig, ax = plt.subplots(figsize=(7, 3))
-    ax.plot(t, p.loop["group_distance"], label="cloned swarm, full perception chain")
-    ax.axhline(0.8, color="g", ls="--", label="desired 0.8 m")
-    ax.axhline(0.3, color="r", ls=":", label="collision 0.3 m")
-    ax.axhline(3.0, color="k", ls=":", label="divergence 3 m")
-    ax.set_xlabel("sim time (s)")
-    ax.set_ylabel("group I mean mutual distance (m)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "closed_loop_distance.png", dpi=110)
-    plt.close(fig)
     slowest = max(p.stages, key=lambda s: s[1])
     stage_rows = [[n, f"{s:.0f}", note] for n, s, note in p.stages]
-    stats_rows = [[n, f"{v[0]:.2f}", f"{v[1]:.2f}", f"{v[2]:.2f}", v[3]] for n, v in sorted(p.loop["node_stats"].items())]
-    pol = p.policy_table["figures"]["summary"]
-    pol_rows = [[k, f"{v['AE'][0]:.4f}", f"{v['TE_m'][0]:.2f}", f"{v['AMD_m'][0]:.2f}", v["episodes_with_collision"],
-                 v["diverged"]] for k, v in pol.items()]
-    loop = p.loop
     sections = [
         ("Stages", ["stage", "seconds", "note"], stage_rows),
         ("Graph inference (flocking test split)", ["method", "precision", "recall", "F1"], p.graph_table),
-        ("Cloned policies in closed loop (oracle neighbours)", ["selection", "AE", "TE (m)", "AMD (m)",
-                                                               "episodes with collision", "diverged"], pol_rows),
-        ("Cloned swarm with the full perception chain (two_groups, lockstep)",
-         ["AMD (m)", "min distance (m)", "max group-I spread (m)", "collision", "diverged"],
-         [[f"{loop['amd_m']:.2f}", f"{loop['min_distance_m']:.2f}", f"{loop['max_group_spread_m']:.2f}",
-           loop["collision"], loop["diverged"]]]),
-        ("Neighbour estimation in the loop (real detector + attention + PLKF, within 3 m, planar)",
-         ["estimates", "position error mean (m)", "std (m)", "median (m)"],
-         [[loop["estimation"]["neighbours"], f"{loop['estimation']['pos_error_mean_m']:.3f}",
-           f"{loop['estimation']['pos_error_std_m']:.3f}", f"{loop['estimation']['pos_error_median_m']:.3f}"]]),
-        ("Per-node compute (closed loop)", ["node", "median ms", "p95 ms", "CPU share", "callbacks"], stats_rows),
     ]
+    pol = None if p.policy_table is None else p.policy_table["figures"]["summary"]
+    if pol is not None:
+        sections.append(("Cloned policies in closed loop (oracle neighbours)",
+                         ["selection", "AE", "TE (m)", "AMD (m)", "episodes with collision", "diverged"],
+                         [[k, f"{v['AE'][0]:.4f}", f"{v['TE_m'][0]:.2f}", f"{v['AMD_m'][0]:.2f}",
+                           v["episodes_with_collision"], v["diverged"]] for k, v in pol.items()]))
+    loop = p.loop
+    if loop is not None:
+        t = np.arange(len(loop["group_distance"])) / 30.0
+        fig, ax = plt.subplots(figsize=(7, 3))
+        ax.plot(t, loop["group_distance"], label="cloned swarm, full perception chain")
+        ax.axhline(0.8, color="g", ls="--", label="desired 0.8 m")
+        ax.axhline(0.3, color="r", ls=":", label="collision 0.3 m")
+        ax.axhline(3.0, color="k", ls=":", label="divergence 3 m")
+        ax.set_xlabel("sim time (s)")
+        ax.set_ylabel("group I mean mutual distance (m)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "closed_loop_distance.png", dpi=110)
+        plt.close(fig)
+        stats_rows = [[n, f"{v[0]:.2f}", f"{v[1]:.2f}", f"{v[2]:.2f}", v[3]] for n, v in sorted(loop["node_stats"].items())]
+        sections += [
+            ("Cloned swarm with the full perception chain (two_groups, lockstep)",
+             ["AMD (m)", "min distance (m)", "max group-I spread (m)", "collision", "diverged"],
+             [[f"{loop['amd_m']:.2f}", f"{loop['min_distance_m']:.2f}", f"{loop['max_group_spread_m']:.2f}",
+               loop["collision"], loop["diverged"]]]),
+            ("Neighbour estimation in the loop (real detector + attention + PLKF, within 3 m, planar)",
+             ["estimates", "position error mean (m)", "std (m)", "median (m)"],
+             [[loop["estimation"]["neighbours"], f"{loop['estimation']['pos_error_mean_m']:.3f}",
+               f"{loop['estimation']['pos_error_std_m']:.3f}", f"{loop['estimation']['pos_error_median_m']:.3f}"]]),
+            ("Per-node compute (closed loop)", ["node", "median ms", "p95 ms", "CPU share", "callbacks"], stats_rows),
+        ]
     info = machine_info()
     md = ["# CBC demo report", "", f"Machine: {info['cpu']}, {info['cores']} cores; commit {info['git_commit']}; {info['date']}.",
           f"Total {sum(s[1] for s in p.stages):.0f} s; slowest stage: {slowest[0]} ({slowest[1]:.0f} s).", ""]
@@ -332,7 +338,8 @@ def write_report(p: Pipeline) -> None:
     (out / "report.md").write_text("\n".join(md) + "\n")
     (out / "report.html").write_text("<html><body style='font-family:sans-serif'>" + "\n".join(body) + "</body></html>\n")
     (out / "report.json").write_text(json.dumps({"stages": p.stages, "graph": p.graph_table, "policies": pol,
-                                                 "closed_loop": {k: v for k, v in loop.items() if k != "group_distance"}},
+                                                 "closed_loop": None if loop is None else
+                                                 {k: v for k, v in loop.items() if k != "group_distance"}},
                                                 indent=1, default=str))
 
 
@@ -351,10 +358,13 @@ def run(args) -> int:
     p = Pipeline(out, cache, settings)
     t0 = time.monotonic()
     try:
-        for name, func in (("1 record expert bag", p.record), ("2 infer the graph (GVAE)", p.graph),
-                           ("3 attention labels", p.labels), ("4 train detector, attention, policy", p.models),
-                           ("5 cloned swarm, full perception chain", p.closed_loop),
-                           ("6 closed-loop evaluation of every selection", p.evaluate), ("7 report", p.report)):
+        stages = [("1 record expert bag", p.record), ("2 infer the graph (GVAE)", p.graph),
+                  ("3 attention labels", p.labels), ("4 train detector, attention, policy", p.models),
+                  ("5 cloned swarm, full perception chain", p.closed_loop),
+                  ("6 closed-loop evaluation of every selection", p.evaluate), ("7 report", p.report)]
+        if args.models_only:
+            stages = stages[:4] + stages[-1:]
+        for name, func in stages:
             p.stage(name, func)
     except RuntimeError as exc:
         sys.stderr.write(f"cbc demo: {exc}\n")
@@ -371,6 +381,9 @@ def main(argv=None) -> int:
     p.add_argument("--budget", default="default", choices=sorted(BUDGETS),
                    help="default: the embedded default (under 20 minutes); tiny: every stage on the smallest "
                         "inputs it takes (about 2 minutes, figures meaningless), to check the pipeline runs")
+    p.add_argument("--models-only", dest="models_only", action="store_true",
+                   help="stages 1-4 and the report: every model trained, or found in the cache, and no swarm run "
+                        "(stages 5 and 6), e.g. to fill the model cache before a timed run")
     p.add_argument("--graph", default="gvae", choices=["gvae", "truth"],
                    help="interaction graph the attention labels and the policy imitate: the GVAE's (CBC) or, "
                         "for comparison, the simulator's true graph")
