@@ -64,7 +64,7 @@ class RecorderNode(Node):
             if not infos:
                 continue
             reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
-            qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE if reliable
+            qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE if reliable
                              else ReliabilityPolicy.BEST_EFFORT)
             msgtype = types[0]
             self.subscribed[topic] = self.create_subscription(

@@ -40,6 +40,12 @@ from .sim_world import SimWorld, robot_ns
 
 CLOCK_REPEAT_S = 0.1      # wall time between repeats of /clock while lockstep waits
 
+# Ground truth, odometry and the expert's commands: reliable, and a history deep enough that a
+# subscriber falling behind for a moment loses nothing.  In lockstep the simulation runs faster
+# than real time (3 s of sim time in 0.7 s with frames off), and with a history of 10 a
+# recorder busy with its first message lost 23 ground-truth steps (test_sim_nodes, 2026-12-23).
+STATE_QOS = QoSProfile(depth=100)
+
 
 class SimNode(Node):
     def __init__(self) -> None:
@@ -93,7 +99,7 @@ class SimNode(Node):
         self.pubs = {}
         first = self.world.outputs()
         for topic, msg in first.state:
-            self._publisher(topic, msg, QoSProfile(depth=10))
+            self._publisher(topic, msg, STATE_QOS)
         for topic, msg in first.images:
             self._publisher(topic, msg, qos_profile_sensor_data)
         self.commands = np.zeros((n, 3))
@@ -133,7 +139,7 @@ class SimNode(Node):
             out = self.world.outputs()
             self.publish_clock()
             for topic, msg in out.state:
-                self._publisher(topic, msg, QoSProfile(depth=10)).publish(msg)
+                self._publisher(topic, msg, STATE_QOS).publish(msg)
             for topic, msg in out.images:
                 self._publisher(topic, msg, qos_profile_sensor_data).publish(msg)
         self.step_images = out.images
