@@ -224,6 +224,38 @@ def test_exact_posterior_gvae_bad_input(data, tmp_path):
     assert not (tmp_path / "run" / "last.pt").exists()
 
 
+def test_rank_shares_are_equal_and_deal_out_every_simulation():
+    from cbc_policy.graph_training import rank_share
+    order = np.random.default_rng(0).permutation(33)
+    shares = [rank_share(order, rank, 2) for rank in range(2)]
+    assert [len(s) for s in shares] == [17, 17]            # DDP: the same number of batches per rank
+    assert set(np.concatenate(shares)) == set(range(33))
+    assert len(set(shares[0]) & set(shares[1])) == 1        # one simulation wrapped round, as DistributedSampler
+    assert np.array_equal(rank_share(order, 0, 1), order)
+    assert [len(rank_share(order[:1], r, 3)) for r in range(3)] == [1, 1, 1]
+
+
+def test_torchrun_trains_with_two_processes_on_an_uneven_split(tmp_path):
+    # 33 training simulations in batches of 16: unequal shares gave one rank a batch more and
+    # DDP's gradient all-reduce failed (gloo) or would hang (NCCL)
+    import os
+    import shutil
+    write_dataset(tmp_path / "d", SimParams(), DatasetSpec(sims=41, steps=16, seed=4), progress=False)
+    assert len(load_dataset(tmp_path / "d", splits=("train",))["train"].pos) == 33
+    proc = subprocess.run(["torchrun", "--standalone", "--nproc-per-node", "2", shutil.which("cbc"), "gvae", "train",
+                           "--data", str(tmp_path / "d"), "--out", str(tmp_path / "run"), "--epochs", "2",
+                           "--batch-size", "16", "--device", "cpu"],
+                          capture_output=True, text=True, timeout=300,
+                          # gloo's own connections on loopback too (torchrun --standalone's store already is)
+                          env={**os.environ, "OMP_NUM_THREADS": "1", "GLOO_SOCKET_IFNAME": "lo"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.count("trained 2 epochs") == 1, proc.stdout       # rank 0 reports, alone
+    history = json.loads((tmp_path / "run" / "history.json").read_text())
+    assert [h["epoch"] for h in history] == [1, 2] and all(np.isfinite(h["train_loss"]) for h in history)
+    model, ck = model_from_checkpoint(tmp_path / "run" / "best.pt")
+    assert ck["epoch"] in (1, 2) and ck["meta"]["max_agents"] == 9
+
+
 def test_bench_graph_writes_the_table_with_the_non_learning_rows(data, tmp_path):
     from cbc_policy import bench_graph
     assert bench_graph.main(["--data", str(data), "--methods", "pair_law,expert_law_oracle,all_positive",
@@ -284,8 +316,8 @@ def test_infer_writes_graph_bag_from_sample(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason="known defect (issue 4): with 160 training simulations (24 epochs, "
-                   "under a minute) the posterior is still 'every edge on', F1 equal to all positive; on the "
-                   "1600-simulation benchmark it leaves that state after 2 epochs and reaches F1 0.52")
+                   "127 s on the 2-core sandbox, 2026-12-23) the posterior is still 'every edge on', F1 equal to all "
+                   "positive; on the 1600-simulation benchmark it leaves that state after 2 epochs and reaches F1 0.52")
 def test_beats_all_positive_on_a_small_dataset_within_two_minutes(tmp_path):
     import time
     write_dataset(tmp_path / "d", SimParams(), DatasetSpec(sims=200, steps=50, seed=3), progress=False)
@@ -295,9 +327,12 @@ def test_beats_all_positive_on_a_small_dataset_within_two_minutes(tmp_path):
     t0 = time.monotonic()
     model = build_model("gvae", config.to_dict())
     train(model, config, d["train"], d["val"], tmp_path / "run", progress=False, meta={"max_agents": 9})
-    assert time.monotonic() - t0 < 120
+    training_s = time.monotonic() - t0
     model, _ = model_from_checkpoint(tmp_path / "run" / "best.pt")
     test = d["test"]
     gvae_f1 = count_edges(predict_edges(model, test) > 0.5, test.adj, test.mask).f1
     all_positive_f1 = count_edges(np.ones_like(test.adj, bool), test.adj, test.mask).f1
+    # The F1 first: the known defect is the graph; on a slow machine the time would fail first
+    # and hide whether the graph changed.
     assert gvae_f1 > all_positive_f1, f"GVAE F1 {gvae_f1:.3f} vs all positive {all_positive_f1:.3f}"
+    assert training_s < 120, f"training took {training_s:.0f} s, the budget is 120 s"
