@@ -103,3 +103,32 @@ def test_sources_pass_pyflakes():
     paths = ["cbc_ws/src", "tests", "tools", "conftest.py"]
     proc = subprocess.run([sys.executable, "-m", "pyflakes", *paths], cwd=REPO, capture_output=True, text=True)
     assert proc.returncode == 0, "pyflakes found:\n" + proc.stdout + proc.stderr
+
+
+def test_ctrl_c_during_a_commands_imports_is_held_until_they_are_over(tmp_path):
+    # An extension module interrupted in its initialisation may turn the KeyboardInterrupt into
+    # an ImportError (numpy did, once); `cbc` holds Ctrl-C while it imports the command's module.
+    (tmp_path / "interrupted_import.py").write_text(
+        "import os, signal, time\n"
+        "os.kill(os.getpid(), signal.SIGINT)\n"
+        "time.sleep(0.2)\n"
+        "FINISHED = True\n"
+        "def main(argv):\n"
+        "    return 0\n")
+    script = (
+        # Python's own SIGINT handler, as an interactive start gets it: a test run started as a
+        # background job (nohup make test &, some CI runners) passes SIGINT on ignored
+        "import importlib.machinery, importlib.util, signal, sys\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+        f"sys.path.insert(0, {str(tmp_path)!r})\n"
+        f"loader = importlib.machinery.SourceFileLoader('cbc_tool', {str(REPO / 'tools' / 'cbc')!r})\n"
+        "cbc = importlib.util.module_from_spec(importlib.util.spec_from_loader('cbc_tool', loader))\n"
+        "loader.exec_module(cbc)\n"
+        "try:\n"
+        "    cbc.dispatch({'x': ('interrupted_import', '')}, ['x'], '', 'command')\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted after the import:', sys.modules['interrupted_import'].FINISHED)\n"
+        "print('handler kept:', signal.getsignal(signal.SIGINT) is signal.default_int_handler)\n")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "interrupted after the import: True" in proc.stdout and "handler kept: True" in proc.stdout
