@@ -3,8 +3,9 @@ their checkpoints, and edge prediction over a dataset split.
 
 A model provides `normalizer` (fitted here on the training split), `loss(x, mask)` ->
 (loss, stats) and `edge_probability(x, mask)` -> [B, T, N, N].  The same code runs on
-CPU and GPU; under `torchrun` (WORLD_SIZE > 1) it trains with DistributedDataParallel,
-each rank on its shard of the training simulations, rank 0 writing checkpoints.
+CPU and GPU; under `torchrun` (WORLD_SIZE > 1) it trains with DistributedDataParallel:
+every epoch one shuffle of the training simulations, the same on every rank, is dealt out
+in equal shares (`rank_share`), rank 0 validates and writes the checkpoints.
 
 Model selection is unsupervised: the checkpoint kept as `best.pt` is the one with the
 lowest validation loss (ELBO for the VAEs); validation F1 is only displayed.
@@ -86,27 +87,43 @@ class TrainResult:
     history: list
 
 
-def _dist_info() -> tuple[int, int]:
+def world_and_rank() -> tuple[int, int]:
+    """(number of processes, this one's rank) as torchrun sets them; (1, 0) without it."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     return world, rank
+
+
+def rank_share(order: np.ndarray, rank: int, world: int) -> np.ndarray:
+    """Rank `rank`'s part of one epoch's shuffled simulation indices, every part equally long.
+
+    DistributedDataParallel all-reduces the gradients at every step, so every rank must run the
+    same number of batches: with unequal parts a rank with one batch more waits for the others
+    (NCCL hangs, gloo fails). The order is wrapped round to a multiple of `world`, as torch's
+    DistributedSampler does; with one rank it is returned unchanged.
+    """
+    per_rank = -(-len(order) // world)
+    return np.resize(order, per_rank * world)[rank::world]
 
 
 def train(model, config, train_traj: Trajectories, val_traj: Trajectories, out_dir: Path,
           device: str = "cpu", resume: bool = False, progress: bool = True, meta: dict | None = None,
           time_limit_s: float | None = None) -> TrainResult:
     """Train `model` with Adam; write out_dir/{last,best}.pt and history.json."""
-    world, rank = _dist_info()
+    world, rank = world_and_rank()
     distributed = world > 1
-    if distributed and not torch.distributed.is_initialized():
+    started_group = distributed and not torch.distributed.is_initialized()
+    if started_group:
         torch.distributed.init_process_group("nccl" if device.startswith("cuda") else "gloo")
         if device.startswith("cuda"):
             device = f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}"
             torch.cuda.set_device(device)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(config.seed + rank)
-    rng = np.random.default_rng(config.seed + 1000 * rank)
+    torch.manual_seed(config.seed + rank)          # the Gumbel noise: a stream per rank
+    # Shuffles and windows: one stream, the same on every rank (every rank draws alike, so the
+    # streams stay together), so that the ranks' shares of an epoch never overlap.
+    rng = np.random.default_rng(config.seed)
     x_train, m_train = trajectories_tensors(train_traj)
     x_val, m_val = trajectories_tensors(val_traj)
     model.normalizer.fit(x_train, m_train)
@@ -129,7 +146,6 @@ def train(model, config, train_traj: Trajectories, val_traj: Trajectories, out_d
         start_epoch, history = ck["epoch"], ck.get("history", [])
         best = min([h["val_loss"] for h in history], default=math.inf)
     net = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
-    shard = np.arange(rank, len(x_train), world)
     t0 = time.monotonic()
     bar = None
     if progress and rank == 0:
@@ -139,7 +155,7 @@ def train(model, config, train_traj: Trajectories, val_traj: Trajectories, out_d
     for epoch in range(start_epoch, config.epochs):
         model.train()
         model.warmup = epoch < getattr(config, "prior_warmup_epochs", 0)
-        order = rng.permutation(shard)
+        order = rank_share(rng.permutation(np.arange(len(x_train))), rank, world)
         losses = []
         for s in range(0, len(order), config.batch_size):
             idx = order[s:s + config.batch_size]
@@ -155,10 +171,15 @@ def train(model, config, train_traj: Trajectories, val_traj: Trajectories, out_d
                 torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
             optimizer.step()
             losses.append(float(loss.detach()))
+        train_loss = float(np.mean(losses))
+        if distributed:                                 # the mean over every rank's batches
+            total = torch.tensor([train_loss], device=device)
+            torch.distributed.all_reduce(total)
+            train_loss = float(total) / world
         if rank == 0:
             val_loss = mean_loss(model, x_val, m_val, config.batch_size, device, config.window)
             counts = evaluate_split(model, val_traj, device=device) if val_traj.adj is not None else EdgeCounts()
-            rec = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "val_loss": val_loss,
+            rec = {"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
                    "val_f1": counts.f1, "val_precision": counts.precision, "val_recall": counts.recall,
                    "seconds": time.monotonic() - t0}
             history.append(rec)
@@ -170,10 +191,17 @@ def train(model, config, train_traj: Trajectories, val_traj: Trajectories, out_d
             if bar is not None:
                 bar.set_postfix(loss=f"{rec['train_loss']:.3g}", val_loss=f"{val_loss:.3g}", val_f1=f"{counts.f1:.3f}")
                 bar.update(1)
-        if time_limit_s is not None and time.monotonic() - t0 > time_limit_s:
+        stop = time_limit_s is not None and time.monotonic() - t0 > time_limit_s
+        if distributed:                                 # rank 0's clock decides for every rank
+            flag = torch.tensor([float(stop)], device=device)
+            torch.distributed.broadcast(flag, 0)
+            stop = bool(flag)
+        if stop:
             break
     if bar is not None:
         bar.close()
+    if started_group:
+        torch.distributed.destroy_process_group()
     return TrainResult(epoch + 1 - start_epoch, time.monotonic() - t0, best, history)
 
 

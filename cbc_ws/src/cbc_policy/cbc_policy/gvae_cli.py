@@ -24,7 +24,7 @@ def cmd_train(args) -> int:
 
     from cbc_sim.dataset import load_dataset
 
-    from .graph_training import build_model, data_fingerprint, train
+    from .graph_training import build_model, data_fingerprint, train, world_and_rank
     from .gvae import GVAEConfig
     data = load_dataset(args.data, splits=("train", "val"), min_steps=MIN_STEPS)
     config = GVAEConfig.preset(args.preset)
@@ -32,7 +32,9 @@ def cmd_train(args) -> int:
         if getattr(args, key) is not None:
             setattr(config, key, getattr(args, key))
     torch.manual_seed(config.seed)
-    torch.set_num_threads(args.threads or os.cpu_count() or 1)
+    # under torchrun the processes on one machine share its cores
+    local_ranks = int(os.environ.get("LOCAL_WORLD_SIZE", "1"))
+    torch.set_num_threads(args.threads or max(1, (os.cpu_count() or 1) // local_ranks))
     model = build_model("gvae", config.to_dict())
     meta = {"max_agents": int(data["train"].n_agents), "dt_s": data["train"].dt, "data": str(args.data),
             "data_fingerprint": data_fingerprint(data["train"]), "preset": args.preset,
@@ -40,6 +42,8 @@ def cmd_train(args) -> int:
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     result = train(model, config, data["train"], data["val"], Path(args.out), device=device, resume=args.resume,
                    meta=meta)
+    if world_and_rank()[1] != 0:                       # rank 0 validates and reports
+        return 0
     last = result.history[-1] if result.history else {}
     print(f"trained {result.epochs_run} epochs in {result.seconds:.0f} s; last val F1 {last.get('val_f1', 0):.3f}; "
           f"checkpoints in {args.out}")
@@ -95,7 +99,8 @@ def build_parser():
                         "posterior fitted to its exact posterior")
     t.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
     t.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available); torchrun for DDP")
-    t.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: all cores)")
+    t.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: all cores, shared out among "
+                   "torchrun's processes)")
     e = cli_util.add_command(sub, "eval", cmd_eval, "edge precision, recall and F1 on a split")
     e.add_argument("--ckpt", required=True, help="run directory or checkpoint file")
     e.add_argument("--data", required=True, help="dataset directory")
