@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import warnings
+from pathlib import Path
 
 import pytest
 
@@ -43,22 +45,30 @@ def test_a_model_made_for_another_profile_is_refused(tmp_path):
     assert "cbc detector train --profile paper" in proc.stderr
 
 
-def test_robot_mode_starts_one_robots_five_nodes_and_stops_cleanly(tmp_path):
+FITTED_ESTIMATOR_PARAMS = "/**:\n  ros__parameters:\n    sigma_mu2: 3.3e-06\n    sigma_omega2: 4.4e-05\n"
+
+
+def run_robot_mode(tmp_path, *extra) -> tuple[str, Path]:
+    """`cbc launch --robot-id 1` with a fitted noise model on top of the estimator's configuration
+    (cbc plkf fit-noise writes such files), stopped by SIGINT after 8 s: (its output, run folder)."""
     import signal
     import time
-    # with a fitted noise model on top of the estimator's configuration (cbc plkf fit-noise writes such files)
     fitted = tmp_path / "fitted.yaml"
-    fitted.write_text("/**:\n  ros__parameters:\n    sigma_mu2: 3.3e-06\n    sigma_omega2: 4.4e-05\n")
+    fitted.write_text(FITTED_ESTIMATOR_PARAMS)
     proc = subprocess.Popen(["cbc", "launch", "--robot-id", "1", "--run-dir", str(tmp_path / "runs"),
-                             "--params", f"estimator={fitted}"],
+                             "--params", f"estimator={fitted}", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     time.sleep(8.0)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=20)       # a launcher that hangs on stopping fails here
     assert proc.returncode == 0, out
-    # Every node stops on the launcher's SIGINT within its 5 s grace; none waits for its SIGKILL.
-    # (No wall-clock bound here: the launcher's own exit after its nodes' took the whole stop to
-    # 5.10 s once on a loaded machine, with every node stopped on SIGINT.)
+    return out, next((tmp_path / "runs").glob("launch_*"))
+
+
+def assert_stopped_on_sigint(out: str, processes: int) -> None:
+    """Every process stopped on the launcher's SIGINT within its 5 s grace; none waited for its SIGKILL.
+    (No wall-clock bound: the launcher's own exit after its nodes' took the whole stop to 5.10 s
+    once on a loaded machine, with every node stopped on SIGINT.)"""
     if "killed:" in out:
         # One exception, rare and not understood (README, "Running the swarm"): a node that took
         # its clean way out and hangs inside rclpy's own destroy_node (CI once, 1 in 100 local
@@ -68,15 +78,33 @@ def test_robot_mode_starts_one_robots_five_nodes_and_stops_cleanly(tmp_path):
                               for st in stacks), out
         warnings.warn(f"a node hung in rclpy's destroy_node and was killed:\n{out}")
     else:
-        assert "5 of 5 processes stopped on SIGINT within" in out, out
-    logs = sorted(p.name for p in (tmp_path / "runs").glob("launch_*/logs/*.log"))
-    assert logs == [f"robot_1_{n}.log" for n in ("attention", "controller", "detector", "estimator", "stitcher")]
-    estimator_log = next((tmp_path / "runs").glob("launch_*/logs/robot_1_estimator.log")).read_text()
-    assert "sigma_mu2 3.3e-06," in estimator_log and "sigma_omega2 4.4e-05 rad^2" in estimator_log
-    assert not any(p.name == "sim.log" for p in (tmp_path / "runs").rglob("*.log"))
-    # Every process has exited: no process of this run is left.
+        assert f"{processes} of {processes} processes stopped on SIGINT within" in out, out
     left = running_nodes()
     assert left == [], f"orphan processes: {left}"
+
+
+def test_robot_mode_starts_one_robots_five_nodes_and_stops_cleanly(tmp_path):
+    out, run = run_robot_mode(tmp_path)
+    assert_stopped_on_sigint(out, 5)
+    logs = sorted(p.name for p in run.glob("logs/*.log"))
+    assert logs == [f"robot_1_{n}.log" for n in ("attention", "controller", "detector", "estimator", "stitcher")]
+    estimator_log = (run / "logs" / "robot_1_estimator.log").read_text()
+    assert "sigma_mu2 3.3e-06," in estimator_log and "sigma_omega2 4.4e-05 rad^2" in estimator_log
+    assert not any(p.name == "sim.log" for p in (tmp_path / "runs").rglob("*.log"))
+
+
+def test_single_process_robot_mode_runs_the_five_nodes_in_one_process_each_with_its_parameters(tmp_path):
+    out, run = run_robot_mode(tmp_path, "--single-process")
+    assert_stopped_on_sigint(out, 1)
+    assert sorted(p.name for p in run.glob("logs/*.log")) == ["robot_1.log"]
+    log = (run / "logs" / "robot_1.log").read_text()
+    for node in ("stitcher", "detector", "attention", "estimator", "controller"):
+        assert f"[robot_1.{node}]:" in log, f"{node} did not start:\n{log}"
+    # the detector and the attention node both call their file `model`: each its own section
+    assert re.search(r"\[robot_1\.detector\]: model \S*detector_cpu\.onnx", log), log
+    assert re.search(r"\[robot_1\.attention\]: model \S*attention_cpu\.onnx", log), log
+    assert "sigma_mu2 3.3e-06," in log and "sigma_omega2 4.4e-05 rad^2" in log
+    assert "[robot_1.stitcher]: 4 cameras (camera_0/image_raw," in log
 
 
 def test_a_second_simulation_on_the_same_ros_domain_is_refused(tmp_path, ros_processes):
@@ -132,6 +160,22 @@ def test_a_process_that_ignores_sigint_is_named_and_killed(tmp_path, capsys):
     stacks = out.split(f"last lines of {tmp_path / 'stubborn.log'} (its stacks at the SIGUSR1):", 1)[1]
     assert "most recent call first" in stacks and 'File "<string>", line 1 in <module>' in stacks, out
     assert ignores.popen.returncode is not None and stops.popen.returncode is not None
+
+
+def test_a_crashing_node_is_restarted_up_to_the_limit_then_the_launch_stops(tmp_path, capsys):
+    import sys
+    from cbc_policy.launcher import LaunchPlan, Launcher, Proc
+    starts = tmp_path / "starts"
+    crashy = Proc("crashy", [sys.executable, "-c", f"open({str(starts)!r}, 'a').write('x'); raise SystemExit(3)"],
+                  tmp_path / "crashy.log")
+    sim = Proc("sim", [sys.executable, "-c", "import signal, time; signal.signal(signal.SIGINT, "
+                       "signal.default_int_handler); time.sleep(60)"], tmp_path / "sim.log")
+    assert Launcher(LaunchPlan(procs=[crashy, sim], run_dir=tmp_path), max_restarts=2).run() == 1
+    out = capsys.readouterr().out
+    assert starts.read_text() == "xxx"                   # the first start and two restarts
+    assert "process crashy exited with 3" in out and "restarting crashy (2/2)" in out
+    assert "crashy crashed 3 times (limit 2 restarts); stopping" in out
+    assert sim.popen.returncode is not None              # the rest of the launch stopped with it
 
 
 def test_with_cbc_launch_gdb_a_stuck_process_gets_its_native_stacks_dumped(tmp_path, capsys, monkeypatch):

@@ -44,6 +44,8 @@ class AttentionNode(Node):
         self.bad_log = Throttle(1.0)
         self.stats = ComputeStats()
         add_stats_reporting(self, self.stats)
+        self.get_logger().info(f"model {model} (input {self.size[1]}x{self.size[0]} px), selection threshold "
+                               f"{self.threshold:g}")
 
     def on_image(self, msg: Image) -> None:
         try:

@@ -95,6 +95,11 @@ class DetectorNode(Node):
         self.bad_log, self.waiting_log = Throttle(1.0), Throttle(1.0)
         self.stats = ComputeStats()
         add_stats_reporting(self, self.stats)
+        cfg = self.detector.config
+        self.get_logger().info(f"model {model} (input {cfg.input_width}x{cfg.input_height} px, score threshold "
+                               f"{cfg.score_threshold:g}), camera profile {profile}, panorama "
+                               f"{self.panorama.width_px}x{self.panorama.height_px} px, camera stamps "
+                               f"{'on' if use_camera_stamps else 'off'}")
 
     def on_camera_stamps(self, msg: CameraStamps) -> None:
         if len(msg.camera_stamps) != len(self.rig.cameras):

@@ -57,6 +57,10 @@ class StitcherNode(Node):
         self.stats = ComputeStats()
         add_stats_reporting(self, self.stats)
         self.create_timer(0.01, self.check_late, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f"{len(self.rig.cameras)} cameras ({', '.join(c.topic for c in self.rig.cameras)}), "
+                               f"profile {profile}, panorama {self.rig.panorama.width_px}x"
+                               f"{self.rig.panorama.height_px} px in {self.frame_id}, wait {wait_s:g} s, "
+                               f"frames up to {max_age_s:g} s old")
 
     def on_frame(self, k: int, msg: Image) -> None:
         cam = self.rig.cameras[k]
