@@ -36,37 +36,24 @@ def test_three_robots_full_chain_lockstep(tmp_path):
     left = running_nodes()
     assert left == [], f"orphan processes: {left}"
     from cbc_sim.bag import open_bag, read_messages
-    from cbc_sim.params import SimParams
-    from cbc_sim.ros_convert import capture_age_s, stamp_to_ns, swarm_state_arrays
+    from cbc_sim.ros_convert import capture_age_s, swarm_state_arrays
     reader = open_bag(bag)
     cmd_times = {1: [], 2: []}
     for topic, t, _ in read_messages(reader, ["/robot_1/cmd_vel", "/robot_2/cmd_vel"]):
         cmd_times[int(topic.split("/")[1][-1])].append(t * 1e-9)
-    # each selected detection carries its own camera's capture time: a simulator step less that
-    # camera's delay (a box across two neighbouring cameras' seam: the mean of theirs). The
-    # frames of one panorama are mostly of one step, but not always: on a loaded machine the
-    # stitcher goes on after wait_s with a late camera's previous frame (a fresh-clone run had 2
-    # of 2276 detections so, ages 14.58 and 20.83 ms), so the check is of the step grid.
-    step_ms = 1e3 * SimParams().dt_s
+    # each selected detection carries its own camera's capture time: the panorama's newest less
+    # that camera's delay (a box across two neighbouring cameras' seam: the mean of theirs). In
+    # lockstep every panorama is of one step's frames: the stitcher waits for a late camera
+    # instead of taking its previous frame (before it did, a fresh-clone run had 2 of 2276
+    # detections with ages 14.58 and 20.83 ms).
+    ages_ms = {round(1e3 * capture_age_s(m.header.stamp, d.header.stamp), 2)
+               for _, _, m in read_messages(reader, ["/robot_1/selected", "/robot_2/selected"])
+               if m.header.stamp.sec > 0 for d in m.detections}
     n = len(CAMERA_DELAYS_S)
-    single = [1e3 * d for d in CAMERA_DELAYS_S]
-    seam = [1e3 * (CAMERA_DELAYS_S[k] + CAMERA_DELAYS_S[(k + 1) % n]) / 2 for k in range(n)]
-
-    def on_grid(t_ms, offset_ms, period_ms):
-        r = (t_ms + offset_ms) % period_ms
-        return min(r, period_ms - r) < 0.002                  # ns stamps, halved for a seam
-
-    ages_ms, off_grid = set(), []
-    for _, _, m in read_messages(reader, ["/robot_1/selected", "/robot_2/selected"]):
-        if m.header.stamp.sec == 0:
-            continue
-        for d in m.detections:
-            t_ms = stamp_to_ns(d.header.stamp) * 1e-6
-            ages_ms.add(round(1e3 * capture_age_s(m.header.stamp, d.header.stamp), 2))
-            if not (any(on_grid(t_ms, o, step_ms) for o in single) or any(on_grid(t_ms, o, step_ms / 2) for o in seam)):
-                off_grid.append(round(t_ms, 3))
-    assert not off_grid, f"capture stamps on no camera's step grid (ms): {off_grid[:10]}"
+    possible = {round(1e3 * d, 2) for d in CAMERA_DELAYS_S} | {
+        round(1e3 * (CAMERA_DELAYS_S[k] + CAMERA_DELAYS_S[(k + 1) % n]) / 2, 2) for k in range(n)}
     assert len(ages_ms) >= 2, ages_ms                          # per camera, not the panorama's stamp
+    assert ages_ms <= possible, f"capture ages of frames from another step (ms): {sorted(ages_ms - possible)}"
     states = [swarm_state_arrays(m)["pos"] for _, _, m in read_messages(reader, ["/swarm/ground_truth"])]
     reader.close()
     for robot, times in cmd_times.items():

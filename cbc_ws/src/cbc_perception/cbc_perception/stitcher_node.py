@@ -12,6 +12,14 @@ is older than `max_frame_age_s`, otherwise nothing is published and a warning na
 missing camera (at most once a second): frame_sync.FrameSync.  Frames of the wrong size or
 encoding are dropped with one log line a second.
 
+lockstep:=true (with sim_node's lockstep, as `cbc launch --lockstep` sets it): a late camera is
+waited for up to `lockstep_timeout_s` instead of `wait_s`.  The simulator sends every camera's
+frame of a step at once and steps only when the robots answered, so a camera is late only
+because the machine is busy (or its frame was lost, and the simulator sends it again after its
+`lockstep_resend_s`); with the short `wait_s` such a panorama took that camera's previous frame,
+and a closed-loop result depended on CPU speed (2 of 2276 detections in a 20-s three-robot run
+on 2 cores, 2026-12-23).
+
     ros2 run cbc_perception stitcher_node --ros-args -r __ns:=/robot_1 -p use_sim_time:=true
 """
 
@@ -41,6 +49,13 @@ class StitcherNode(Node):
         profile = declare(self, "camera_profile", "cpu", "profile of the camera YAML (cpu | paper)")
         max_age_s = declare(self, "max_frame_age_s", 0.2, "reuse a camera's last frame up to this age, s", 0.0)
         wait_s = declare(self, "wait_s", 0.05, "wall time to wait for a late camera before stitching, s", 0.0)
+        lockstep = declare(self, "lockstep", False, "sim_node's lockstep: wait for every camera's frame of a "
+                           "step, up to lockstep_timeout_s instead of wait_s")
+        lockstep_timeout_s = declare(self, "lockstep_timeout_s", 5.0, "lockstep: wall time to wait for a late "
+                                     "camera (beyond sim_node's lockstep_resend_s, so a lost frame's resend comes "
+                                     "in time), s", 0.0)
+        if lockstep:
+            wait_s = lockstep_timeout_s
         self.frame_id = declare(self, "frame_id", "", "frame of the outputs; empty = <namespace>/base_link")
         self.rig = load_rig(camera_file or None, profile)
         self.stitcher = Stitcher(self.rig)
@@ -59,8 +74,8 @@ class StitcherNode(Node):
         self.create_timer(0.01, self.check_late, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"{len(self.rig.cameras)} cameras ({', '.join(c.topic for c in self.rig.cameras)}), "
                                f"profile {profile}, panorama {self.rig.panorama.width_px}x"
-                               f"{self.rig.panorama.height_px} px in {self.frame_id}, wait {wait_s:g} s, "
-                               f"frames up to {max_age_s:g} s old")
+                               f"{self.rig.panorama.height_px} px in {self.frame_id}, wait {wait_s:g} s"
+                               f"{' (lockstep)' if lockstep else ''}, frames up to {max_age_s:g} s old")
 
     def on_frame(self, k: int, msg: Image) -> None:
         cam = self.rig.cameras[k]
