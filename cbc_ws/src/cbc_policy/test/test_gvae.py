@@ -316,8 +316,9 @@ def test_infer_writes_graph_bag_from_sample(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason="known defect (issue 4): with 160 training simulations (24 epochs, "
-                   "127 s on the 2-core sandbox, 2026-12-23) the posterior is still 'every edge on', F1 equal to all "
-                   "positive; on the 1600-simulation benchmark it leaves that state after 2 epochs and reaches F1 0.52")
+                   "127 s on the 2-core sandbox, 2026-12-23; 29 s on a faster one) the posterior is still 'every edge on', "
+                   "F1 equal to all positive, and 104 epochs in the whole 120 s on that faster machine end the same "
+                   "(2026-12-24); on the 1600-simulation benchmark it leaves that state after 2 epochs and reaches F1 0.52")
 def test_beats_all_positive_on_a_small_dataset_within_two_minutes(tmp_path):
     import time
     write_dataset(tmp_path / "d", SimParams(), DatasetSpec(sims=200, steps=50, seed=3), progress=False)
