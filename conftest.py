@@ -193,6 +193,37 @@ def play_bag_through(start, bag: Path, package: str, name: str, params: dict, ro
         reader.close()
 
 
+def neighbour_tuples(msg) -> list:
+    """(track id, x, y, vx, vy) of every neighbour of a NeighborArray, for exact comparisons."""
+    return [(n.track_id, n.position.x, n.position.y, n.velocity.x, n.velocity.y) for n in msg.neighbors]
+
+
+def estimator_replay(frames: list, odometry: dict, settings, odometry_lag_steps: int = 0) -> dict:
+    """{frame stamp ns: neighbour_tuples} of `selected` messages replayed in order through a
+    Tracker with `settings` (estimator_parameters.EstimatorSettings), each frame with the
+    odometry of its own step: the first message of `odometry` ({stamp ns: Twist}) at or after the
+    frame's stamp, or odometry_lag_steps messages before that one (what a frame handled before
+    its odometry gets)."""
+    import numpy as np
+
+    from cbc_estimation.estimator_node import frame_detections
+    from cbc_estimation.tracks import Tracker
+    from cbc_sim.ros_convert import stamp_to_ns
+    tracker = Tracker(settings.params, imm=settings.imm, **settings.tracker_options)
+    stamps = np.array(sorted(odometry), np.int64)
+    out = {}
+    for m in frames:
+        t_ns = stamp_to_ns(m.header.stamp)
+        k = int(np.searchsorted(stamps, t_ns)) - odometry_lag_steps
+        if 0 <= k < len(stamps):
+            tw = odometry[int(stamps[k])]
+            tracker.set_odometry(np.array([tw.linear.x, tw.linear.y, tw.linear.z]), tw.angular.z)
+        tracks = tracker.step(t_ns * 1e-9, frame_detections(m))
+        out[t_ns] = [(tr.track_id, *tr.filter.position[:2], *tr.filter.velocity[:2])
+                     for tr in tracks if tr.hits >= settings.min_hits]
+    return out
+
+
 def _param_text(value) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"

@@ -10,7 +10,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from conftest import REPO, play_bag_through
+from conftest import REPO, estimator_replay, neighbour_tuples, play_bag_through
 
 from cbc_estimation.plkf import PLKFParams
 from cbc_estimation.synthetic import noisy_detection
@@ -25,14 +25,16 @@ OBSERVER = 1
 
 
 def write_detection_bag(path, seconds=4.0, bad_every=25, ground_truth_every=0, azimuth_bias_rad=0.0,
-                        false_every=0, visible_only=False, odometry=True, repeat_every=0):
+                        false_every=0, visible_only=False, odometry=True, repeat_every=0, odometry_late_ns=0):
     """Robot OBSERVER's odometry and `selected` detections of its neighbours within 3 m at the
     PLKF's noise model (every bad_every-th frame one bad field angle), 30 Hz; returns {stamp:
     true relative positions}.  For cbc plkf fit-noise: ground_truth_every > 0 writes
     /swarm/ground_truth every that many frames, azimuth_bias_rad turns every bearing, false_every
     adds a box on no robot every that many frames, visible_only leaves out robots hidden behind
     nearer ones (the set fit-noise labels), odometry=False leaves the odometry out, repeat_every
-    writes every that many frames' detections twice (as sim_node's lockstep re-sends a frame)."""
+    writes every that many frames' detections twice (as sim_node's lockstep re-sends a frame),
+    odometry_late_ns > 0 plays each odometry message that long after its frame (its stamp is the
+    frame's: a node busy when both came in may take the frame first)."""
     sim = SimParams()
     sim.scenario.name = "two_groups"
     swarm = make_swarm(sim.validate(), 1, np.random.default_rng(0))
@@ -66,7 +68,7 @@ def write_detection_bag(path, seconds=4.0, bad_every=25, ground_truth_every=0, a
                               swarm_state_msg(t_ns, np.arange(swarm.n_agents), pos, yaw, swarm.vel[0],
                                               np.zeros(swarm.n_agents), swarm.group[0], None))
             if odometry:
-                bag.write_msg(f"/robot_{OBSERVER}/odom", t_ns,
+                bag.write_msg(f"/robot_{OBSERVER}/odom", t_ns + odometry_late_ns,
                               odometry_msg(t_ns, f"robot_{OBSERVER}/base_link", pos[OBSERVER], yaw[OBSERVER], cmd))
             for _ in range(2 if repeat_every and k % repeat_every == repeat_every - 1 else 1):
                 bag.write_msg(f"/robot_{OBSERVER}/selected", t_ns,
@@ -89,11 +91,13 @@ BIAS_STATES = {"bias_sigma_mu2": 1.6e-6, "bias_sigma_el2": 1.4e-6, "bias_sigma_o
                "bias_consider": True}
 
 
-def play_through_estimator(ros_processes, tmp_path, params: dict) -> tuple:
-    """Play tmp_path/detections (write_detection_bag) into a real estimator_node with `params`;
-    (the stopped estimator process, its recorded NeighborArray messages in order)."""
-    return play_bag_through(ros_processes, tmp_path / "detections", "cbc_estimation", "estimator_node", params,
-                            ["-r", f"__ns:=/robot_{OBSERVER}"], f"/robot_{OBSERVER}/neighbors", tmp_path / "neighbors")
+def play_through_estimator(ros_processes, tmp_path, params: dict, bag=None) -> tuple:
+    """Play `bag` (default tmp_path/detections, from write_detection_bag) into a real
+    estimator_node with `params`; (the stopped estimator process, its recorded NeighborArray
+    messages in order, also in tmp_path/neighbors)."""
+    return play_bag_through(ros_processes, bag or tmp_path / "detections", "cbc_estimation", "estimator_node",
+                            params, ["-r", f"__ns:=/robot_{OBSERVER}"], f"/robot_{OBSERVER}/neighbors",
+                            tmp_path / "neighbors")
 
 
 @pytest.mark.parametrize("motion_model,filter_params", [("plkf", {"sigma_yaw2": 0.0}), ("imm", {"sigma_yaw2": 0.18}),
@@ -116,6 +120,38 @@ def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path, mo
     assert errors and np.median(errors) < 0.08
     ids = {n.track_id for m in msgs[-30:] for n in m.neighbors}
     assert len(ids) <= 4        # stable ids: the observer sees at most 4 robots
+
+
+def test_in_lockstep_a_frame_that_comes_before_its_odometry_waits_for_it(ros_processes, tmp_path):
+    from cbc_estimation.estimator_parameters import estimator_settings
+    from cbc_sim.bag import open_bag, read_messages
+    # every odometry message 15 ms of bag time (30 ms at the player's half speed) after its frame
+    write_detection_bag(tmp_path / "detections", seconds=1.0, odometry_late_ns=15_000_000)
+    reader = open_bag(tmp_path / "detections")
+    odometry, frames = {}, []
+    for topic, _, m in read_messages(reader, [f"/robot_{OBSERVER}/odom", f"/robot_{OBSERVER}/selected"]):
+        if topic.endswith("/odom"):
+            odometry[stamp_to_ns(m.header.stamp)] = m.twist.twist
+        else:
+            frames.append(m)
+    reader.close()
+    settings = estimator_settings({})
+    own, previous = estimator_replay(frames, odometry, settings), estimator_replay(frames, odometry, settings, 1)
+    assert own != previous          # the robot turns and speeds up: which odometry matters
+
+    def published(lockstep: bool) -> dict:
+        est, msgs = play_through_estimator(ros_processes, tmp_path / ("lockstep" if lockstep else "free"),
+                                           {"lockstep": lockstep}, bag=tmp_path / "detections")
+        assert f"lockstep {str(lockstep)}" in est.output(), est.output()[-2000:]
+        return {stamp_to_ns(m.header.stamp): neighbour_tuples(m) for m in msgs}
+
+    held = published(True)
+    assert len(held) >= 0.9 * len(frames) and all(held[t] == own[t] for t in held), \
+        [t for t in held if held[t] != own[t]][:5]
+    # Without lockstep the frame is taken at once, with the odometry before its own: the race
+    # that the test above provokes is real, and lockstep is what removes it.
+    free = published(False)
+    assert len(free) >= 0.9 * len(frames) and all(free[t] == previous[t] for t in free)
 
 
 def test_a_repeated_frame_gets_the_same_neighbours_and_no_second_update(ros_processes, tmp_path):

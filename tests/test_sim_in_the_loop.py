@@ -10,7 +10,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from conftest import running_nodes
+from conftest import REPO, estimator_replay, neighbour_tuples, running_nodes
 
 DURATION_S = 20.0
 COLLISION_M = 0.3
@@ -25,7 +25,7 @@ def test_three_robots_full_chain_lockstep(tmp_path):
     delays.write_text(f"/**:\n  ros__parameters:\n    camera_delays_s: {CAMERA_DELAYS_S}\n")
     cmd = ["cbc", "launch", "--robots", "3", "--scenario", "two_groups", "--mode", "cloned", "--lockstep",
            "--duration", str(DURATION_S), "--record", str(bag), "--params", f"sim={delays}",
-           "--record-topics", "/swarm/ground_truth,/robot_*/cmd_vel,/robot_*/selected",
+           "--record-topics", "/swarm/ground_truth,/robot_*/cmd_vel,/robot_*/selected,/robot_*/neighbors,/robot_*/odom",
            "--run-dir", str(tmp_path / "runs"), "--seed", "3"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     logs = sorted((tmp_path / "runs").rglob("*.log"))
@@ -54,6 +54,8 @@ def test_three_robots_full_chain_lockstep(tmp_path):
         round(1e3 * (CAMERA_DELAYS_S[k] + CAMERA_DELAYS_S[(k + 1) % n]) / 2, 2) for k in range(n)}
     assert len(ages_ms) >= 2, ages_ms                          # per camera, not the panorama's stamp
     assert ages_ms <= possible, f"capture ages of frames from another step (ms): {sorted(ages_ms - possible)}"
+    for robot in (1, 2):
+        assert_estimates_are_the_replay_with_each_frames_own_odometry(reader, robot)
     states = [swarm_state_arrays(m)["pos"] for _, _, m in read_messages(reader, ["/swarm/ground_truth"])]
     reader.close()
     for robot, times in cmd_times.items():
@@ -66,3 +68,33 @@ def test_three_robots_full_chain_lockstep(tmp_path):
     d = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)[:, [0, 0, 1], [1, 2, 2]]
     assert d.min() > COLLISION_M, f"robots came {d.min():.2f} m close"
     assert d.max() < DIVERGENCE_M, f"group I spread to {d.max():.2f} m"
+
+
+
+def assert_estimates_are_the_replay_with_each_frames_own_odometry(reader, robot: int) -> None:
+    """In lockstep the estimator takes every frame with the odometry of its own step, whatever
+    order the two topics' messages came in: its neighbours are, to the last bit, those of the
+    recorded frames replayed through a Tracker with that odometry (one frame handled with the
+    step before's changed a velocity estimate by 0.15 m/s in a 30-s run, 2026-12-24)."""
+    from cbc_estimation.estimator_parameters import estimator_settings
+    from cbc_estimation.replay import read_parameter_files
+    from cbc_sim.bag import read_messages
+    from cbc_sim.ros_convert import stamp_to_ns
+    ns = f"/robot_{robot}"
+    odometry, frames, published = {}, [], {}
+    for topic, _, m in read_messages(reader, [f"{ns}/odom", f"{ns}/selected", f"{ns}/neighbors"]):
+        t_ns = stamp_to_ns(m.header.stamp)
+        if topic.endswith("/odom"):
+            odometry[t_ns] = m.twist.twist
+        elif topic.endswith("/selected"):
+            if not frames or stamp_to_ns(frames[-1].header.stamp) != t_ns:     # a re-sent frame once
+                frames.append(m)
+        else:
+            published[t_ns] = neighbour_tuples(m)
+    settings = estimator_settings(read_parameter_files([REPO / "config" / "launch" / "estimator.yaml"]))
+    # the frame's stamp is its newest camera's capture, delay 0: the step's own odometry's stamp
+    replayed = estimator_replay(frames, odometry, settings)
+    compared = [t for t in published if t in replayed]
+    assert len(compared) >= 0.9 * len(frames) and len(compared) > 100, (len(compared), len(frames))
+    for t in compared:
+        assert published[t] == replayed[t], f"{ns} at {t * 1e-9:.4f} s: {published[t]} != {replayed[t]}"

@@ -17,6 +17,13 @@ the chain may repeat one it had answered) gets the previous neighbours again: me
 the same detections twice would shrink the covariances for nothing.
 `motion_model:=imm` tracks each neighbour with an IMM of PLKFs (cbc_estimation.imm) instead
 of the paper's single PLKF.
+The tracker takes out the robot's own motion with the latest odometry.  Odometry and frames come
+on two topics, so when the node was busy and both wait, a frame can be handled before the
+odometry of its own step.  lockstep:=true (with sim_node's lockstep, as `cbc launch --lockstep`
+sets it) holds such a frame until an odometry message stamped at or after it has come (up to
+`lockstep_timeout_s` of wall time): in one 30-s five-robot run a single frame handled with the
+step before's odometry moved a neighbour's velocity estimate by 0.15 m/s, and the run parted
+from an identical one from there (2026-12-24).
 
     ros2 run cbc_estimation estimator_node --ros-args -r __ns:=/robot_1 -p use_sim_time:=true
 """
@@ -26,6 +33,9 @@ from __future__ import annotations
 import numpy as np
 from cbc_msgs.msg import DetectionArray, Neighbor, NeighborArray
 from nav_msgs.msg import Odometry
+import time
+
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
@@ -36,6 +46,13 @@ from .estimator_parameters import ESTIMATOR_PARAMETERS, estimator_settings
 from .tracks import Detection, Tracker
 
 
+def frame_detections(msg: DetectionArray) -> list[Detection]:
+    """The tracker's detections of one `selected` frame (attention 1 where the message has none)."""
+    return [Detection(np.array([d.bearing.x, d.bearing.y, d.bearing.z]), float(d.field_angle_rad),
+                      float(d.attention) if d.attention >= 0 else 1.0, capture_age_s(msg.header.stamp, d.header.stamp))
+            for d in msg.detections]
+
+
 class EstimatorNode(Node):
     def __init__(self) -> None:
         super().__init__("estimator")
@@ -43,6 +60,10 @@ class EstimatorNode(Node):
         for p in ESTIMATOR_PARAMETERS:
             values[p.name] = declare(self, p.name, p.default_given(values), p.description, p.lo, p.hi)
         settings = estimator_settings(values)
+        self.lockstep = declare(self, "lockstep", False, "sim_node's lockstep: a frame that comes before the "
+                                "odometry of its step waits for it")
+        self.lockstep_timeout_s = declare(self, "lockstep_timeout_s", 5.0, "lockstep: longest wall-time wait "
+                                          "for a frame's odometry, s", 0.0)
         params, self.min_hits, self.frame_id = settings.params, settings.min_hits, settings.frame_id
         self.tracker = Tracker(params, imm=settings.imm, **settings.tracker_options)
         self.pub = self.create_publisher(NeighborArray, "neighbors", QoSProfile(depth=10))
@@ -57,10 +78,16 @@ class EstimatorNode(Node):
         self.last_out: NeighborArray | None = None
         self.repeats = 0
         self.repeat_log = Throttle(5.0)
+        self.odom_ns = -1                          # stamp of the latest odometry
+        self.held: DetectionArray | None = None    # lockstep: a frame waiting for its odometry
+        self.held_wall_s = 0.0
+        self.held_log = Throttle(1.0)
+        if self.lockstep:
+            self.create_timer(0.05, self.release_late, clock=Clock(clock_type=ClockType.STEADY_TIME))
         options = settings.tracker_options
         self.get_logger().info(f"motion model {settings.motion_model}, track timeout {options['timeout_s']} s, "
                                f"gate probability {options['gate_probability']}, min_hits {self.min_hits}, "
-                               f"capture stamps {'on' if options['capture_stamps'] else 'off'}")
+                               f"capture stamps {'on' if options['capture_stamps'] else 'off'}, lockstep {self.lockstep}")
         # the measurement model, so that a fitted parameters file (cbc plkf fit-noise) shows in the log
         bias = (f"bias states {params.bias_sigma_mu2:.4g} / {params.bias_sigma_el2:.4g} / "
                 f"{params.bias_sigma_omega2:.4g} rad^2, {params.bias_time_s:.4g} s"
@@ -71,8 +98,37 @@ class EstimatorNode(Node):
     def on_odom(self, msg: Odometry) -> None:
         t = msg.twist.twist
         self.tracker.set_odometry(np.array([t.linear.x, t.linear.y, t.linear.z]), t.angular.z)
+        self.odom_ns = stamp_to_ns(msg.header.stamp)
+        if self.held is not None and self.odom_ns >= stamp_to_ns(self.held.header.stamp):
+            self.process(self.take_held())
 
     def on_detections(self, msg: DetectionArray) -> None:
+        if self.lockstep:
+            if self.held is not None:
+                if msg.header.stamp == self.held.header.stamp:
+                    return                       # sent again while it waits: answered once it is handled
+                self.process(self.take_held())   # a newer frame came first: its odometry is not coming
+            if self.odom_ns < stamp_to_ns(msg.header.stamp):
+                self.held, self.held_wall_s = msg, time.monotonic()
+                return
+        self.process(msg)
+
+    def take_held(self) -> DetectionArray:
+        msg, self.held = self.held, None
+        return msg
+
+    def release_late(self) -> None:
+        """lockstep: a frame held for longer than lockstep_timeout_s is handled with the latest odometry."""
+        if self.held is None or time.monotonic() - self.held_wall_s < self.lockstep_timeout_s:
+            return
+        if self.held_log():
+            self.get_logger().warning(f"lockstep: no odometry for the frame at {stamp_to_ns(self.held.header.stamp) * 1e-9:.3f} s "
+                                      f"within {self.lockstep_timeout_s:g} s; tracking it with the latest "
+                                      f"({'none' if self.odom_ns < 0 else f'{self.odom_ns * 1e-9:.3f} s'})")
+        self.process(self.take_held())
+
+    def process(self, msg: DetectionArray) -> None:
+        """Track one frame's detections and publish the neighbours (a repeated frame: the last ones again)."""
         if self.last_out is not None and msg.header.stamp == self.last_out.header.stamp:
             self.repeats += 1
             self.pub.publish(self.last_out)
@@ -80,11 +136,8 @@ class EstimatorNode(Node):
                 self.get_logger().info(f"{self.repeats} repeated frame(s) answered with their neighbours again")
             return
         with Timed(self.stats):
-            dets = [Detection(np.array([d.bearing.x, d.bearing.y, d.bearing.z]), float(d.field_angle_rad),
-                              float(d.attention) if d.attention >= 0 else 1.0,
-                              capture_age_s(msg.header.stamp, d.header.stamp)) for d in msg.detections]
             t_ns = stamp_to_ns(msg.header.stamp)
-            tracks = self.tracker.step(t_ns * 1e-9, dets)
+            tracks = self.tracker.step(t_ns * 1e-9, frame_detections(msg))
             out = NeighborArray()
             out.header.stamp = msg.header.stamp
             out.header.frame_id = self.frame_id or msg.header.frame_id

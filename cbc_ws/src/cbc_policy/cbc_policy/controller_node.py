@@ -15,8 +15,9 @@ own velocity from `odom` (see cbc_policy.policy).
 
 lockstep:=true (with sim_node's lockstep): ticks follow the /clock messages exactly (see
 cbc_policy.tick_schedule) and a tick's command waits until the
-neighbours of that tick's camera frame have arrived (at most `lockstep_timeout_s` of
-wall time), so that closed-loop runs do not depend on CPU speed.
+neighbours of that tick's camera frame and the odometry of that tick's step have arrived (at
+most `lockstep_timeout_s` of wall time), so that closed-loop runs do not depend on CPU speed
+(the odometry comes on a topic of its own, and a busy node can see the neighbours first).
 
     ros2 run cbc_policy controller_node --ros-args -r __ns:=/robot_1 -p use_sim_time:=true \\
         -p policy_file:=models/policy_cpu.npz
@@ -75,6 +76,7 @@ class ControllerNode(Node):
         self.neighbors_ns = -1
         self.own_velocity = np.zeros(2)
         self.odom_seen = False
+        self.odom_ns = -1
         self.pending_ns = None
         self.pending_wall = 0.0
         self.reject_log = Throttle(1.0)
@@ -97,8 +99,11 @@ class ControllerNode(Node):
     def on_odom(self, msg: Odometry) -> None:
         v = np.array([msg.twist.twist.linear.x, msg.twist.twist.linear.y])
         self.odom_seen = True
+        self.odom_ns = stamp_to_ns(msg.header.stamp)
         if np.isfinite(v).all():
             self.own_velocity = v
+        if self.lockstep:
+            self.try_publish()
 
     def on_neighbors(self, msg: NeighborArray) -> None:
         values = [c for n in msg.neighbors for c in (n.position.x, n.position.y, n.velocity.x, n.velocity.y,
@@ -130,12 +135,15 @@ class ControllerNode(Node):
     def try_publish(self, force: bool = False) -> None:
         if self.pending_ns is None:
             return
-        if self.lockstep and not force and self.neighbors_ns < self.pending_ns - 0.5e9 / self.rate_hz:
+        half_tick_ns = 0.5e9 / self.rate_hz
+        missing = [name for name, stamp_ns in (("neighbours", self.neighbors_ns), ("odometry", self.odom_ns))
+                   if stamp_ns < self.pending_ns - half_tick_ns]
+        if self.lockstep and not force and missing:
             if time.monotonic() - self.pending_wall < self.lockstep_timeout_s:
                 return
             if self.lockstep_log():
-                self.get_logger().warning(f"lockstep: no neighbours for t={self.pending_ns * 1e-9:.3f} s within "
-                                          f"{self.lockstep_timeout_s:.1f} s; acting on older estimates")
+                self.get_logger().warning(f"lockstep: no {' and no '.join(missing)} for t={self.pending_ns * 1e-9:.3f} s "
+                                          f"within {self.lockstep_timeout_s:.1f} s; acting on older ones")
         with Timed(self.stats):
             cmd = self.command(self.pending_ns)
             self.pub.publish(twist_msg(cmd))

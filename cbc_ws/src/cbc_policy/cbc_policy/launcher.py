@@ -269,7 +269,7 @@ def plan(args) -> LaunchPlan:
                                  params_args("recorder", rec_over) + ["-p", f"topics:={record_topics}"],
                                  run_dir / "logs" / "recorder.log", required=False))
     per_node = {"detector": {"model": str(models["detector"]), **camera}, "attention": {"model": str(models["attention"])},
-                "stitcher": {**camera, "lockstep": args.lockstep}, "estimator": {},
+                "stitcher": {**camera, "lockstep": args.lockstep}, "estimator": {"lockstep": args.lockstep},
                 "controller": {"policy_file": str(models["policy"]), "lockstep": args.lockstep}}
     for key, values in selection_params(args.selection).items():
         per_node[key].update(values)
