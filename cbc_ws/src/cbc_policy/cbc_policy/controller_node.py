@@ -37,11 +37,10 @@ from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from cbc_sim.errors import ConfigError
-from cbc_sim.kinematics import clip_command
 from cbc_sim.node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
 from cbc_sim.ros_convert import stamp_to_ns, twist_msg
 
-from .policy import NEIGHBOR_RULES, SelectionRule, load_policy
+from .policy import NEIGHBOR_RULES, SelectionRule, act_on_estimates, load_policy
 from .tick_schedule import TickSchedule
 
 LOCKSTEP_TIMEOUT_CHECK_S = 0.05    # wall time between checks of a lockstep wait's timeout
@@ -153,13 +152,10 @@ class ControllerNode(Node):
         """Clamped [vx, vy, omega] from the usable neighbours at time now_ns."""
         found = [] if self.neighbors is None else self.neighbors.neighbors
         rel_pos = np.array([(n.position.x, n.position.y) for n in found]).reshape(-1, 2)
-        vel = np.array([(n.velocity.x, n.velocity.y) for n in found]).reshape(-1, 2) + self.own_velocity
+        rel_vel = np.array([(n.velocity.x, n.velocity.y) for n in found]).reshape(-1, 2)
         age_s = np.array([n.time_since_update_s for n in found]) + (now_ns - self.neighbors_ns) * 1e-9
-        keep = self.selection.kept(rel_pos, age_s)
-        action = self.policy.act(rel_pos[keep], vel[keep])
-        if not np.isfinite(action).all():
-            action = np.zeros(3)
-        return clip_command(action, self.max_speed, self.max_omega)
+        return act_on_estimates(self.policy, self.selection, rel_pos, rel_vel, age_s, self.own_velocity,
+                                self.max_speed, self.max_omega)
 
 
 def main(args=None) -> int:

@@ -178,6 +178,24 @@ class PolicyWeights:
         return self(f[None])[0].astype(float)
 
 
+def act_on_estimates(policy: "PolicyWeights", selection: SelectionRule, rel_pos: np.ndarray, rel_vel: np.ndarray,
+                     age_s: np.ndarray, own_velocity_mps: np.ndarray, max_speed_mps: float,
+                     max_omega_radps: float) -> np.ndarray:
+    """controller_node's command [vx, vy, omega] (body frame, clamped) from K neighbour estimates:
+    rel_pos, rel_vel [K, 2] (relative, body frame, m and m/s), age_s [K] (s since each was
+    measured, the message's own age included) and the robot's own velocity (odometry, [2] m/s),
+    which turns the relative velocities into the neighbours' own, as the policy learned them.
+    A policy output that is not finite gives zero, never NaN."""
+    from cbc_sim.kinematics import clip_command
+    rel_pos = np.asarray(rel_pos, float).reshape(-1, 2)
+    vel = np.asarray(rel_vel, float).reshape(-1, 2) + np.asarray(own_velocity_mps, float)
+    keep = selection.kept(rel_pos, age_s)
+    action = policy.act(rel_pos[keep], vel[keep])
+    if not np.isfinite(action).all():
+        action = np.zeros(ACTION_DIM)
+    return clip_command(action, max_speed_mps, max_omega_radps)
+
+
 def export_policy(model, config: PolicyConfig, path: Path, meta: dict, extra_arrays: dict | None = None) -> Path:
     """Write the weights, any extra arrays (the oracle-mode selector's) and the meta data as one
     .npz (no pickles)."""
