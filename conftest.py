@@ -167,30 +167,45 @@ def ros_processes(tmp_path, request):
         proc.kill_group()
 
 
-def play_bag_through(start, bag: Path, package: str, name: str, params: dict, ros_args: list, topic: str,
-                     out: Path, startup_wait_s: float = 3.0) -> tuple:
-    """Play `bag` (cbc_sim player_node, half speed) into a real node started with `start`
-    (the ros_processes fixture) and record its output `topic` into `out`; (the stopped node
-    process, the recorded messages in order)."""
+def play_bag_into_nodes(start, bag: Path, nodes: list, topics: list, out: Path,
+                        startup_wait_s: float = 3.0) -> tuple:
+    """Play `bag` (cbc_sim player_node, half speed) into real nodes started at once with `start`
+    (the ros_processes fixture), each (package, executable, params, ros_args), and record their
+    output `topics` into `out`; (the stopped node processes, {topic: recorded messages in
+    order}).  The player waits until every node has subscribed to every played topic."""
     from cbc_sim.bag import open_bag, read_messages
-    rec = start("cbc_sim", "recorder_node", {"out": str(out), "topics": [topic], "use_sim_time": True})
-    node = start(package, name, {"use_sim_time": True, **params}, ros_args=ros_args)
-    # The player waits for the node's subscription, not for the recorder to see the node's
-    # publisher: without this wait the first frames' outputs can go unrecorded (CI, stop 19:
+    rec = start("cbc_sim", "recorder_node", {"out": str(out), "topics": list(topics), "use_sim_time": True})
+    procs = [start(package, name, {"use_sim_time": True, **params}, ros_args=ros_args)
+             for package, name, params, ros_args in nodes]
+    # The player waits for the nodes' subscriptions, not for the recorder to see their
+    # publishers: without this wait the first frames' outputs can go unrecorded (CI, stop 19:
     # 107 of 120 recorded, the estimator had published 120).
-    rec.wait_for_output(f"publisher(s) on {topic}", timeout_s=60)
+    for topic in topics:
+        rec.wait_for_output(f"publisher(s) on {topic}", timeout_s=60)
     player = start("cbc_sim", "player_node", {"bag": str(bag), "startup_wait_s": startup_wait_s,
-                                              "wait_for_subscribers": True, "rate": 0.5})
+                                              "wait_for_subscribers": True, "min_subscribers": len(nodes),
+                                              "rate": 0.5})
     assert player.wait(timeout=60) == 0, player.output()
     time.sleep(1.0)
-    for proc in (node, rec):
+    for proc in (*procs, rec):
         proc.interrupt()
         assert proc.wait(timeout=10) == 0, proc.output()
     reader = open_bag(out)
     try:
-        return node, [m for _, _, m in read_messages(reader, [topic])]
+        got = {topic: [] for topic in topics}
+        for topic, _, m in read_messages(reader, list(topics)):
+            got[topic].append(m)
+        return procs, got
     finally:
         reader.close()
+
+
+def play_bag_through(start, bag: Path, package: str, name: str, params: dict, ros_args: list, topic: str,
+                     out: Path, startup_wait_s: float = 3.0) -> tuple:
+    """play_bag_into_nodes with one node and its one output `topic`: (the stopped node process,
+    its recorded messages in order)."""
+    procs, got = play_bag_into_nodes(start, bag, [(package, name, params, ros_args)], [topic], out, startup_wait_s)
+    return procs[0], got[topic]
 
 
 def neighbour_tuples(msg) -> list:

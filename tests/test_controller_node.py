@@ -42,25 +42,30 @@ def write_input_bag(path):
                 bag.write_msg("/robot_1/neighbors", t_ns, msg)
 
 
-def test_controller_rate_clamp_and_stale_estimates(ros_processes, tmp_path):
-    policy = make_policy(tmp_path)
-    write_input_bag(tmp_path / "input")
+def run_controller(ros_processes, tmp_path, params: dict) -> tuple:
+    """Play tmp_path/input into a real controller_node (robot_1, sim time) with `params`; (the
+    stopped controller process, [(bag time s, [vx, vy, omega])] of its recorded cmd_vel)."""
     rec = ros_processes("cbc_sim", "recorder_node", {"out": str(tmp_path / "out"), "topics": ["/robot_1/cmd_vel"],
                                                     "use_sim_time": True})
-    ctl = ros_processes("cbc_policy", "controller_node", {"policy_file": str(policy), "use_sim_time": True,
-                                                          "estimate_timeout_s": 0.5},
+    ctl = ros_processes("cbc_policy", "controller_node", {"use_sim_time": True, **params},
                         ros_args=["-r", "__ns:=/robot_1"])
     rec.wait_for_output("publisher(s) on /robot_1/cmd_vel", timeout_s=60)   # else early commands go unrecorded
     player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "input"), "startup_wait_s": 3.0,
-                                                "wait_for_subscribers": True})
+                                                      "wait_for_subscribers": True})
     assert player.wait(timeout=60) == 0, player.output()
     time.sleep(0.5)
     for p in (ctl, rec):
         p.interrupt()
         assert p.wait(timeout=10) == 0, p.output()
+    return ctl, [(t * 1e-9, np.array([m.linear.x, m.linear.y, m.angular.z]))
+                 for _, t, m in read_messages(open_bag(tmp_path / "out"), ["/robot_1/cmd_vel"])]
+
+
+def test_controller_rate_clamp_and_stale_estimates(ros_processes, tmp_path):
+    policy = make_policy(tmp_path)
+    write_input_bag(tmp_path / "input")
+    ctl, cmds = run_controller(ros_processes, tmp_path, {"policy_file": str(policy), "estimate_timeout_s": 0.5})
     assert "rejected a neighbors message with NaN" in ctl.output()
-    cmds = [(t * 1e-9, np.array([m.linear.x, m.linear.y, m.angular.z]))
-            for _, t, m in read_messages(open_bag(tmp_path / "out"), ["/robot_1/cmd_vel"])]
     times = np.array([t for t, _ in cmds])
     # the rate from what the controller published over the bag's clock (0 .. 179/30 s), not from
     # when the recorder took each command in: under load its receive stamps bunch (once, at a
@@ -103,18 +108,7 @@ def test_in_lockstep_a_tick_waits_for_the_odometry_of_its_step(ros_processes, tm
             # the odometry of the step (stamped like it) comes 15 ms of bag time after its neighbours
             bag.write_msg("/robot_1/odom", t_ns + ODOMETRY_LATE_NS,
                           odometry_msg(t_ns, "robot_1/base_link", np.zeros(2), 0.0, np.r_[own, 0.0]))
-    rec = ros_processes("cbc_sim", "recorder_node", {"out": str(tmp_path / "out"), "topics": ["/robot_1/cmd_vel"],
-                                                    "use_sim_time": True})
-    ctl = ros_processes("cbc_policy", "controller_node", {"policy_file": str(policy_file), "use_sim_time": True,
-                                                          "lockstep": True}, ros_args=["-r", "__ns:=/robot_1"])
-    rec.wait_for_output("publisher(s) on /robot_1/cmd_vel", timeout_s=60)
-    player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "input"), "startup_wait_s": 3.0,
-                                                      "wait_for_subscribers": True})
-    assert player.wait(timeout=60) == 0, player.output()
-    time.sleep(0.5)
-    for p in (ctl, rec):
-        p.interrupt()
-        assert p.wait(timeout=10) == 0, p.output()
+    _, recorded = run_controller(ros_processes, tmp_path, {"policy_file": str(policy_file), "lockstep": True})
     policy, selection = load_policy(policy_file), SelectionRule(n_max=load_policy(policy_file).n_max)
 
     def command(k: int, odometry_step: int) -> np.ndarray:
@@ -122,8 +116,7 @@ def test_in_lockstep_a_tick_waits_for_the_odometry_of_its_step(ros_processes, tm
         own = late_odometry_inputs(odometry_step)[2]
         return act_on_estimates(policy, selection, rel_pos, rel_vel, np.zeros(1), own, 0.2, 1.5)
 
-    cmds = [np.array([m.linear.x, m.linear.y, m.angular.z])
-            for _, _, m in read_messages(open_bag(tmp_path / "out"), ["/robot_1/cmd_vel"])]
+    cmds = [c for _, c in recorded]
     assert len(cmds) >= LATE_ODOMETRY_STEPS - 5, len(cmds)
     # the commands of ticks 1.. in order (the first tick may come before any neighbour)
     own_odometry = [command(k, k) for k in range(1, LATE_ODOMETRY_STEPS)]

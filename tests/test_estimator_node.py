@@ -10,7 +10,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from conftest import REPO, estimator_replay, neighbour_tuples, play_bag_through
+from conftest import REPO, estimator_replay, neighbour_tuples, play_bag_into_nodes, play_bag_through
 
 from cbc_estimation.plkf import PLKFParams
 from cbc_estimation.synthetic import noisy_detection
@@ -81,45 +81,55 @@ def write_detection_bag(path, seconds=4.0, bad_every=25, ground_truth_every=0, a
     return truth
 
 
-# Odometry and detections come on two topics, so a frame may be handled before its odometry:
-# its yaw rate is then a frame late.  The IMM's small Q needs that error in sigma_yaw2 (about
+def play_through_estimator(ros_processes, tmp_path, params: dict) -> tuple:
+    """Play tmp_path/detections (write_detection_bag) into a real estimator_node with `params`;
+    (the stopped estimator process, its recorded NeighborArray messages in order)."""
+    return play_bag_through(ros_processes, tmp_path / "detections", "cbc_estimation", "estimator_node", params,
+                            ["-r", f"__ns:=/robot_{OBSERVER}"], f"/robot_{OBSERVER}/neighbors", tmp_path / "neighbors")
+
+
+def play_through_estimators(ros_processes, tmp_path, cases: dict) -> dict:
+    """Play tmp_path/detections into one real estimator_node per case {name: params}, all at once
+    (node estimator_<name>, output neighbors_<name>): {name: (stopped process, its messages)}."""
+    ns = f"/robot_{OBSERVER}"
+    nodes = [("cbc_estimation", "estimator_node", params,
+              ["-r", f"__ns:={ns}", "-r", f"__node:=estimator_{name}", "-r", f"neighbors:=neighbors_{name}"])
+             for name, params in cases.items()]
+    procs, got = play_bag_into_nodes(ros_processes, tmp_path / "detections", nodes,
+                                     [f"{ns}/neighbors_{name}" for name in cases], tmp_path / "neighbors")
+    return {name: (proc, got[f"{ns}/neighbors_{name}"]) for name, proc in zip(cases, procs)}
+
+
+# Odometry and detections come on two topics, so a frame may be handled before its odometry
+# (unless lockstep:=true): its yaw rate is then a frame late.  The IMM's small Q needs that error in sigma_yaw2 (about
 # twice the heading disturbance's 0.09 rad^2/s); without it, it restarted tracks every few frames.
 # The third case runs the IMM with measurement-bias states (cbc_estimation.plkf; levels of the
 # order cbc bench plkf fits to the detector), as consider states (Schmidt-Kalman): a 9-D state
 # inside, the same 6x6 covariance out.
 BIAS_STATES = {"bias_sigma_mu2": 1.6e-6, "bias_sigma_el2": 1.4e-6, "bias_sigma_omega2": 4.8e-6, "bias_time_s": 5.7,
                "bias_consider": True}
+FILTERS = {"plkf": {"motion_model": "plkf", "sigma_yaw2": 0.0}, "imm": {"motion_model": "imm", "sigma_yaw2": 0.18},
+           "imm_bias_states": {"motion_model": "imm", "sigma_yaw2": 0.18, **BIAS_STATES}}
 
 
-def play_through_estimator(ros_processes, tmp_path, params: dict, bag=None) -> tuple:
-    """Play `bag` (default tmp_path/detections, from write_detection_bag) into a real
-    estimator_node with `params`; (the stopped estimator process, its recorded NeighborArray
-    messages in order, also in tmp_path/neighbors)."""
-    return play_bag_through(ros_processes, bag or tmp_path / "detections", "cbc_estimation", "estimator_node",
-                            params, ["-r", f"__ns:=/robot_{OBSERVER}"], f"/robot_{OBSERVER}/neighbors",
-                            tmp_path / "neighbors")
-
-
-@pytest.mark.parametrize("motion_model,filter_params", [("plkf", {"sigma_yaw2": 0.0}), ("imm", {"sigma_yaw2": 0.18}),
-                                                         ("imm", {"sigma_yaw2": 0.18, **BIAS_STATES})],
-                         ids=["plkf", "imm", "imm-bias-states"])
-def test_estimator_node_tracks_neighbours_from_a_bag(ros_processes, tmp_path, motion_model, filter_params):
+def test_estimator_node_tracks_neighbours_from_a_bag_with_each_filter(ros_processes, tmp_path):
+    # three estimator nodes, one per filter, fed by one playback of the bag
     truth = write_detection_bag(tmp_path / "detections")
-    est, msgs = play_through_estimator(ros_processes, tmp_path, {"motion_model": motion_model, **filter_params})
-    assert "rejected" in est.output() and "field angle -0.1 rad is not positive" in est.output()
-    assert len(msgs) >= 0.9 * len(truth)
-    errors = []
-    for m in msgs:
-        rel = truth.get(stamp_to_ns(m.header.stamp))
-        if rel is None or not rel:
-            continue
-        for n in m.neighbors:
-            p = np.array([n.position.x, n.position.y, n.position.z])
-            errors.append(min(np.linalg.norm(p - r) for r in rel))
-            assert len(n.covariance) == 36 and n.time_since_update_s >= 0
-    assert errors and np.median(errors) < 0.08
-    ids = {n.track_id for m in msgs[-30:] for n in m.neighbors}
-    assert len(ids) <= 4        # stable ids: the observer sees at most 4 robots
+    for name, (est, msgs) in play_through_estimators(ros_processes, tmp_path, FILTERS).items():
+        assert "rejected" in est.output() and "field angle -0.1 rad is not positive" in est.output(), name
+        assert len(msgs) >= 0.9 * len(truth), (name, len(msgs))
+        errors = []
+        for m in msgs:
+            rel = truth.get(stamp_to_ns(m.header.stamp))
+            if rel is None or not rel:
+                continue
+            for n in m.neighbors:
+                p = np.array([n.position.x, n.position.y, n.position.z])
+                errors.append(min(np.linalg.norm(p - r) for r in rel))
+                assert len(n.covariance) == 36 and n.time_since_update_s >= 0
+        assert errors and np.median(errors) < 0.08, (name, np.median(errors) if errors else None)
+        ids = {n.track_id for m in msgs[-30:] for n in m.neighbors}
+        assert len(ids) <= 4, (name, ids)     # stable ids: the observer sees at most 4 robots
 
 
 def test_in_lockstep_a_frame_that_comes_before_its_odometry_waits_for_it(ros_processes, tmp_path):
@@ -139,18 +149,16 @@ def test_in_lockstep_a_frame_that_comes_before_its_odometry_waits_for_it(ros_pro
     own, previous = estimator_replay(frames, odometry, settings), estimator_replay(frames, odometry, settings, 1)
     assert own != previous          # the robot turns and speeds up: which odometry matters
 
-    def published(lockstep: bool) -> dict:
-        est, msgs = play_through_estimator(ros_processes, tmp_path / ("lockstep" if lockstep else "free"),
-                                           {"lockstep": lockstep}, bag=tmp_path / "detections")
-        assert f"lockstep {str(lockstep)}" in est.output(), est.output()[-2000:]
-        return {stamp_to_ns(m.header.stamp): neighbour_tuples(m) for m in msgs}
-
-    held = published(True)
+    runs = play_through_estimators(ros_processes, tmp_path, {"held": {"lockstep": True}, "free": {"lockstep": False}})
+    published = {}
+    for name, (est, msgs) in runs.items():
+        assert f"lockstep {name == 'held'}" in est.output(), est.output()[-2000:]
+        published[name] = {stamp_to_ns(m.header.stamp): neighbour_tuples(m) for m in msgs}
+    held, free = published["held"], published["free"]
     assert len(held) >= 0.9 * len(frames) and all(held[t] == own[t] for t in held), \
         [t for t in held if held[t] != own[t]][:5]
     # Without lockstep the frame is taken at once, with the odometry before its own: the race
-    # that the test above provokes is real, and lockstep is what removes it.
-    free = published(False)
+    # that this bag provokes is real, and lockstep is what removes it.
     assert len(free) >= 0.9 * len(frames) and all(free[t] == previous[t] for t in free)
 
 

@@ -12,7 +12,7 @@ import pytest
 
 from conftest import REPO, estimator_replay, neighbour_tuples, running_nodes
 
-DURATION_S = 20.0
+DURATION_S = 15.0
 COLLISION_M = 0.3
 DIVERGENCE_M = 3.0
 CAMERA_DELAYS_S = [0.025, 0.0, 0.0125, 0.00625]

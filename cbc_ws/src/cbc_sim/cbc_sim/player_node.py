@@ -3,8 +3,8 @@
 Publishes every message of the chosen topics (empty = all) as recorded (CDR bytes,
 no deserialisation) in time order, with /clock following the bag timestamps, at
 `rate` times real time; waits `startup_wait_s` first so that subscribers connect
-(and, with `wait_for_subscribers`, until every played topic has a subscriber, at
-most `subscriber_timeout_s`); exits 0 at the end of the bag.
+(and, with `wait_for_subscribers`, until every played topic has `min_subscribers`
+subscribers, at most `subscriber_timeout_s`); exits 0 at the end of the bag.
 
     ros2 run cbc_sim player_node --ros-args -p bag:=bags/sample_two_groups -p rate:=1.0
 """
@@ -33,7 +33,9 @@ class PlayerNode(Node):
         self.rate = declare(self, "rate", 1.0, "playback speed, multiple of real time", 1e-3)
         wait = declare(self, "startup_wait_s", 2.0, "wall time before the first message, s", 0.0)
         self.wait_for_subscribers = declare(self, "wait_for_subscribers", False,
-                                            "also wait until every played topic has a subscriber")
+                                            "also wait until every played topic has min_subscribers subscribers")
+        self.min_subscribers = declare(self, "min_subscribers", 1, "with wait_for_subscribers: subscribers "
+                                       "every played topic waits for (several nodes fed by one bag)", 1)
         self.subscriber_deadline = time.monotonic() + declare(
             self, "subscriber_timeout_s", 30.0, "longest wait for subscribers, s", 0.0)
         self.finished = False
@@ -60,7 +62,7 @@ class PlayerNode(Node):
         if now < self.t0_wall:
             return
         if self.t0_bag is None and self.wait_for_subscribers and now < self.subscriber_deadline:
-            if any(pub.get_subscription_count() == 0 for pub in self.pubs.values()):
+            if any(pub.get_subscription_count() < self.min_subscribers for pub in self.pubs.values()):
                 self.t0_wall = now + 0.5      # re-check; start 0.5 s after the last one matched
                 return
         while True:
