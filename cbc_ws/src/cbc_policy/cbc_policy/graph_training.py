@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import gc
 import math
 import os
 import time
@@ -201,6 +202,13 @@ def train(model, config, train_traj: Trajectories, val_traj: Trajectories, out_d
     if bar is not None:
         bar.close()
     if started_group:
+        # DistributedDataParallel holds the process group: both go here, once every rank is
+        # done, not at interpreter exit, where a rank then died in std::terminate ("terminate
+        # called without an active exception", SIGABRT) after its training: 7 of 36 two-process
+        # CPU runs before, 0 of 48 after (2026-12-24)
+        del net
+        gc.collect()
+        torch.distributed.barrier()
         torch.distributed.destroy_process_group()
     return TrainResult(epoch + 1 - start_epoch, time.monotonic() - t0, best, history)
 
