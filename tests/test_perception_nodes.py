@@ -19,7 +19,7 @@ from cbc_sim.render import Renderer, RenderOptions
 from cbc_sim.ros_convert import image_array, image_msg, stamp_to_ns
 from cbc_sim.scenarios import make_swarm
 
-from conftest import REPO, play_bag_through
+from conftest import REPO, play_bag_into_nodes
 
 OBSERVER = 1
 FRAMES = 15
@@ -160,13 +160,17 @@ def test_the_detector_says_when_panoramas_come_without_their_camera_stamps(ros_p
         for k in range(30):
             t_ns = 100_000_000 + k * 33_333_333
             bag.write_msg(f"{ns}/panorama", t_ns, image_msg(panorama, t_ns, f"robot_{OBSERVER}/base_link"))
-    outputs = {}
-    for use_stamps in (True, False):
-        detector, detected = play_bag_through(
-            ros_processes, tmp_path / "panoramas", "cbc_perception", "detector_node",
-            {"camera_stamps": use_stamps, "model": str(REPO / "models" / "detector_cpu.onnx")},
-            ["-r", f"__ns:={ns}"], f"{ns}/detections", tmp_path / f"out_{use_stamps}", startup_wait_s=2.0)
-        outputs[use_stamps] = (detected, detector.output())
+    # both detectors at once, fed by one playback: detector_<on|off>, output detections_<on|off>
+    names = {True: "on", False: "off"}
+    nodes = [("cbc_perception", "detector_node",
+              {"camera_stamps": use_stamps, "model": str(REPO / "models" / "detector_cpu.onnx")},
+              ["-r", f"__ns:={ns}", "-r", f"__node:=detector_{name}", "-r", f"detections:=detections_{name}"])
+             for use_stamps, name in names.items()]
+    detectors, got = play_bag_into_nodes(ros_processes, tmp_path / "panoramas", nodes,
+                                         [f"{ns}/detections_{name}" for name in names.values()], tmp_path / "out",
+                                         startup_wait_s=2.0)
+    outputs = {use_stamps: (got[f"{ns}/detections_{name}"], detector.output())
+               for (use_stamps, name), detector in zip(names.items(), detectors)}
     waited, log = outputs[True]
     assert not waited and "wait for their `panorama_stamps`" in log and "camera_stamps:=false" in log, log[-2000:]
     detected, _ = outputs[False]
