@@ -25,7 +25,8 @@ OBSERVER = 1
 
 
 def write_detection_bag(path, seconds=4.0, bad_every=25, ground_truth_every=0, azimuth_bias_rad=0.0,
-                        false_every=0, visible_only=False, odometry=True, repeat_every=0, odometry_late_ns=0):
+                        false_every=0, visible_only=False, odometry=True, repeat_every=0, odometry_late_ns=0,
+                        quiet_frames=0):
     """Robot OBSERVER's odometry and `selected` detections of its neighbours within 3 m at the
     PLKF's noise model (every bad_every-th frame one bad field angle), 30 Hz; returns {stamp:
     true relative positions}.  For cbc plkf fit-noise: ground_truth_every > 0 writes
@@ -34,7 +35,8 @@ def write_detection_bag(path, seconds=4.0, bad_every=25, ground_truth_every=0, a
     nearer ones (the set fit-noise labels), odometry=False leaves the odometry out, repeat_every
     writes every that many frames' detections twice (as sim_node's lockstep re-sends a frame),
     odometry_late_ns > 0 plays each odometry message that long after its frame (its stamp is the
-    frame's: a node busy when both came in may take the frame first)."""
+    frame's: a node busy when both came in may take the frame first), the first quiet_frames
+    frames have no detection (a message lost while a subscription comes up then changes nothing)."""
     sim = SimParams()
     sim.scenario.name = "two_groups"
     swarm = make_swarm(sim.validate(), 1, np.random.default_rng(0))
@@ -49,7 +51,7 @@ def write_detection_bag(path, seconds=4.0, bad_every=25, ground_truth_every=0, a
             others = [j for j in range(swarm.n_agents) if j != OBSERVER and np.linalg.norm(pos[j] - pos[OBSERVER]) < 3.0
                       and (seen[j] or not visible_only)]
             rel = [np.r_[rotate(pos[j] - pos[OBSERVER], -yaw[OBSERVER]), -0.075] for j in others]
-            dets = [noisy_detection(p, PLKFParams(), rng) for p in rel]
+            dets = [noisy_detection(p, PLKFParams(), rng) for p in rel] if k >= quiet_frames else []
             bearings = np.array([np.r_[rotate(g[:2], azimuth_bias_rad), g[2]] for g, _ in dets]).reshape(-1, 3)
             thetas = np.array([th for _, th in dets])
             if k % bad_every == 0 and len(thetas):
@@ -136,7 +138,9 @@ def test_in_lockstep_a_frame_that_comes_before_its_odometry_waits_for_it(ros_pro
     from cbc_estimation.estimator_parameters import estimator_settings
     from cbc_sim.bag import open_bag, read_messages
     # every odometry message 15 ms of bag time (30 ms at the player's half speed) after its frame
-    write_detection_bag(tmp_path / "detections", seconds=1.0, odometry_late_ns=15_000_000)
+    # (after 10 frames without detections: the tracker's state cannot depend on whether a node
+    # missed the bag's first messages while its subscriptions came up; once one did, 2026-12-24)
+    write_detection_bag(tmp_path / "detections", seconds=1.5, odometry_late_ns=15_000_000, quiet_frames=10)
     reader = open_bag(tmp_path / "detections")
     odometry, frames = {}, []
     for topic, _, m in read_messages(reader, [f"/robot_{OBSERVER}/odom", f"/robot_{OBSERVER}/selected"]):
