@@ -213,6 +213,21 @@ def neighbour_tuples(msg) -> list:
     return [(n.track_id, n.position.x, n.position.y, n.velocity.x, n.velocity.y) for n in msg.neighbors]
 
 
+def frames_and_odometry(reader, ns: str) -> tuple:
+    """(the `selected` frames of robot namespace `ns` in a bag, each once: a re-sent frame is kept
+    at its first copy; {stamp ns: odometry Twist}), the inputs of estimator_replay."""
+    from cbc_sim.bag import read_messages
+    from cbc_sim.ros_convert import stamp_to_ns
+    frames, odometry = [], {}
+    for topic, _, m in read_messages(reader, [f"{ns}/odom", f"{ns}/selected"]):
+        t_ns = stamp_to_ns(m.header.stamp)
+        if topic.endswith("/odom"):
+            odometry[t_ns] = m.twist.twist
+        elif not frames or stamp_to_ns(frames[-1].header.stamp) != t_ns:
+            frames.append(m)
+    return frames, odometry
+
+
 def estimator_replay(frames: list, odometry: dict, settings, odometry_lag_steps: int = 0) -> dict:
     """{frame stamp ns: neighbour_tuples} of `selected` messages replayed in order through a
     Tracker with `settings` (estimator_parameters.EstimatorSettings), each frame with the

@@ -10,7 +10,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from conftest import REPO, estimator_replay, neighbour_tuples, play_bag_into_nodes, play_bag_through
+from conftest import (REPO, estimator_replay, frames_and_odometry, neighbour_tuples, play_bag_into_nodes,
+                      play_bag_through)
 
 from cbc_estimation.plkf import PLKFParams
 from cbc_estimation.synthetic import noisy_detection
@@ -136,18 +137,13 @@ def test_estimator_node_tracks_neighbours_from_a_bag_with_each_filter(ros_proces
 
 def test_in_lockstep_a_frame_that_comes_before_its_odometry_waits_for_it(ros_processes, tmp_path):
     from cbc_estimation.estimator_parameters import estimator_settings
-    from cbc_sim.bag import open_bag, read_messages
+    from cbc_sim.bag import open_bag
     # every odometry message 15 ms of bag time (30 ms at the player's half speed) after its frame
     # (after 10 frames without detections: the tracker's state cannot depend on whether a node
     # missed the bag's first messages while its subscriptions came up; once one did, 2026-12-24)
     write_detection_bag(tmp_path / "detections", seconds=1.5, odometry_late_ns=15_000_000, quiet_frames=10)
     reader = open_bag(tmp_path / "detections")
-    odometry, frames = {}, []
-    for topic, _, m in read_messages(reader, [f"/robot_{OBSERVER}/odom", f"/robot_{OBSERVER}/selected"]):
-        if topic.endswith("/odom"):
-            odometry[stamp_to_ns(m.header.stamp)] = m.twist.twist
-        else:
-            frames.append(m)
+    frames, odometry = frames_and_odometry(reader, f"/robot_{OBSERVER}")
     reader.close()
     settings = estimator_settings({})
     own, previous = estimator_replay(frames, odometry, settings), estimator_replay(frames, odometry, settings, 1)

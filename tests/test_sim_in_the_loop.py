@@ -10,7 +10,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from conftest import REPO, estimator_replay, neighbour_tuples, running_nodes
+from conftest import REPO, estimator_replay, frames_and_odometry, neighbour_tuples, running_nodes
 
 DURATION_S = 15.0
 COLLISION_M = 0.3
@@ -70,7 +70,6 @@ def test_three_robots_full_chain_lockstep(tmp_path):
     assert d.max() < DIVERGENCE_M, f"group I spread to {d.max():.2f} m"
 
 
-
 def assert_estimates_are_the_replay_with_each_frames_own_odometry(reader, robot: int) -> None:
     """In lockstep the estimator takes every frame with the odometry of its own step, whatever
     order the two topics' messages came in: its neighbours are, to the last bit, those of the
@@ -81,16 +80,9 @@ def assert_estimates_are_the_replay_with_each_frames_own_odometry(reader, robot:
     from cbc_sim.bag import read_messages
     from cbc_sim.ros_convert import stamp_to_ns
     ns = f"/robot_{robot}"
-    odometry, frames, published = {}, [], {}
-    for topic, _, m in read_messages(reader, [f"{ns}/odom", f"{ns}/selected", f"{ns}/neighbors"]):
-        t_ns = stamp_to_ns(m.header.stamp)
-        if topic.endswith("/odom"):
-            odometry[t_ns] = m.twist.twist
-        elif topic.endswith("/selected"):
-            if not frames or stamp_to_ns(frames[-1].header.stamp) != t_ns:     # a re-sent frame once
-                frames.append(m)
-        else:
-            published[t_ns] = neighbour_tuples(m)
+    frames, odometry = frames_and_odometry(reader, ns)
+    published = {stamp_to_ns(m.header.stamp): neighbour_tuples(m)
+                 for _, _, m in read_messages(reader, [f"{ns}/neighbors"])}
     settings = estimator_settings(read_parameter_files([REPO / "config" / "launch" / "estimator.yaml"]))
     # the frame's stamp is its newest camera's capture, delay 0: the step's own odometry's stamp
     replayed = estimator_replay(frames, odometry, settings)

@@ -30,11 +30,11 @@ from an identical one from there (2026-12-24).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from cbc_msgs.msg import DetectionArray, Neighbor, NeighborArray
 from nav_msgs.msg import Odometry
-import time
-
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile

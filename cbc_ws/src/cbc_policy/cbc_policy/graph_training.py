@@ -13,9 +13,9 @@ lowest validation loss (ELBO for the VAEs); validation F1 is only displayed.
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
-import gc
 import math
 import os
 import time
