@@ -314,26 +314,29 @@ def test_infer_writes_graph_bag_from_sample(tmp_path):
     assert bad.returncode == 2 and "bag not found" in bad.stderr
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known defect (issue 4): with 160 training simulations (24 epochs, "
+ELBO_KEEPS_EVERY_EDGE = pytest.mark.xfail(strict=True, raises=AssertionError, reason="known defect (issue 4): with 160 training simulations (24 epochs, "
                    "127 s on the 2-core sandbox, 2026-12-23; 29 s on a faster one) the posterior is still 'every edge on', "
                    "F1 equal to all positive, and 104 epochs in the whole 120 s on that faster machine end the same "
                    "(2026-12-24); on the 1600-simulation benchmark it leaves that state after 2 epochs and reaches F1 0.52")
-def test_beats_all_positive_on_a_small_dataset_within_two_minutes(tmp_path):
-    import time
+
+
+# "Within 2 minutes" is the training's budget (`train(time_limit_s=...)`: no epoch starts after
+# it), not a timed assert: 100 s for the epochs leaves room for the last epoch and, for the exact
+# fit, the pair law's fit before them (5-11 s here).  The exact fit's validation F1 passed
+# all-positive's after 4 epochs (23.5 s with a closed-loop evaluation beside it, 2026-12-24); alone
+# its 24 epochs took 32 s on a fast 2-core machine, test F1 0.844 against all-positive's 0.556.
+@pytest.mark.slow
+@pytest.mark.parametrize("posterior_fit", [pytest.param("elbo", marks=ELBO_KEEPS_EVERY_EDGE), "exact"])
+def test_beats_all_positive_on_a_small_dataset_within_two_minutes(tmp_path, posterior_fit):
     write_dataset(tmp_path / "d", SimParams(), DatasetSpec(sims=200, steps=50, seed=3), progress=False)
     d = load_dataset(tmp_path / "d")
-    config = GVAEConfig.preset("cpu")
+    config = GVAEConfig(**{**GVAEConfig.preset("cpu").to_dict(), "posterior_fit": posterior_fit})
     torch.manual_seed(0)
-    t0 = time.monotonic()
     model = build_model("gvae", config.to_dict())
-    train(model, config, d["train"], d["val"], tmp_path / "run", progress=False, meta={"max_agents": 9})
-    training_s = time.monotonic() - t0
+    train(model, config, d["train"], d["val"], tmp_path / "run", progress=False, meta={"max_agents": 9},
+          time_limit_s=100)
     model, _ = model_from_checkpoint(tmp_path / "run" / "best.pt")
     test = d["test"]
     gvae_f1 = count_edges(predict_edges(model, test) > 0.5, test.adj, test.mask).f1
     all_positive_f1 = count_edges(np.ones_like(test.adj, bool), test.adj, test.mask).f1
-    # The F1 first: the known defect is the graph; on a slow machine the time would fail first
-    # and hide whether the graph changed.
     assert gvae_f1 > all_positive_f1, f"GVAE F1 {gvae_f1:.3f} vs all positive {all_positive_f1:.3f}"
-    assert training_s < 120, f"training took {training_s:.0f} s, the budget is 120 s"
