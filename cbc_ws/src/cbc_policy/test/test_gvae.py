@@ -270,18 +270,25 @@ def test_bench_graph_writes_the_table_with_the_non_learning_rows(data, tmp_path)
 
 # The known defects' xfails take an AssertionError only: a timeout (pytest-timeout's 900 s, which
 # both reached beside a benchmark on 2026-12-21), a crash or an import error fails the run.
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known defect (issue 4): after 250 steps on one batch of 8 simulations "
+ELBO_OVERFITS_TO_TOLERATED_EDGES = pytest.mark.xfail(strict=True, raises=AssertionError, reason="known defect (issue 4): after 250 steps on one batch of 8 simulations "
                    "the GVAE's edge F1 is 0.42 (precision 0.31, recall 0.62): it keeps edges the pull decoder "
                    "tolerates instead of the graph")
-def test_overfits_one_small_batch(data):
+
+
+# The exact fit's decoder is the pair law, fitted without labels on the module's 32 training
+# simulations (a law fitted on the 8 of the batch alone is wrong: its own posterior there has F1
+# 0.71); what then overfits the batch is the encoder.  Measured: F1 0.999 after 250 steps, 14 s.
+@pytest.mark.parametrize("posterior_fit", [pytest.param("elbo", marks=ELBO_OVERFITS_TO_TOLERATED_EDGES), "exact"])
+def test_overfits_one_small_batch(data, posterior_fit):
     torch.manual_seed(0)
     d = load_dataset(data, splits=("train",))["train"]
     sub = copy.copy(d)
     sub.pos, sub.vel, sub.adj, sub.mask = d.pos[:8], d.vel[:8], d.adj[:8], d.mask[:8]
     from cbc_policy.graph_training import trajectories_tensors
     x, m = trajectories_tensors(sub)
-    model = GVAE(GVAEConfig.preset("cpu"))
+    model = GVAE(GVAEConfig(**{**GVAEConfig.preset("cpu").to_dict(), "posterior_fit": posterior_fit}))
     model.normalizer.fit(x, m)
+    model.fit_decoder(*trajectories_tensors(d))          # the pair law; nothing for the ELBO's decoder
     opt = torch.optim.Adam(model.parameters(), 3e-3)
     for it in range(250):
         model.train()
