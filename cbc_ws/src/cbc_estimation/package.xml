@@ -15,6 +15,8 @@
   <!-- cbc bench plkf only: the detector measurements -->
   <exec_depend>cbc_perception</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <!-- the PLKF (filterpy.kalman); rosdep installs it with pip -->
+  <exec_depend>python3-filterpy-pip</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

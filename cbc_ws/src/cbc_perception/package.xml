@@ -13,6 +13,8 @@
   <exec_depend>cbc_msgs</exec_depend>
   <exec_depend>cbc_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <!-- the detector and attention nets; rosdep installs it with pip -->
+  <exec_depend>python3-onnxruntime-pip</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 

@@ -1,0 +1,32 @@
+"""Test-only start-up hook: the five robot node processes cannot import what a robot lacks.
+
+A robot with ROS 2 Jazzy from apt gets the exec_depends of the packages' package.xml files
+(numpy, OpenCV, YAML, SciPy, filterpy, onnxruntime) and nothing of the development set
+(torch, onnx, rosbags, matplotlib, tqdm). A test puts this folder first on PYTHONPATH; in a process whose
+executable is one of the robot nodes, importing those modules then fails as it would there,
+and the process appends its name to the file named by CBC_TEST_ROBOT_IMPORTS_LOG (so the
+test sees that the hook ran).
+"""
+
+import importlib.abc
+import os
+import sys
+
+ROBOT_NODES = {"stitcher_node", "detector_node", "attention_node", "estimator_node", "controller_node"}
+NOT_ON_A_ROBOT = {"torch", "onnx", "rosbags", "matplotlib", "tqdm"}     # requirements.txt less the robot's
+
+
+class NotOnARobot(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in NOT_ON_A_ROBOT:
+            raise ImportError(f"{name} is not installed on a robot (tests/robot_site)")
+        return None
+
+
+_executable = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+if _executable in ROBOT_NODES:
+    sys.meta_path.insert(0, NotOnARobot())
+    _log = os.environ.get("CBC_TEST_ROBOT_IMPORTS_LOG")
+    if _log:
+        with open(_log, "a") as f:
+            f.write(f"{_executable} {os.getpid()}\n")
