@@ -97,6 +97,20 @@ def test_cbc_help_lists_subcommands():
     assert proc.returncode == 2 and "unknown command" in proc.stderr
 
 
+def test_cbc_finds_its_checkout_without_the_environment():
+    """On a robot (`python3 tools/cbc launch --robot-id 1`, no env.sh, maybe a plain colcon build)
+    cbc itself tells the launcher where config/, models/ and cbc_ws/install are."""
+    env = {k: v for k, v in os.environ.items() if k != "CBC_ROOT"}
+    code = ("import os, runpy; runpy.run_path('tools/cbc', run_name='cbc_as_module'); "
+            "from cbc_policy import launcher; print(os.environ['CBC_ROOT']); print(launcher.REPO)")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == [str(REPO), str(REPO)]
+    kept = subprocess.run([sys.executable, "-c", code], cwd=REPO, env={**env, "CBC_ROOT": "/elsewhere"},
+                          capture_output=True, text=True, timeout=60)
+    assert kept.stdout.split() == ["/elsewhere", "/elsewhere"], kept.stderr
+
+
 def test_sources_pass_pyflakes():
     """No unused import or variable, no undefined name, no f-string without a field in the
     packages, tests and tools (`make lint` runs this test alone)."""
