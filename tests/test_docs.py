@@ -37,12 +37,13 @@ def test_every_linked_page_exists():
 
 
 def test_readme_commands_are_cbc_commands():
-    """Every `cbc X ...` line of the README's code blocks names a command that `cbc --help` lists."""
+    """Every `cbc X ...` (or `python3 tools/cbc X ...`) line of the README's code blocks names a
+    command that `cbc --help` lists."""
     proc = subprocess.run(["cbc", "--help"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     listed = set(re.findall(r"^  (\w+) ", proc.stdout.split("commands:")[1], flags=re.M))
     used = set()
     for block in code_blocks((REPO / "README.md").read_text()):
-        used |= set(re.findall(r"^cbc (\w+)", block, flags=re.M))
+        used |= set(re.findall(r"^(?:python3 tools/)?cbc (\w+)", block, flags=re.M))
     assert used, "the README shows no cbc command"
     assert used <= listed, f"the README shows {sorted(used - listed)}, `cbc --help` lists {sorted(listed)}"
