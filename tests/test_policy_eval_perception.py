@@ -47,6 +47,9 @@ def test_one_knn_episode_through_the_nodes(tmp_path):
     summary = json.loads((out / "policy_eval_perception.json").read_text())["figures"]["summary"]["knn"]
     assert np.isfinite(summary["AE"]).all() and np.isfinite(summary["TE_m"]).all()
     assert 0.0 < summary["AMD_m"][0] < 3.0
+    # the expert swarm of the same world beside it (group I of two_groups stays together)
+    assert 0.3 < summary["expert_AMD_m"][0] < 3.0 and summary["expert_diverged"] == 0, summary
+    assert "and diverges in 0 of 1" in (out / "policy_eval_perception.md").read_text()
     assert (out / "episodes" / "knn_episode0").is_dir()
     # The chain selected as K-nearest does: every detection passed, the rule on the estimates.
     logs = {p.name: p.read_text() for p in (out / "episodes" / "launch").rglob("robot_1_*.log")}

@@ -20,6 +20,9 @@ path and walkers wander identically in both runs.  Per episode:
        expert's group I and walkers can touch too);
   divergence  whether two members of group I are ever farther apart than DIVERGENCE_M
        (3 m, the detection range: beyond it they can no longer see each other).
+The expert swarm's own AMD and divergence from the same start are given beside them: in
+`flocking`, where group I is the whole swarm and the range rule does not gather robots that
+start beyond its radius, the expert itself "diverges" in most episodes.
 """
 
 from __future__ import annotations
@@ -52,6 +55,14 @@ class EpisodeMetrics:
     group_distance: np.ndarray  # [E, T] mean pairwise distance in group I over time
     min_distance: np.ndarray  # [E, T] smallest pairwise distance over time
     selection: list | None = None  # [E] perception mode: the chain's selection_counts per episode
+    expert_amd: np.ndarray | None = None       # [E] group I's AMD of the expert swarm from the same start, m
+    expert_diverged: np.ndarray | None = None  # [E] bool, the same divergence test on the expert swarm
+
+
+def pair_distances_m(pos: np.ndarray) -> np.ndarray:
+    """[B, M (M - 1) / 2] distances (m) between every two of the M robots of positions [B, M, 2]."""
+    iu = np.triu_indices(pos.shape[1], 1)
+    return np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)[:, iu[0], iu[1]]
 
 
 def closest_pair_m(pos: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
@@ -144,9 +155,8 @@ def evaluate(policy: PolicyWeights, selection: str, sim: SimParams, episodes: in
     gvae = OnlineGVAE(gvae_ckpt, sim.dt_s) if selection == "gvae" and policy.selector is None else None
     fol = clone.role == FOLLOWER
     g1 = group_one(clone)
-    iu = np.triu_indices(int(g1.sum()), 1)
     steps = int(round(duration_s / sim.dt_s))
-    ae, te, gd, gmax, mind = [], [], [], [], []
+    ae, te, gd, gmax, mind, gd_expert, gmax_expert = [], [], [], [], [], [], []
     coll, coll_g1, coll_expert = np.zeros(episodes), np.zeros(episodes), np.zeros(episodes)
     for _ in range(steps):
         cmd_e, _ = expert.expert_command()
@@ -159,10 +169,12 @@ def evaluate(policy: PolicyWeights, selection: str, sim: SimParams, episodes: in
         cmd_c = clip_command(cmd_c, sim.robot.max_speed_mps, sim.robot.max_omega_radps)
         ae.append(np.where(fol, np.linalg.norm(cmd_c - expert_cmd_in_clone, axis=-1), np.nan))
         te.append(np.where(fol, np.linalg.norm(clone.pos - expert.pos, axis=-1), np.nan))
-        p = clone.pos[:, g1]
-        d = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)[:, iu[0], iu[1]]
+        d = pair_distances_m(clone.pos[:, g1])
         gd.append(d.mean(1))
         gmax.append(d.max(1))
+        d_expert = pair_distances_m(expert.pos[:, g1])
+        gd_expert.append(d_expert.mean(1))
+        gmax_expert.append(d_expert.max(1))
         closest = closest_pair_m(clone.pos, clone.mask)
         mind.append(closest)
         coll += closest < COLLISION_M
@@ -173,4 +185,6 @@ def evaluate(policy: PolicyWeights, selection: str, sim: SimParams, episodes: in
     gd, mind = np.array(gd).T, np.array(mind).T
     diverged = (np.array(gmax).T > DIVERGENCE_M).any(axis=1)
     return EpisodeMetrics(np.nanmean(np.array(ae), axis=(0, 2)), np.nanmean(np.array(te), axis=(0, 2)),
-                          gd.mean(1), coll, coll_g1, coll_expert, diverged, gd, mind)
+                          gd.mean(1), coll, coll_g1, coll_expert, diverged, gd, mind,
+                          expert_amd=np.array(gd_expert).mean(0),
+                          expert_diverged=(np.array(gmax_expert) > DIVERGENCE_M).any(axis=0))

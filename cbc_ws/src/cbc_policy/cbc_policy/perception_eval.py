@@ -30,7 +30,7 @@ from cbc_sim.params import SimParams, world_params
 from cbc_sim.scenarios import body_command, follower_velocity
 from cbc_sim.sim_world import SimWorld
 
-from .evaluation import COLLISION_M, DIVERGENCE_M, EpisodeMetrics, closest_pair_m
+from .evaluation import COLLISION_M, DIVERGENCE_M, EpisodeMetrics, closest_pair_m, pair_distances_m
 from .policy import SelectionRule
 
 RECORD_TOPICS = "/swarm/ground_truth,/robot_*/neighbors"
@@ -171,14 +171,14 @@ def episode_metrics(bag: Path, sim: SimParams, seed: int, rule: SelectionRule | 
     expert = expert[step]
     te = np.linalg.norm(gt["pos"] - expert, axis=-1)[:, follower]
     g1 = gt["group"] == 1
-    iu = np.triu_indices(int(g1.sum()), 1)
-    p = gt["pos"][:, g1]
-    d = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)[:, iu[0], iu[1]]
+    d = pair_distances_m(gt["pos"][:, g1])
+    d_expert = pair_distances_m(expert[:, g1])
     closest = closest_pair_m(gt["pos"])
     return {"ae": float(action_errors(gt, follower, sim).mean()), "te": float(te.mean()), "amd": float(d.mean()),
             "collisions": int((closest < COLLISION_M).sum()), "collisions_group_one": int((d.min(1) < COLLISION_M).sum()),
             "expert_collisions": int((closest_pair_m(expert) < COLLISION_M).sum()),
             "diverged": bool(d.max() > DIVERGENCE_M), "group_distance": d.mean(1), "min_distance": closest,
+            "expert_amd": float(d_expert.mean()), "expert_diverged": bool(d_expert.max() > DIVERGENCE_M),
             "selection": None if rule is None else selection_counts(bag, truth_at, rule)}
 
 
@@ -227,4 +227,6 @@ def evaluate_perception(policy_path: Path, selection: str, episodes: int, durati
                           np.array([r["diverged"] for r in rows]),
                           np.array([r["group_distance"][:t] for r in rows]),
                           np.array([r["min_distance"][:t] for r in rows]),
-                          [r["selection"] for r in rows])
+                          [r["selection"] for r in rows],
+                          expert_amd=np.array([r["expert_amd"] for r in rows]),
+                          expert_diverged=np.array([r["expert_diverged"] for r in rows]))

@@ -84,6 +84,8 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
             "episodes_with_collision": int((m.collisions > 0).sum()), "diverged": int(m.diverged.sum()),
             "episodes_with_collision_group_one": int((m.collisions_group_one > 0).sum()),
             "expert_episodes_with_collision": int((m.expert_collisions > 0).sum()),
+            "expert_AMD_m": [float(m.expert_amd.mean()), float(m.expert_amd.std())],
+            "expert_diverged": int(m.expert_diverged.sum()),
             "min_distance_m": float(m.min_distance.min()), "seconds": time.monotonic() - t0, "policy": str(path)}
         if m.selection is not None:
             from .perception_eval import selection_figures
@@ -98,7 +100,7 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
         rows.append([LABELS.get(sel, sel), f"{s['AE'][0]:.4f} +- {s['AE'][1]:.4f}", f"{s['TE_m'][0]:.2f} +- {s['TE_m'][1]:.2f}",
                      f"{s['AMD_m'][0]:.2f} +- {s['AMD_m'][1]:.2f}", s["episodes_with_collision"],
                      s["episodes_with_collision_group_one"], s["diverged"], f"{s['min_distance_m']:.2f}"])
-    expert_coll = next(iter(summary.values()))["expert_episodes_with_collision"] if summary else 0
+    expert = next(iter(summary.values())) if summary else None
     how = ("oracle mode (neighbours selected online on true states with each policy's own method)" if mode == "oracle"
            else f"perception mode ({robots} robots; every episode a lockstep run of the nodes, `cbc launch --mode cloned "
                 "--lockstep --selection SEL`: camera frames -> stitcher -> detector -> attention -> PLKF -> controller, "
@@ -106,8 +108,10 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
                 "vision-only, the range / K-nearest rule on the PLKF estimates; bags and launch logs under episodes/)")
     notes = (f"{episodes} seeded episodes x {duration_s:.0f} s of {scenario}, {how}. Collision: two robots closer than {COLLISION_M} m; "
              f"divergence: two group-I robots farther apart than {DIVERGENCE_M} m; desired spacing {DESIRED_M} m. "
-             f"The expert swarm itself, from the same starts, has a collision (any two robots) in {expert_coll} of "
-             f"{episodes} episodes. "
+             + (f"The expert swarm itself, from the same starts, has a collision (any two robots) in "
+                f"{expert['expert_episodes_with_collision']} of {episodes} episodes, group I's AMD "
+                f"{expert['expert_AMD_m'][0]:.2f} +- {expert['expert_AMD_m'][1]:.2f} m, and diverges in "
+                f"{expert['expert_diverged']} of {episodes}. " if expert else "") +
              "Paper (Table II): ours AE 0.028, TE 0.95 m, AMD 0.85 m; hand-made selections AE 0.051-0.092, "
              "TE 1.79-3.01 m, AMD 0.95-2.01 m.")
     if budget:

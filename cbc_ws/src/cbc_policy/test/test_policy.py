@@ -136,8 +136,13 @@ def test_oracle_gvae_selection_runs_the_policys_selector_not_a_gvae(data, tmp_pa
     swarm = make_swarm(sim.validate(), 2, np.random.default_rng(0))
     chosen = online_selection(swarm, "gvae", sim, None, policy.selector)
     assert np.array_equal(chosen, policy.selector(swarm.pos, swarm.mask) & (swarm.role == FOLLOWER)[:, :, None])
-    m = evaluate(policy, "gvae", sim, episodes=1, duration_s=2.0, seed=0, gvae_ckpt=None)
+    m = evaluate(policy, "gvae", sim, episodes=2, duration_s=2.0, seed=0, gvae_ckpt=None)
     assert np.isfinite(m.ae).all() and np.isfinite(m.amd).all()
+    # the expert swarm from the same start: its figures do not depend on the policy evaluated
+    truth = evaluate(load_policy(tmp_path / "p.npz"), "truth", sim, episodes=2, duration_s=2.0, seed=0)
+    assert m.expert_amd.shape == (2,) and np.array_equal(m.expert_amd, truth.expert_amd)
+    assert not m.expert_diverged.any() and (0.3 < m.expert_amd).all() and (m.expert_amd < 3.0).all()
+    assert not np.array_equal(m.expert_amd, m.amd)            # the clone's own, not the expert's
 
 
 def test_policy_train_with_gvae_selection_writes_its_selector(data, tmp_path):
