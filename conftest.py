@@ -63,6 +63,19 @@ def executable(package: str, name: str) -> Path:
     return path
 
 
+def robot_site_env(imports_log: Path) -> dict:
+    """The environment for a launch whose robot node processes run as on a robot: they cannot
+    import the development set (tests/robot_site/sitecustomize.py), and each appends its
+    executable's name and pid to `imports_log`."""
+    path = os.pathsep.join(filter(None, [str(REPO / "tests" / "robot_site"), os.environ.get("PYTHONPATH")]))
+    return {**os.environ, "PYTHONPATH": path, "CBC_TEST_ROBOT_IMPORTS_LOG": str(imports_log)}
+
+
+def guarded_processes(imports_log: Path) -> dict:
+    """{pid: executable} of the robot node processes robot_site guarded (see robot_site_env)."""
+    return {line.split()[1]: line.split()[0] for line in imports_log.read_text().splitlines()}
+
+
 def running_nodes() -> list:
     """PIDs of processes on this run's ROS domain still running an executable of this
     workspace's install tree (every node a launch starts is one): after a clean stop the

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REPO, running_nodes
+from conftest import REPO, guarded_processes, robot_site_env, running_nodes
 
 
 def launch(tmp_path, *extra):
@@ -48,7 +48,7 @@ def test_a_model_made_for_another_profile_is_refused(tmp_path):
 FITTED_ESTIMATOR_PARAMS = "/**:\n  ros__parameters:\n    sigma_mu2: 3.3e-06\n    sigma_omega2: 4.4e-05\n"
 
 
-def run_robot_mode(tmp_path, *extra) -> tuple[str, Path]:
+def run_robot_mode(tmp_path, *extra, env: dict | None = None) -> tuple[str, Path]:
     """`cbc launch --robot-id 1` with a fitted noise model on top of the estimator's configuration
     (cbc plkf fit-noise writes such files), stopped by SIGINT after 8 s: (its output, run folder)."""
     import signal
@@ -57,7 +57,7 @@ def run_robot_mode(tmp_path, *extra) -> tuple[str, Path]:
     fitted.write_text(FITTED_ESTIMATOR_PARAMS)
     proc = subprocess.Popen(["cbc", "launch", "--robot-id", "1", "--run-dir", str(tmp_path / "runs"),
                              "--params", f"estimator={fitted}", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     time.sleep(8.0)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=20)       # a launcher that hangs on stopping fails here
@@ -94,8 +94,12 @@ def test_robot_mode_starts_one_robots_five_nodes_and_stops_cleanly(tmp_path):
 
 
 def test_single_process_robot_mode_runs_the_five_nodes_in_one_process_each_with_its_parameters(tmp_path):
-    out, run = run_robot_mode(tmp_path, "--single-process")
+    # as on a robot with ROS from apt and rosdep: torch, onnx, rosbags, matplotlib and tqdm cannot
+    # be imported in the robot's process (tests/robot_site), so its models load without them
+    imports_log = tmp_path / "robot_imports.log"
+    out, run = run_robot_mode(tmp_path, "--single-process", env=robot_site_env(imports_log))
     assert_stopped_on_sigint(out, 1)
+    assert list(guarded_processes(imports_log).values()) == ["robot_stack"]
     assert sorted(p.name for p in run.glob("logs/*.log")) == ["robot_1.log"]
     log = (run / "logs" / "robot_1.log").read_text()
     for node in ("stitcher", "detector", "attention", "estimator", "controller"):

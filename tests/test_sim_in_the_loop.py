@@ -5,13 +5,13 @@ captured at their own phase (sim_node camera_delays_s), as on a robot."""
 
 from __future__ import annotations
 
-import os
 import subprocess
 
 import numpy as np
 import pytest
 
-from conftest import REPO, estimator_replay, frames_and_odometry, neighbour_tuples, running_nodes
+from conftest import (REPO, estimator_replay, frames_and_odometry, guarded_processes, neighbour_tuples,
+                      robot_site_env, running_nodes)
 
 DURATION_S = 15.0
 COLLISION_M = 0.3
@@ -32,14 +32,12 @@ def test_three_robots_full_chain_lockstep(tmp_path):
     # matplotlib and tqdm cannot be imported in them (tests/robot_site; the simulator and the
     # recorder keep them).
     imports_log = tmp_path / "robot_imports.log"
-    env = {**os.environ, "CBC_TEST_ROBOT_IMPORTS_LOG": str(imports_log),
-           "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO / "tests" / "robot_site"), os.environ.get("PYTHONPATH")]))}
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=robot_site_env(imports_log))
     logs = sorted((tmp_path / "runs").rglob("*.log"))
     detail = "\n".join(f"--- {p.name}\n" + "\n".join(p.read_text(errors="replace").splitlines()[-8:]) for p in logs)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:] + detail
     assert "simulation reached its duration" in proc.stdout
-    robot_processes = {line.split()[1]: line.split()[0] for line in imports_log.read_text().splitlines()}
+    robot_processes = guarded_processes(imports_log)
     assert sorted(robot_processes.values()) == sorted(2 * ["stitcher_node", "detector_node", "attention_node",
                                                            "estimator_node", "controller_node"]), robot_processes
     # Every process has exited: no process of this run is left.

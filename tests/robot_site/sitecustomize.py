@@ -1,9 +1,9 @@
-"""Test-only start-up hook: the five robot node processes cannot import what a robot lacks.
+"""Test-only start-up hook: the robot node processes cannot import what a robot lacks.
 
 A robot with ROS 2 Jazzy from apt gets the exec_depends of the packages' package.xml files
 (numpy, OpenCV, YAML, SciPy, filterpy, onnxruntime) and nothing of the development set
 (torch, onnx, rosbags, matplotlib, tqdm). A test puts this folder first on PYTHONPATH; in a process whose
-executable is one of the robot nodes, importing those modules then fails as it would there,
+executable is one of the robot nodes (or robot_stack, all five in one), importing those modules then fails as it would there,
 and the process appends its name to the file named by CBC_TEST_ROBOT_IMPORTS_LOG (so the
 test sees that the hook ran).
 """
@@ -12,7 +12,8 @@ import importlib.abc
 import os
 import sys
 
-ROBOT_NODES = {"stitcher_node", "detector_node", "attention_node", "estimator_node", "controller_node"}
+ROBOT_NODES = {"stitcher_node", "detector_node", "attention_node", "estimator_node", "controller_node",
+               "robot_stack"}                     # the five in one process (cbc launch --single-process)
 NOT_ON_A_ROBOT = {"torch", "onnx", "rosbags", "matplotlib", "tqdm"}     # requirements.txt less the robot's
 
 
