@@ -94,8 +94,8 @@ def test_robot_mode_starts_one_robots_five_nodes_and_stops_cleanly(tmp_path):
 
 
 def test_single_process_robot_mode_runs_the_five_nodes_in_one_process_each_with_its_parameters(tmp_path):
-    # as on a robot with ROS from apt and rosdep: torch, onnx, rosbags, matplotlib and tqdm cannot
-    # be imported in the robot's process (tests/robot_site), so its models load without them
+    # as on a robot with ROS from apt and rosdep: the development set cannot be imported in the
+    # robot's process (tests/robot_site), so its nodes and models load without it
     imports_log = tmp_path / "robot_imports.log"
     out, run = run_robot_mode(tmp_path, "--single-process", env=robot_site_env(imports_log))
     assert_stopped_on_sigint(out, 1)

@@ -28,9 +28,8 @@ def test_three_robots_full_chain_lockstep(tmp_path):
            "--duration", str(DURATION_S), "--record", str(bag), "--params", f"sim={delays}",
            "--record-topics", "/swarm/ground_truth,/robot_*/cmd_vel,/robot_*/selected,/robot_*/neighbors,/robot_*/odom",
            "--run-dir", str(tmp_path / "runs"), "--seed", "3"]
-    # The robots' nodes run as on a robot with ROS from apt and rosdep: torch, onnx, rosbags,
-    # matplotlib and tqdm cannot be imported in them (tests/robot_site; the simulator and the
-    # recorder keep them).
+    # The robots' nodes run as on a robot with ROS from apt and rosdep: the development set
+    # cannot be imported in them (tests/robot_site; the simulator and the recorder keep it).
     imports_log = tmp_path / "robot_imports.log"
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=robot_site_env(imports_log))
     logs = sorted((tmp_path / "runs").rglob("*.log"))

@@ -1,11 +1,11 @@
 """Test-only start-up hook: the robot node processes cannot import what a robot lacks.
 
 A robot with ROS 2 Jazzy from apt gets the exec_depends of the packages' package.xml files
-(numpy, OpenCV, YAML, SciPy, filterpy, onnxruntime) and nothing of the development set
-(torch, onnx, rosbags, matplotlib, tqdm). A test puts this folder first on PYTHONPATH; in a process whose
-executable is one of the robot nodes (or robot_stack, all five in one), importing those modules then fails as it would there,
-and the process appends its name to the file named by CBC_TEST_ROBOT_IMPORTS_LOG (so the
-test sees that the hook ran).
+(numpy, OpenCV, YAML, SciPy, filterpy, onnxruntime) and nothing else of the development set.
+A test puts this folder first on PYTHONPATH (conftest.robot_site_env); in a process whose
+executable is one of the robot nodes (or robot_stack, all five in one), importing a module of
+NOT_ON_A_ROBOT then fails as it would there, and the process appends its name and pid to the
+file named by CBC_TEST_ROBOT_IMPORTS_LOG, so that the test sees the hook ran.
 """
 
 import importlib.abc

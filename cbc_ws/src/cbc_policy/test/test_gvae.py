@@ -1,6 +1,7 @@
 """GVAE and baselines: shapes, masks, checkpoints, bad input, and what it learns."""
 
 import copy
+import dataclasses
 import json
 import subprocess
 
@@ -286,7 +287,7 @@ def test_overfits_one_small_batch(data, posterior_fit):
     sub.pos, sub.vel, sub.adj, sub.mask = d.pos[:8], d.vel[:8], d.adj[:8], d.mask[:8]
     from cbc_policy.graph_training import trajectories_tensors
     x, m = trajectories_tensors(sub)
-    model = GVAE(GVAEConfig(**{**GVAEConfig.preset("cpu").to_dict(), "posterior_fit": posterior_fit}))
+    model = GVAE(dataclasses.replace(GVAEConfig.preset("cpu"), posterior_fit=posterior_fit))
     model.normalizer.fit(x, m)
     model.fit_decoder(*trajectories_tensors(d))          # the pair law; nothing for the ELBO's decoder
     opt = torch.optim.Adam(model.parameters(), 3e-3)
@@ -337,7 +338,7 @@ ELBO_KEEPS_EVERY_EDGE = pytest.mark.xfail(strict=True, raises=AssertionError, re
 def test_beats_all_positive_on_a_small_dataset_within_two_minutes(tmp_path, posterior_fit):
     write_dataset(tmp_path / "d", SimParams(), DatasetSpec(sims=200, steps=50, seed=3), progress=False)
     d = load_dataset(tmp_path / "d")
-    config = GVAEConfig(**{**GVAEConfig.preset("cpu").to_dict(), "posterior_fit": posterior_fit})
+    config = dataclasses.replace(GVAEConfig.preset("cpu"), posterior_fit=posterior_fit)
     torch.manual_seed(0)
     model = build_model("gvae", config.to_dict())
     train(model, config, d["train"], d["val"], tmp_path / "run", progress=False, meta={"max_agents": 9},
