@@ -21,8 +21,8 @@ def make_policy(tmp_path):
     p.scenario.name = "two_groups"
     write_dataset(tmp_path / "d", p, DatasetSpec(sims=20, steps=120, stride=1, seed=1), progress=False)
     ep = load_episodes(tmp_path / "d")
-    f, a = cloning_samples(ep, selection_graph(ep, "truth"), 4)
-    train_policy(f, a, PolicyConfig(epochs=4), tmp_path / "policy.npz", {"selection": "truth"}, progress=False)
+    samples = cloning_samples(ep, selection_graph(ep, "truth"), 4)
+    train_policy(samples, PolicyConfig(epochs=4), tmp_path / "policy.npz", {"selection": "truth"}, progress=False)
     return tmp_path / "policy.npz"
 
 

@@ -146,8 +146,37 @@ def gvae_graph(ep: Episodes, ckpt: Path, threshold: float = 0.5) -> np.ndarray:
     return out
 
 
-def cloning_samples(ep: Episodes, graph: np.ndarray, n_max: int):
-    """(features [M, 4 n_max], expert actions [M, 3]) of every follower step with >= 1 neighbour."""
+def held_out_count(n: int, fraction: float = 0.1) -> int:
+    """How many of n simulations (or steps) are held out for validation: the last ones."""
+    return max(1, int(round(n * fraction))) if n > 1 else 0
+
+
+@dataclass
+class CloningSamples:
+    """The (neighbour states -> expert action) samples of every follower step with >= 1 neighbour."""
+
+    features: np.ndarray   # [M, 4 n_max] per slot [x_m, y_m, vx_mps, vy_mps], body frame
+    actions: np.ndarray    # [M, 3] expert [vx_mps, vy_mps, omega_radps]
+    sim: np.ndarray        # [M] the simulation each sample comes from
+    step: np.ndarray       # [M] its step
+    robot: np.ndarray      # [M] the follower it is the action of
+    n_sims: int
+    n_steps: int
+
+    def held_out(self, fraction: float = 0.1) -> tuple[np.ndarray, str]:
+        """(bool [M], description): the samples of the last `fraction` of the simulations, or of the
+        last `fraction` of the steps when the data is one run (a bag). Samples of one simulation
+        are strongly correlated, so a random tenth of the samples would validate on near-copies
+        of the training samples."""
+        if self.n_sims > 1:
+            k = held_out_count(self.n_sims, fraction)
+            return self.sim >= self.n_sims - k, f"the last {k} of {self.n_sims} simulations"
+        k = held_out_count(self.n_steps, fraction)
+        return self.step >= self.n_steps - k, f"the last {k} of {self.n_steps} steps of one run"
+
+
+def cloning_samples(ep: Episodes, graph: np.ndarray, n_max: int) -> CloningSamples:
+    """The samples of every follower step with >= 1 neighbour selected in graph [S, T, N, N]."""
     s, t, n, _ = ep.pos.shape
     vel_obs = np.concatenate([np.zeros_like(ep.vel[:, :1]), ep.vel[:, :-1]], axis=1)   # observable at t
     rel_p = ep.pos[:, :, None, :, :] - ep.pos[:, :, :, None, :]                          # [S, T, i, j, 2]
@@ -159,22 +188,28 @@ def cloning_samples(ep: Episodes, graph: np.ndarray, n_max: int):
     feats, idx = batch_features(rel_p.reshape(-1, n, 2)[rows], rel_v.reshape(-1, n, 2)[rows],
                                 sel.reshape(-1, n)[rows], n_max)
     actions = ep.action.reshape(-1, 3)[rows][idx].astype(np.float32)
-    return feats, actions
+    flat_row = np.flatnonzero(rows)[idx]                    # index into the flattened [S, T, N]
+    return CloningSamples(feats, actions, flat_row // (t * n), (flat_row // n) % t, flat_row % n, s, t)
 
 
-def train_policy(features: np.ndarray, actions: np.ndarray, config: PolicyConfig, out: Path, meta: dict,
+def train_policy(samples: CloningSamples, config: PolicyConfig, out: Path, meta: dict,
                  progress: bool = True, extra_arrays: dict | None = None) -> dict:
-    """Train the MLP with MSE (90/10 split of the samples); write the .npz policy (with any extra
-    arrays)."""
+    """Train the MLP with MSE on all but the held-out samples (CloningSamples.held_out: the last
+    tenth of the simulations), report the action error on those; write the .npz policy (with any
+    extra arrays)."""
     import torch
+    source = meta.get("data", "data")
+    features, actions = samples.features, samples.actions
     if len(features) < 10:
-        raise InputError(meta.get("data", "data"), "samples", f"only {len(features)} follower steps with "
+        raise InputError(source, "samples", f"only {len(features)} follower steps with "
                          "neighbours; need at least 10")
+    held_out, split = samples.held_out()
+    if held_out.all() or not held_out.any():
+        raise InputError(source, "samples", f"expected follower steps with neighbours both in {split} (held out "
+                         f"for validation) and before them; got {int(held_out.sum())} of {len(features)} held out")
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    order = rng.permutation(len(features))
-    n_val = max(1, len(order) // 10)
-    val, tr = order[:n_val], order[n_val:]
+    val, tr = np.flatnonzero(held_out), np.flatnonzero(~held_out)
     x = torch.from_numpy(features)
     y = torch.from_numpy(actions)
     model = build_torch_policy(config)
@@ -206,8 +241,8 @@ def train_policy(features: np.ndarray, actions: np.ndarray, config: PolicyConfig
         history.append(err)
         bar.set_postfix(val_action_error=f"{err:.4f}")
     zero_err = float(np.linalg.norm(actions[val], axis=1).mean())
-    meta = {**meta, "val_action_error": history[-1], "val_zero_action_error": zero_err,
-            "samples": int(len(features)), "seconds": time.monotonic() - t0}
+    meta = {**meta, "val_action_error": history[-1], "val_zero_action_error": zero_err, "val_split": split,
+            "samples": int(len(features)), "val_samples": int(len(val)), "seconds": time.monotonic() - t0}
     export_policy(model, config, out, meta, extra_arrays)
     return meta
 
@@ -221,7 +256,7 @@ def fit_selector(ep: Episodes, graph: np.ndarray, val_fraction: float = 0.1) -> 
     flat = lambda a: a.reshape(-1, *a.shape[2:])
     steps_mask = lambda m: np.repeat(m, t, axis=0)
     rows = np.broadcast_to(ep.follower[:, None, :], (s, t, n))
-    n_val = max(1, int(round(s * val_fraction))) if s > 1 else 0
+    n_val = held_out_count(s, val_fraction)
     fit = slice(0, s - n_val)
     sel = fit_pair_selector(flat(ep.pos[fit]), steps_mask(ep.mask[fit]), flat(graph[fit]), flat(rows[fit]))
     figures = {}

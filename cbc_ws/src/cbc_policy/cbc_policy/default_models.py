@@ -157,10 +157,11 @@ RECIPES = [
         tiny_metric=Metric("npz_meta", "{tmp}/policy.npz", "val_action_error", False, 0.01),
         note="trained on the true graph; `--selection gvae` is what `cbc demo` trains. The data pushes the "
              "followers off their motion (--push-std 0.3), as the demo's does, so that the clone has seen the expert "
-             "back off from close neighbours. `cbc policy eval --policy truth=models/policy_cpu.npz --episodes 5 "
-             "--duration 30` (oracle): AE 0.0363 +- 0.0062, TE 0.03 m, AMD 0.87 m, closest pair 0.69 m; the previous "
-             "model (undisturbed data, 15 epochs, val action error 0.0228): AE 0.0548 +- 0.0097, TE 0.04 m, AMD 0.87 m, "
-             "closest pair 0.67 m"),
+             "back off from close neighbours. Its val_action_error is measured on the last 8 of the 80 training "
+             "simulations, never trained on (2026-12-24; the model before it validated on a random tenth of the samples, "
+             "0.0147). `cbc policy eval --policy truth=models/policy_cpu.npz --episodes 5 --duration 30` (oracle): "
+             "AE 0.0354 +- 0.0081, TE 0.04 m, AMD 0.87 m, closest pair 0.69 m; the model before it (sample split): "
+             "AE 0.0363 +- 0.0062, TE 0.03 m, AMD 0.87 m, closest pair 0.69 m"),
 ]
 
 

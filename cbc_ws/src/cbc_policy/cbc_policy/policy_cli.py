@@ -30,7 +30,7 @@ def train_one(data: Path, selection: str, out: Path, gvae: Path | None, config: 
               progress: bool = True) -> dict:
     ep = load_episodes(data)
     graph = selection_graph(ep, selection, gvae)
-    feats, actions = cloning_samples(ep, graph, config.n_max)
+    samples = cloning_samples(ep, graph, config.n_max)
     meta = {"selection": selection, "data": str(data), "gvae": str(gvae) if gvae else None,
             "command": cli_util.command_line("cbc policy")}
     extra = None
@@ -38,14 +38,15 @@ def train_one(data: Path, selection: str, out: Path, gvae: Path | None, config: 
         # oracle-mode evaluation selects with this, not with the GVAE run on the clone's own motion
         selector, figures = fit_selector(ep, graph)
         extra, meta = selector.arrays(), {**meta, **figures}
-    return train_policy(feats, actions, config, out, meta, progress, extra)
+    return train_policy(samples, config, out, meta, progress, extra)
 
 
 def cmd_train(args) -> int:
     config = PolicyConfig(n_max=args.n_max, epochs=args.epochs, seed=args.seed)
     meta = train_one(Path(args.data), args.selection, Path(args.out), Path(args.gvae) if args.gvae else None, config)
     print(f"policy ({args.selection}) -> {args.out}: held-out action error {meta['val_action_error']:.4f} "
-          f"(zero action {meta['val_zero_action_error']:.4f}) on {meta['samples']} samples")
+          f"(zero action {meta['val_zero_action_error']:.4f}) on {meta['val_samples']} samples of "
+          f"{meta['val_split']} ({meta['samples']} in all)")
     return 0
 
 
@@ -258,7 +259,8 @@ def bench(args) -> int:
         meta = train_one(Path(args.data), sel, out / f"{sel}.npz", Path(args.gvae) if args.gvae else None, config)
         policies[sel] = out / f"{sel}.npz"
         budget[f"{sel} training"] = f"{meta['samples']} samples x {config.epochs} epochs, {meta['seconds']:.0f} s, " \
-                                    f"held-out AE {meta['val_action_error']:.4f} (zero action {meta['val_zero_action_error']:.4f})"
+                                    f"held-out AE {meta['val_action_error']:.4f} (zero action {meta['val_zero_action_error']:.4f}) " \
+                                    f"on {meta['val_split']}"
     evaluate_policies(policies, args.scenario, args.episodes, args.duration, args.seed,
                       Path(args.gvae) if args.gvae else None, args.results, name="bench_policy", budget=budget,
                       flocking_area_m=args.area)

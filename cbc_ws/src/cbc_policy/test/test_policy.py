@@ -35,19 +35,46 @@ def data(tmp_path_factory):
 
 def test_policy_learns_the_expert_law(data, tmp_path):
     ep = load_episodes(data)
-    feats, actions = cloning_samples(ep, selection_graph(ep, "truth"), 4)
+    samples = cloning_samples(ep, selection_graph(ep, "truth"), 4)
+    feats, actions = samples.features, samples.actions
     # clean inputs: the MLP fits the law
     exact = PolicyConfig(epochs=8, position_noise_std_m=0.0, velocity_noise_std_mps=0.0)
-    meta = train_policy(feats, actions, exact, tmp_path / "p.npz", {"selection": "truth"}, progress=False)
-    assert meta["val_action_error"] < 0.25 * meta["val_zero_action_error"]
-    # the default trains on noisy inputs (robust online) and still lands well below doing nothing
-    noisy = train_policy(feats, actions, PolicyConfig(epochs=8), tmp_path / "noisy.npz", {}, progress=False)
+    meta = train_policy(samples, exact, tmp_path / "p.npz", {"selection": "truth"}, progress=False)
+    # on the 2 held-out simulations (22 trained on) 0.28-0.29 x doing nothing over seeds 0-4
+    assert meta["val_action_error"] < 0.35 * meta["val_zero_action_error"]
+    # the default trains on noisy inputs (robust online) and still lands well below doing nothing (0.31-0.34 x)
+    noisy = train_policy(samples, PolicyConfig(epochs=8), tmp_path / "noisy.npz", {}, progress=False)
     assert noisy["val_action_error"] < 0.5 * noisy["val_zero_action_error"]
     policy = load_policy(tmp_path / "p.npz")
     assert np.allclose(policy.act(np.zeros((0, 2)), np.zeros((0, 2))), 0.0)   # alone: stand still
     # The numpy forward pass reproduces the training data's actions.
     err = np.linalg.norm(policy(feats[:500]) - actions[:500], axis=1).mean()
     assert err < 0.25 * np.linalg.norm(actions[:500], axis=1).mean()
+
+
+def test_held_out_samples_are_whole_simulations_never_trained_on(data, tmp_path):
+    from cbc_policy.cloning import CloningSamples
+    ep = load_episodes(data)
+    samples = cloning_samples(ep, selection_graph(ep, "truth"), 4)
+    # every sample knows where it comes from: its action is that follower's at that step
+    assert np.array_equal(samples.actions, ep.action[samples.sim, samples.step, samples.robot].astype(np.float32))
+    assert ep.follower[samples.sim, samples.robot].all()
+    held, split = samples.held_out()
+    n_sims = ep.pos.shape[0]
+    assert split == f"the last {round(n_sims / 10)} of {n_sims} simulations"
+    assert set(samples.sim[held]) == set(range(n_sims - round(n_sims / 10), n_sims))
+    assert not set(samples.sim[held]) & set(samples.sim[~held])
+    # one recording (a bag): the last tenth of its steps
+    one = CloningSamples(samples.features[:50], samples.actions[:50], np.zeros(50, int), np.arange(50),
+                         np.zeros(50, int), 1, 50)
+    assert one.held_out()[0].tolist() == [False] * 45 + [True] * 5
+    # nothing in the held-out part: refused, nothing written
+    none_held = CloningSamples(samples.features[:50], samples.actions[:50], np.zeros(50, int), np.arange(50),
+                               np.zeros(50, int), 10, 50)
+    with pytest.raises(InputError, match=r"field 'samples': expected follower steps with neighbours both in "
+                                         r"the last 1 of 10 simulations"):
+        train_policy(none_held, PolicyConfig(epochs=1), tmp_path / "p.npz", {"data": "d"}, progress=False)
+    assert not (tmp_path / "p.npz").exists()
 
 
 def test_policy_file_errors(tmp_path, data):
@@ -57,8 +84,7 @@ def test_policy_file_errors(tmp_path, data):
     with pytest.raises(InputError, match="not a CBC policy"):
         load_policy(tmp_path / "bad.npz")
     ep = load_episodes(data)
-    feats, actions = cloning_samples(ep, selection_graph(ep, "truth"), 3)
-    train_policy(feats, actions, PolicyConfig(n_max=3, epochs=1), tmp_path / "p3.npz", {}, progress=False)
+    train_policy(cloning_samples(ep, selection_graph(ep, "truth"), 3), PolicyConfig(n_max=3, epochs=1), tmp_path / "p3.npz", {}, progress=False)
     arrays = dict(np.load(tmp_path / "p3.npz"))
     arrays["meta"] = np.array(str(arrays["meta"]).replace('"n_max": 3', '"n_max": 4'))
     np.savez(tmp_path / "p4.npz", **arrays)
@@ -126,8 +152,7 @@ def test_oracle_gvae_selection_runs_the_policys_selector_not_a_gvae(data, tmp_pa
     ep = load_episodes(data)
     graph = selection_graph(ep, "truth")
     selector, figures = fit_selector(ep, graph)
-    feats, actions = cloning_samples(ep, graph, 4)
-    train_policy(feats, actions, PolicyConfig(epochs=2), tmp_path / "p.npz", {"selection": "gvae", **figures},
+    train_policy(cloning_samples(ep, graph, 4), PolicyConfig(epochs=2), tmp_path / "p.npz", {"selection": "gvae", **figures},
                  progress=False, extra_arrays=selector.arrays())
     policy = load_policy(tmp_path / "p.npz")
     assert policy.selector is not None and policy.meta["selector_val_f1"] > 0.9
