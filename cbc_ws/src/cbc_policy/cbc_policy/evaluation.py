@@ -63,6 +63,24 @@ class EpisodeMetrics:
     expert_diverged: np.ndarray | None = None  # [E] bool, the same divergence test on the expert swarm
 
 
+def paired_comparison(ours: EpisodeMetrics, other: EpisodeMetrics) -> dict:
+    """Ours against another selection episode by episode: every selection runs the same seeded
+    starts, so the per-episode difference removes what the start contributes to both, which the
+    mean +- std of each alone cannot. For AE, TE and AMD's distance from DESIRED_M: the mean of
+    (other - ours), positive where ours is lower, its standard error, and the episodes in which
+    ours is lower."""
+    if len(ours.ae) != len(other.ae):
+        raise ValueError(f"paired comparison needs the same episodes: {len(ours.ae)} against {len(other.ae)}")
+    figures = {}
+    for key, mine, theirs in (("AE", ours.ae, other.ae), ("TE_m", ours.te, other.te),
+                              ("AMD_error_m", np.abs(ours.amd - DESIRED_M), np.abs(other.amd - DESIRED_M))):
+        diff = np.asarray(theirs, float) - np.asarray(mine, float)
+        stderr = float(diff.std(ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else float("nan")
+        figures[key] = {"other_minus_ours": float(diff.mean()), "stderr": stderr,
+                        "ours_lower": int((diff > 0).sum()), "episodes": int(len(diff))}
+    return figures
+
+
 def pair_distances_m(pos: np.ndarray) -> np.ndarray:
     """[B, M (M - 1) / 2] distances (m) between every two of the M robots of positions [B, M, 2]."""
     iu = np.triu_indices(pos.shape[1], 1)

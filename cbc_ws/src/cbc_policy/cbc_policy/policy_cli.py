@@ -19,7 +19,7 @@ from cbc_sim.params import SimParams
 from cbc_sim.results import results_dir, write_results
 
 from .cloning import SELECTIONS, cloning_samples, fit_selector, load_episodes, selection_graph, train_policy
-from .evaluation import COLLISION_M, DESIRED_M, DIVERGENCE_M, FLOCKING_START_AREA_M, evaluate
+from .evaluation import COLLISION_M, DESIRED_M, DIVERGENCE_M, FLOCKING_START_AREA_M, evaluate, paired_comparison
 from .policy import PolicyConfig, load_policy
 
 LABELS = {"gvae": "ours (GVAE graph)", "range": "range-based (1.6 m)", "knn": "K-nearest (K = 2)",
@@ -90,7 +90,8 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
             "expert_episodes_with_collision": int((m.expert_collisions > 0).sum()),
             "expert_AMD_m": [float(m.expert_amd.mean()), float(m.expert_amd.std())],
             "expert_diverged": int(m.expert_diverged.sum()),
-            "min_distance_m": float(m.min_distance.min()), "seconds": time.monotonic() - t0, "policy": str(path)}
+            "min_distance_m": float(m.min_distance.min()), "seconds": time.monotonic() - t0, "policy": str(path),
+            "per_episode": {"AE": m.ae.tolist(), "TE_m": m.te.tolist(), "AMD_m": m.amd.tolist()}}
         if m.selection is not None:
             from .perception_eval import selection_figures
             pooled = {k: sum(c[k] for c in m.selection) for k in m.selection[0]}
@@ -128,6 +129,16 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
     tables = [("Closed loop, mean +- std over episodes", ["selection", "AE", "TE (m)", "AMD (m)",
                                                          "episodes with collision", "of them inside group I",
                                                          "diverged", "min distance (m)"], rows)]
+    paired = {sel: paired_comparison(metrics["gvae"], m) for sel, m in metrics.items()
+              if "gvae" in metrics and sel != "gvae"}
+    if paired:
+        cell = lambda f, digits: (f"{f['other_minus_ours']:+.{digits}f} +- {f['stderr']:.{digits}f}, "
+                                  f"{f['ours_lower']} of {f['episodes']}")
+        tables.append(("Ours against each selection, episode by episode (the same starts): the other's figure minus "
+                       "ours, mean +- standard error (positive: ours lower), and in how many episodes ours is lower",
+                       ["selection", "AE", "TE (m)", f"AMD's distance from {DESIRED_M} m (m)"],
+                       [[LABELS.get(sel, sel), cell(f["AE"], 4), cell(f["TE_m"], 2), cell(f["AMD_error_m"], 2)]
+                        for sel, f in paired.items()]))
     chain = {sel: s["selection_in_loop"] for sel, s in summary.items() if "selection_in_loop" in s}
     if chain:
         tables.append(("The chain's selection in the loop (cbc_policy.perception_eval.selection_counts: what each "
@@ -137,7 +148,8 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
                        [[LABELS.get(sel, sel), f"{c['precision']:.3f}", f"{c['recall']:.3f}", c["messages"],
                          c["true_positive"], c["wrong_robot"], c["phantom"], c["missed"]] for sel, c in chain.items()]))
     write_results(name, f"cbc policy eval ({scenario}, {mode}): cloned swarm against the expert",
-                  tables, {"summary": summary, "scenario": scenario, "episodes": episodes, "duration_s": duration_s,
+                  tables, {"summary": summary, "paired_with_gvae": paired, "scenario": scenario, "episodes": episodes,
+                           "duration_s": duration_s,
                            **({"start_area_m": flocking_area_m} if scenario == "flocking" else {})},
                   results, notes)
     return summary
@@ -236,8 +248,10 @@ def cmd_eval(args) -> int:
     check_mode(args)
     check_world(args)
     policies = parse_policies(args.policy)
-    if args.mode == "oracle" and "gvae" in policies and not args.gvae:
-        raise ConfigError("--gvae", None, "the GVAE checkpoint that selects neighbours online for the gvae policy")
+    # a gvae policy carries the selector fitted to its GVAE graph; only older ones run the GVAE online
+    if args.mode == "oracle" and "gvae" in policies and not args.gvae and load_policy(policies["gvae"]).selector is None:
+        raise ConfigError("--gvae", None, f"the GVAE checkpoint that selects neighbours online for {policies['gvae']}, "
+                          "a gvae policy without a selector of its own")
     models = perception_models(args, policies) if args.mode == "perception" else None
     evaluate_policies(policies, args.scenario, args.episodes, args.duration, args.seed,
                       Path(args.gvae) if args.gvae else None, args.results,

@@ -170,6 +170,56 @@ def test_oracle_gvae_selection_runs_the_policys_selector_not_a_gvae(data, tmp_pa
     assert not np.array_equal(m.expert_amd, m.amd)            # the clone's own, not the expert's
 
 
+def test_paired_comparison_takes_differences_episode_by_episode():
+    from cbc_policy.evaluation import EpisodeMetrics, paired_comparison
+
+    def metrics(ae, te, amd):
+        z = np.zeros(len(ae))
+        return EpisodeMetrics(np.array(ae), np.array(te), np.array(amd), z, z, z, z.astype(bool), z[:, None], z[:, None])
+
+    ours = metrics([0.1, 0.2, 0.3], [1.0, 1.0, 1.0], [0.8, 0.9, 1.0])
+    other = metrics([0.2, 0.2, 0.5], [0.5, 1.5, 1.0], [0.7, 1.2, 0.8])
+    f = paired_comparison(ours, other)
+    assert f["AE"]["other_minus_ours"] == pytest.approx(0.1) and f["AE"]["ours_lower"] == 2
+    assert f["AE"]["stderr"] == pytest.approx(0.1 / np.sqrt(3)) and f["AE"]["episodes"] == 3
+    assert f["TE_m"]["other_minus_ours"] == pytest.approx(0.0) and f["TE_m"]["ours_lower"] == 1
+    # AMD: distance from the desired 0.8 m, ours 0 / 0.1 / 0.2 against 0.1 / 0.4 / 0.0
+    assert f["AMD_error_m"]["other_minus_ours"] == pytest.approx(0.2 / 3) and f["AMD_error_m"]["ours_lower"] == 2
+    with pytest.raises(ValueError, match="the same episodes: 3 against 2"):
+        paired_comparison(ours, metrics([0.1, 0.2], [1.0, 1.0], [0.8, 0.8]))
+
+
+def test_evaluation_reports_ours_against_each_selection_on_the_same_episodes(data, tmp_path, capsys):
+    """With ours among the selections, the report pairs every other one with it, episode by
+    episode, and the JSON carries the per-episode figures the pairing is computed from."""
+    import json
+    from cbc_policy.cloning import fit_selector
+    from cbc_policy.policy_cli import evaluate_policies
+    ep = load_episodes(data)
+    graph = selection_graph(ep, "truth")
+    selector, figures = fit_selector(ep, graph)
+    train_policy(cloning_samples(ep, graph, 4), PolicyConfig(epochs=1), tmp_path / "gvae.npz",
+                 {"selection": "gvae", **figures}, progress=False, extra_arrays=selector.arrays())
+    knn = selection_graph(ep, "knn")
+    train_policy(cloning_samples(ep, knn, 4), PolicyConfig(epochs=1), tmp_path / "knn.npz", {}, progress=False)
+    evaluate_policies({"gvae": tmp_path / "gvae.npz", "knn": tmp_path / "knn.npz"}, "two_groups", 3, 2.0, 0,
+                      None, tmp_path / "results")
+    out = tmp_path / "results" / "policy_eval"
+    doc = json.loads((out / "policy_eval.json").read_text())["figures"]
+    ours, theirs = (np.array(doc["summary"][s]["per_episode"]["AE"]) for s in ("gvae", "knn"))
+    assert ours.shape == (3,) and ours.mean() == pytest.approx(doc["summary"]["gvae"]["AE"][0])
+    assert doc["paired_with_gvae"]["knn"]["AE"]["other_minus_ours"] == pytest.approx((theirs - ours).mean())
+    assert set(doc["paired_with_gvae"]) == {"knn"}
+    assert "Ours against each selection, episode by episode" in (out / "policy_eval.md").read_text()
+    # `cbc policy eval` runs it without a GVAE (the policy's selector selects); one without a selector
+    # needs --gvae, and says so before any episode
+    from cbc_policy import policy_cli
+    common = ["--episodes", "1", "--duration", "1", "--results", str(tmp_path / "cli")]
+    assert policy_cli.main(["eval", "--policy", f"gvae={tmp_path / 'gvae.npz'}", *common]) == 0
+    assert policy_cli.main(["eval", "--policy", f"gvae={tmp_path / 'knn.npz'}", *common]) == 2
+    assert "knn.npz, a gvae policy without a selector of its own" in capsys.readouterr().err
+
+
 def test_flocking_evaluation_world_keeps_the_expert_together():
     """The oracle evaluation's flocking world starts compact enough for the range rule to hold the
     expert swarm together, so that its AMD and divergence mean something (evaluation docstring);
