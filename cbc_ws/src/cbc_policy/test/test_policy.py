@@ -92,6 +92,32 @@ def test_policy_file_errors(tmp_path, data):
         load_policy(tmp_path / "p4.npz")
 
 
+def test_policy_trains_from_a_recorded_bag_and_names_what_a_bag_lacks(tmp_path):
+    """`cbc policy train --data BAG`: one recording, validated on its last tenth of steps; a bag
+    with the ground truth but no expert commands is refused by topic."""
+    from pathlib import Path
+    from cbc_sim.bag import BagWriter, open_bag
+    from cbc_policy.policy_cli import train_one
+    bag = Path(__file__).resolve().parents[4] / "bags" / "sample_two_groups"
+    ep = load_episodes(bag)
+    steps = ep.pos.shape[1]
+    held, split = cloning_samples(ep, selection_graph(ep, "truth"), 4).held_out()
+    assert ep.pos.shape[0] == 1 and split == f"the last {round(steps / 10)} of {steps} steps of one run"
+    meta = train_one(bag, "truth", tmp_path / "p.npz", None, PolicyConfig(epochs=10), progress=False)
+    assert meta["val_samples"] == held.sum() and meta["val_action_error"] < meta["val_zero_action_error"]
+    assert load_policy(tmp_path / "p.npz").meta["val_split"] == split
+    reader = open_bag(bag)
+    try:
+        with BagWriter(tmp_path / "ground_truth_only") as out:
+            conns = [c for c in reader.connections if c.topic == "/swarm/ground_truth"]
+            for conn, stamp, raw in reader.messages(connections=conns):
+                out.write_raw(conn.topic, conn.msgtype, stamp, raw)
+    finally:
+        reader.close()
+    with pytest.raises(InputError, match=r"field 'topics': missing /robot_\d+/expert_cmd \(the expert's commands\)"):
+        load_episodes(tmp_path / "ground_truth_only")
+
+
 def test_dataset_without_actions_is_refused(tmp_path, data):
     from cbc_sim.dataset import write_npz
     arrays = dict(np.load(data / "train.npz"))
