@@ -296,7 +296,8 @@ def build_parser():
     e.add_argument("--policy", action="append", required=True, help="SELECTION=POLICY.npz (repeat)")
     e.add_argument("--mode", default="oracle", help="oracle (true neighbour states, in-process) | perception "
                    "(every episode a lockstep run of the nodes: cameras -> detector -> attention -> PLKF -> controller)")
-    e.add_argument("--gvae", default=None, help="oracle mode: GVAE checkpoint for the gvae policy's online selection")
+    e.add_argument("--gvae", default=None, help="oracle mode: GVAE checkpoint that selects online for a gvae policy "
+                   "without a selector of its own (policies trained before the selector)")
     e.add_argument("--attention", action="append", default=[],
                    help="perception mode: SELECTION=ATTENTION.onnx (repeat; gvae needs one trained on the GVAE's "
                         "labels; default models/attention_cpu.onnx, trained on the true graph's)")
