@@ -272,9 +272,9 @@ def bench(args) -> int:
     for sel in selections:
         meta = train_one(Path(args.data), sel, out / f"{sel}.npz", Path(args.gvae) if args.gvae else None, config)
         policies[sel] = out / f"{sel}.npz"
-        budget[f"{sel} training"] = f"{meta['samples']} samples x {config.epochs} epochs, {meta['seconds']:.0f} s, " \
-                                    f"held-out AE {meta['val_action_error']:.4f} (zero action {meta['val_zero_action_error']:.4f}) " \
-                                    f"on {meta['val_split']}"
+        budget[f"{sel} training"] = (f"{meta['samples'] - meta['val_samples']} training samples x {config.epochs} "
+                                     f"epochs, {meta['seconds']:.0f} s, held-out AE {meta['val_action_error']:.4f} "
+                                     f"(zero action {meta['val_zero_action_error']:.4f}) on {meta['val_split']}")
     evaluate_policies(policies, args.scenario, args.episodes, args.duration, args.seed,
                       Path(args.gvae) if args.gvae else None, args.results, name="bench_policy", budget=budget,
                       flocking_area_m=args.area)

@@ -287,7 +287,10 @@ def test_flocking_bench_reports_its_start_square(tmp_path):
     assert rc == 0
     out = tmp_path / "results" / "bench_policy"
     assert json.loads((out / "bench_policy.json").read_text())["figures"]["start_area_m"] == 2.5
-    assert "started in a 2.5-m square" in (out / "bench_policy.md").read_text()
+    report = (out / "bench_policy.md").read_text()
+    assert "started in a 2.5-m square" in report
+    # the budget names what was trained on and where the held-out AE comes from
+    assert "training samples x 1 epochs" in report and "on the last 1 of 8 simulations" in report
 
 
 @pytest.mark.parametrize("command", ["eval", "bench"])
