@@ -9,6 +9,8 @@ from cbc_sim.params import SimParams
 from cbc_sim.record import record_expert_bag
 from cbc_policy.perception_eval import episode_metrics
 
+from bag_helpers import copy_ground_truth
+
 
 def two_groups() -> SimParams:
     p = SimParams()
@@ -30,17 +32,6 @@ def test_an_expert_run_has_no_action_or_trajectory_error(expert_bag):
     assert len(m["group_distance"]) == 121
     # Another seed is another world: the followers are elsewhere.
     assert episode_metrics(expert_bag, two_groups(), seed=4)["te"] > 0.1
-
-
-def copy_ground_truth(bag, out_path, keep) -> None:
-    """A bag of `bag`'s /swarm/ground_truth messages whose index k satisfies keep(k)."""
-    reader = open_bag(bag)
-    conns = [c for c in reader.connections if c.topic == "/swarm/ground_truth"]
-    with BagWriter(out_path) as out:
-        for k, (conn, t, raw) in enumerate(reader.messages(connections=conns)):
-            if keep(k):
-                out.write_raw(conn.topic, conn.msgtype, t, raw)
-    reader.close()
 
 
 def test_a_bag_with_a_lost_step_is_refused(expert_bag, tmp_path):

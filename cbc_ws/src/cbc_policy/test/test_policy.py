@@ -84,7 +84,8 @@ def test_policy_file_errors(tmp_path, data):
     with pytest.raises(InputError, match="not a CBC policy"):
         load_policy(tmp_path / "bad.npz")
     ep = load_episodes(data)
-    train_policy(cloning_samples(ep, selection_graph(ep, "truth"), 3), PolicyConfig(n_max=3, epochs=1), tmp_path / "p3.npz", {}, progress=False)
+    train_policy(cloning_samples(ep, selection_graph(ep, "truth"), 3), PolicyConfig(n_max=3, epochs=1),
+                 tmp_path / "p3.npz", {}, progress=False)
     arrays = dict(np.load(tmp_path / "p3.npz"))
     arrays["meta"] = np.array(str(arrays["meta"]).replace('"n_max": 3', '"n_max": 4'))
     np.savez(tmp_path / "p4.npz", **arrays)
@@ -96,7 +97,7 @@ def test_policy_trains_from_a_recorded_bag_and_names_what_a_bag_lacks(tmp_path):
     """`cbc policy train --data BAG`: one recording, validated on its last tenth of steps; a bag
     with the ground truth but no expert commands is refused by topic."""
     from pathlib import Path
-    from cbc_sim.bag import BagWriter, open_bag
+    from bag_helpers import copy_ground_truth
     from cbc_policy.policy_cli import train_one
     bag = Path(__file__).resolve().parents[4] / "bags" / "sample_two_groups"
     ep = load_episodes(bag)
@@ -106,14 +107,7 @@ def test_policy_trains_from_a_recorded_bag_and_names_what_a_bag_lacks(tmp_path):
     meta = train_one(bag, "truth", tmp_path / "p.npz", None, PolicyConfig(epochs=10), progress=False)
     assert meta["val_samples"] == held.sum() and meta["val_action_error"] < meta["val_zero_action_error"]
     assert load_policy(tmp_path / "p.npz").meta["val_split"] == split
-    reader = open_bag(bag)
-    try:
-        with BagWriter(tmp_path / "ground_truth_only") as out:
-            conns = [c for c in reader.connections if c.topic == "/swarm/ground_truth"]
-            for conn, stamp, raw in reader.messages(connections=conns):
-                out.write_raw(conn.topic, conn.msgtype, stamp, raw)
-    finally:
-        reader.close()
+    copy_ground_truth(bag, tmp_path / "ground_truth_only")
     with pytest.raises(InputError, match=r"field 'topics': missing /robot_\d+/expert_cmd \(the expert's commands\)"):
         load_episodes(tmp_path / "ground_truth_only")
 
@@ -168,19 +162,24 @@ def test_selector_with_one_class_of_labels_says_the_same_everywhere(data):
         fit_pair_selector(pos, mask, labels, np.zeros_like(mask))
 
 
+def policy_with_selector(ep, graph, out, epochs: int):
+    """A policy trained on `graph` and carrying the selector fitted to it, as `cbc policy train
+    --selection gvae` writes one (policy_cli.train_one, with the GVAE's graph)."""
+    from cbc_policy.cloning import fit_selector
+    selector, figures = fit_selector(ep, graph)
+    train_policy(cloning_samples(ep, graph, 4), PolicyConfig(epochs=epochs), out, {"selection": "gvae", **figures},
+                 progress=False, extra_arrays=selector.arrays())
+    return out
+
+
 def test_oracle_gvae_selection_runs_the_policys_selector_not_a_gvae(data, tmp_path):
     """A policy trained with a selector (as --selection gvae writes it) is evaluated in oracle
     mode without any GVAE: the selector picks the neighbours from the clone's current positions."""
-    from cbc_policy.cloning import fit_selector
     from cbc_policy.evaluation import evaluate, online_selection
     from cbc_sim.params import FOLLOWER
     from cbc_sim.scenarios import make_swarm
     ep = load_episodes(data)
-    graph = selection_graph(ep, "truth")
-    selector, figures = fit_selector(ep, graph)
-    train_policy(cloning_samples(ep, graph, 4), PolicyConfig(epochs=2), tmp_path / "p.npz", {"selection": "gvae", **figures},
-                 progress=False, extra_arrays=selector.arrays())
-    policy = load_policy(tmp_path / "p.npz")
+    policy = load_policy(policy_with_selector(ep, selection_graph(ep, "truth"), tmp_path / "p.npz", 2))
     assert policy.selector is not None and policy.meta["selector_val_f1"] > 0.9
     sim = SimParams()
     sim.scenario.name = "two_groups"
@@ -219,13 +218,9 @@ def test_evaluation_reports_ours_against_each_selection_on_the_same_episodes(dat
     """With ours among the selections, the report pairs every other one with it, episode by
     episode, and the JSON carries the per-episode figures the pairing is computed from."""
     import json
-    from cbc_policy.cloning import fit_selector
     from cbc_policy.policy_cli import evaluate_policies
     ep = load_episodes(data)
-    graph = selection_graph(ep, "truth")
-    selector, figures = fit_selector(ep, graph)
-    train_policy(cloning_samples(ep, graph, 4), PolicyConfig(epochs=1), tmp_path / "gvae.npz",
-                 {"selection": "gvae", **figures}, progress=False, extra_arrays=selector.arrays())
+    policy_with_selector(ep, selection_graph(ep, "truth"), tmp_path / "gvae.npz", 1)
     knn = selection_graph(ep, "knn")
     train_policy(cloning_samples(ep, knn, 4), PolicyConfig(epochs=1), tmp_path / "knn.npz", {}, progress=False)
     evaluate_policies({"gvae": tmp_path / "gvae.npz", "knn": tmp_path / "knn.npz"}, "two_groups", 3, 2.0, 0,
