@@ -24,6 +24,11 @@ def launch(tmp_path, *extra):
     (["--selection", "psychic"], "--selection='psychic' is invalid: expected gvae | range | knn | vision | truth"),
     (["--robots", "7"], "--robots=7 is invalid: expected 3-5 for two_groups"),
     (["--scenario", "flocking", "--robots", "1"], "--robots=1 is invalid: expected 2-64 for flocking"),
+    (["--scenario", "flocking", "--rules", "range,telepathy"], "expected comma-separated graph rules out of range, "
+     "knn, vision"),
+    (["--scenario", "flocking", "--area", "0"], "--area=0.0 is invalid: expected a side > 0 m"),
+    (["--rules", "range"], "--rules=('range',) is invalid: expected flocking (two_groups has its own graph"),
+    (["--area", "2"], "--area=2.0 is invalid: expected flocking (two_groups has its own graph"),
     (["--detector", "/nonexistent/detector.onnx"], "make it with: cbc detector train"),
     (["--profile", "paper"], "models/detector_paper.onnx (make it with: cbc detector train"),
     (["--params", "brain=x.yaml"], "--params='brain=x.yaml' is invalid: expected NODE=FILE with NODE one of sim, "),

@@ -20,7 +20,8 @@ def policy_eval(tmp_path, *extra, timeout=300):
 
 
 @pytest.mark.parametrize("extra, expected", [
-    (["--policy", f"knn={POLICY}", "--scenario", "flocking"], "--scenario='flocking' is invalid: expected two_groups"),
+    (["--policy", f"knn={POLICY}", "--scenario", "flocking", "--robots", "6"], "--robots=6 is invalid: expected 3-5"),
+    (["--policy", f"range={POLICY}", "--scenario", "flocking", "--area", "0.3"], "--area=0.3 is invalid"),
     (["--policy", f"knn={POLICY}", "--robots", "6"], "--robots=6 is invalid: expected 3-5"),
     (["--policy", f"gvae={POLICY}"], "--attention=None is invalid: expected gvae=ATTENTION.onnx"),
     (["--policy", f"knn={POLICY}", "--detector", "/nonexistent.onnx"], "--detector='/nonexistent.onnx' is invalid"),
@@ -60,3 +61,28 @@ def test_one_knn_episode_through_the_nodes(tmp_path):
     chain = summary["selection_in_loop"]
     assert chain["messages"] > 0 and chain["precision"] > 0.5 and chain["recall"] > 0.5, chain
     assert "selection in the loop" in (out / "policy_eval_perception.md").read_text()
+
+
+@pytest.mark.slow
+def test_one_flocking_episode_through_the_nodes_runs_the_evaluation_world(tmp_path):
+    """Perception mode in flocking: sim_node builds the evaluation's flocking world (its graph rule
+    and start square, from cbc launch --rules --area), the same one the metrics rebuild offline,
+    and the chain drives every follower."""
+    from cbc_policy.evaluation import FLOCKING_START_AREA_M, evaluation_world
+    from cbc_policy.perception_eval import expert_run, ground_truth_series
+    proc = policy_eval(tmp_path, "--policy", f"range={POLICY}", "--scenario", "flocking", "--robots", "3",
+                       "--episodes", "1", "--duration", "3", "--seed", "7")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert running_nodes() == [], "orphan processes"
+    out = tmp_path / "results" / "policy_eval_perception"
+    sim_log = (out / "episodes" / "launch").rglob("sim.log")
+    assert "flocking: 3 robots (rules range, start square 2 m)" in next(sim_log).read_text()
+    gt = ground_truth_series(out / "episodes" / "range_episode0")
+    start, followers = expert_run(evaluation_world("flocking", 3, FLOCKING_START_AREA_M), 7, 1)
+    np.testing.assert_allclose(gt["pos"][0], start[0], atol=1e-9)   # the same start as the offline world
+    assert followers.tolist() == [False, True, True]
+    logs = {p.name for p in (out / "episodes" / "launch").rglob("robot_*_controller.log")}
+    assert logs == {"robot_1_controller.log", "robot_2_controller.log"}
+    summary = json.loads((out / "policy_eval_perception.json").read_text())["figures"]["summary"]["range"]
+    assert np.isfinite(summary["AE"]).all() and 0.0 < summary["AMD_m"][0] < 3.0
+    assert "3 robots, the range rule, started in a 2-m square" in (out / "policy_eval_perception.md").read_text()

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cbc_sim.kinematics import clip_command, rotate
-from cbc_sim.params import FOLLOWER, SimParams
+from cbc_sim.params import FOLLOWER, SimParams, world_params
 from cbc_sim.scenarios import make_swarm
 
 from .cloning import SELECTIONS
@@ -45,6 +45,7 @@ COLLISION_M = 0.3
 DIVERGENCE_M = 3.0
 DESIRED_M = 0.8
 FLOCKING_START_AREA_M = 2.0   # side of the flocking evaluation's start square (docstring)
+FLOCKING_RULES = ("range",)   # the graph rule of the flocking evaluation's expert
 
 
 @dataclass
@@ -61,6 +62,22 @@ class EpisodeMetrics:
     selection: list | None = None  # [E] perception mode: the chain's selection_counts per episode
     expert_amd: np.ndarray | None = None       # [E] group I's AMD of the expert swarm from the same start, m
     expert_diverged: np.ndarray | None = None  # [E] bool, the same divergence test on the expert swarm
+
+
+def evaluation_world(scenario: str, robots: int = 5, flocking_area_m: float = FLOCKING_START_AREA_M) -> SimParams:
+    """The evaluation's world, the same in oracle and perception mode (where sim_node builds it
+    from `cbc launch --rules --area`): two_groups as the robots run it, or flocking under the
+    FLOCKING_RULES started in a `flocking_area_m` square."""
+    if scenario == "flocking":
+        return world_params(scenario, robots, rules=FLOCKING_RULES, area_m=flocking_area_m).validate()
+    return world_params(scenario, robots).validate()
+
+
+def group_one_mask(group: np.ndarray) -> np.ndarray:
+    """[N] bool: the robots of group I by their group codes [N] (cbc_sim.scenarios.Swarm.group);
+    a world without groups (flocking) is one group."""
+    group = np.asarray(group)
+    return group == 1 if group.any() else np.ones(len(group), bool)
 
 
 def paired_comparison(ours: EpisodeMetrics, other: EpisodeMetrics) -> dict:
@@ -161,10 +178,6 @@ def policy_actions(policy: PolicyWeights, swarm, selected: np.ndarray) -> np.nda
     return out.reshape(b, n, 3)
 
 
-def group_one(swarm) -> np.ndarray:
-    return (swarm.group[0] == 1) if swarm.group.any() else np.ones(swarm.n_agents, bool)
-
-
 def evaluate(policy: PolicyWeights, selection: str, sim: SimParams, episodes: int, duration_s: float,
              seed: int = 0, gvae_ckpt=None) -> EpisodeMetrics:
     if selection not in SELECTIONS:
@@ -176,7 +189,7 @@ def evaluate(policy: PolicyWeights, selection: str, sim: SimParams, episodes: in
     # (circular: see cbc_policy.selector)
     gvae = OnlineGVAE(gvae_ckpt, sim.dt_s) if selection == "gvae" and policy.selector is None else None
     fol = clone.role == FOLLOWER
-    g1 = group_one(clone)
+    g1 = group_one_mask(clone.group[0])
     steps = int(round(duration_s / sim.dt_s))
     ae, te, gd, gmax, mind, gd_expert, gmax_expert = [], [], [], [], [], [], []
     coll, coll_g1, coll_expert = np.zeros(episodes), np.zeros(episodes), np.zeros(episodes)

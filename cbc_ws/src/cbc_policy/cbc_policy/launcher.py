@@ -221,6 +221,11 @@ def plan(args) -> LaunchPlan:
         raise ConfigError("--robots", args.robots, "3-5 for two_groups (group I of 3 + 0-2 walkers)")
     if args.scenario == "flocking" and not 2 <= args.robots <= 64:
         raise ConfigError("--robots", args.robots, "2-64 for flocking")
+    if args.scenario == "two_groups" and (args.rules is not None or args.area is not None):
+        raise ConfigError("--rules" if args.rules is not None else "--area", args.rules or args.area,
+                          "flocking (two_groups has its own graph and start)")
+    if args.area is not None and not args.area > 0:
+        raise ConfigError("--area", args.area, "a side > 0 m")
     models = default_models(args.profile)
     for key in ("detector", "attention", "policy"):
         if getattr(args, key):
@@ -256,6 +261,10 @@ def plan(args) -> LaunchPlan:
         sim_over = {"scenario": args.scenario, "robots": args.robots, "seed": args.seed, "duration_s": args.duration,
                     "mode": "closed_loop" if args.mode == "cloned" else "expert", "lockstep": args.lockstep,
                     "use_sim_time": False, "render": render, **camera}
+        if args.rules is not None:
+            sim_over["rules"] = list(args.rules)
+        if args.area is not None:
+            sim_over["area_m"] = float(args.area)
         # Its frames of a step leave at once: a shared-memory segment of its own holds them (dds_profile).
         from cbc_sim.dds_profile import sim_profile_env
         sim_env = sim_profile_env(sim_rig, args.robots, run_dir, os.environ) if render else {}
@@ -439,6 +448,10 @@ def build_parser():
     p.set_defaults(func=run)
     p.add_argument("--robots", type=int, default=5, help="robots in the simulation")
     p.add_argument("--scenario", default="two_groups", help="two_groups | flocking")
+    p.add_argument("--rules", type=cli_util.rule_list, default=None,
+                   help="flocking: the graph rules the world's rule is drawn from, comma-separated "
+                        "(default range,knn,vision)")
+    p.add_argument("--area", type=float, default=None, help="flocking: side of the start square, m (default 6)")
     p.add_argument("--mode", default="cloned", help="expert (sim only) | cloned (full chain on the followers)")
     p.add_argument("--selection", default="gvae", help="how the followers select neighbours: gvae | truth (the "
                    "attention net) | vision (every detection) | range | knn (hand-made, on the estimates)")

@@ -26,11 +26,11 @@ import numpy as np
 
 from cbc_sim.errors import CbcError, InputError
 from cbc_sim.kinematics import world_to_body
-from cbc_sim.params import SimParams, world_params
+from cbc_sim.params import SimParams
 from cbc_sim.scenarios import body_command, follower_velocity
 from cbc_sim.sim_world import SimWorld
 
-from .evaluation import COLLISION_M, DIVERGENCE_M, EpisodeMetrics, closest_pair_m, pair_distances_m
+from .evaluation import COLLISION_M, DIVERGENCE_M, EpisodeMetrics, closest_pair_m, group_one_mask, pair_distances_m
 from .policy import SelectionRule
 
 RECORD_TOPICS = "/swarm/ground_truth,/robot_*/neighbors"
@@ -170,7 +170,7 @@ def episode_metrics(bag: Path, sim: SimParams, seed: int, rule: SelectionRule | 
         raise InputError(bag, "/swarm/ground_truth", f"{gt['pos'].shape[1]} robots, the scenario has {len(follower)}")
     expert = expert[step]
     te = np.linalg.norm(gt["pos"] - expert, axis=-1)[:, follower]
-    g1 = gt["group"] == 1
+    g1 = group_one_mask(gt["group"])
     d = pair_distances_m(gt["pos"][:, g1])
     d_expert = pair_distances_m(expert[:, g1])
     closest = closest_pair_m(gt["pos"])
@@ -196,16 +196,24 @@ def chain_selection_rule(selection: str, policy_path: Path) -> SelectionRule:
     return SelectionRule(**rule, n_max=load_policy(policy_path).n_max, timeout_s=float(config["estimate_timeout_s"]))
 
 
-def evaluate_perception(policy_path: Path, selection: str, episodes: int, duration_s: float, seed: int,
-                        out: Path, robots: int = 5, models: dict | None = None) -> EpisodeMetrics:
-    """Run `episodes` closed-loop episodes of two_groups through the nodes; metrics per episode."""
+def evaluate_perception(policy_path: Path, selection: str, sim: SimParams, episodes: int, duration_s: float,
+                        seed: int, out: Path, models: dict | None = None) -> EpisodeMetrics:
+    """Run `episodes` closed-loop episodes of the world `sim` (cbc_policy.evaluation.evaluation_world:
+    two_groups, or flocking with one graph rule and start square) through the nodes; metrics per
+    episode."""
     from .launcher import STOPPED_EXIT, main as launch
-    sim = world_params("two_groups", robots).validate()       # the world sim_node builds
+    sc = sim.scenario
+    robots = sc.agent_range[0]
+    world = ["--scenario", sc.name]
+    if sc.name == "flocking":
+        if sc.min_agents != sc.max_agents:
+            raise ValueError(f"perception mode runs one robot count, not {sc.min_agents}-{sc.max_agents}")
+        world += ["--rules", ",".join(sc.rules), "--area", repr(float(sc.area_m))]
     rule = chain_selection_rule(selection, policy_path)
     rows = []
     for e in range(episodes):
         bag = out / f"{selection}_episode{e}"
-        argv = ["--robots", str(robots), "--scenario", "two_groups", "--mode", "cloned", "--lockstep",
+        argv = ["--robots", str(robots), *world, "--mode", "cloned", "--lockstep",
                 "--duration", str(duration_s), "--seed", str(seed + e), "--selection", selection,
                 "--policy", str(policy_path), "--record", str(bag), "--record-topics", RECORD_TOPICS,
                 "--run-dir", str(out / "launch")]

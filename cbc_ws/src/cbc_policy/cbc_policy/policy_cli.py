@@ -15,11 +15,11 @@ import numpy as np
 
 from cbc_sim import cli_util
 from cbc_sim.errors import ConfigError
-from cbc_sim.params import SimParams
 from cbc_sim.results import results_dir, write_results
 
 from .cloning import SELECTIONS, cloning_samples, fit_selector, load_episodes, selection_graph, train_policy
-from .evaluation import COLLISION_M, DESIRED_M, DIVERGENCE_M, FLOCKING_START_AREA_M, evaluate, paired_comparison
+from .evaluation import (COLLISION_M, DESIRED_M, DIVERGENCE_M, FLOCKING_START_AREA_M, evaluate, evaluation_world,
+                         paired_comparison)
 from .policy import PolicyConfig, load_policy
 
 LABELS = {"gvae": "ours (GVAE graph)", "range": "range-based (1.6 m)", "knn": "K-nearest (K = 2)",
@@ -50,26 +50,14 @@ def cmd_train(args) -> int:
     return 0
 
 
-def eval_sim_params(scenario: str, flocking_area_m: float = FLOCKING_START_AREA_M) -> SimParams:
-    """The evaluation's world: two_groups as the robots run it, or flocking with 5 robots under the
-    range rule, started in a `flocking_area_m` square (cbc_policy.evaluation.FLOCKING_START_AREA_M)."""
-    sim = SimParams()
-    sim.scenario.name = scenario
-    if scenario == "flocking":
-        sim.scenario.min_agents, sim.scenario.max_agents = 5, 5
-        sim.scenario.rules = ("range",)
-        sim.scenario.area_m = flocking_area_m
-    return sim.validate()
-
-
 def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: float, seed: int,
                       gvae: Path | None, results: Path | None, name: str = "policy_eval",
                       budget: dict | None = None, mode: str = "oracle", models: dict | None = None,
                       robots: int = 5, flocking_area_m: float = FLOCKING_START_AREA_M) -> dict:
     """Closed-loop episodes of every policy; mode oracle (in-process, true neighbour states) or
-    perception (the nodes through `cbc launch`, cbc_policy.perception_eval; two_groups only,
-    `models` gives per selection the launch's --detector / --attention overrides)."""
-    sim = eval_sim_params(scenario, flocking_area_m)
+    perception (the nodes through `cbc launch`, cbc_policy.perception_eval; `models` gives per
+    selection the launch's --detector / --attention overrides), in cbc_policy.evaluation.evaluation_world."""
+    sim = evaluation_world(scenario, robots, flocking_area_m)
     out = results_dir(name, results)
     summary, metrics = {}, {}
     for selection, path in policies.items():
@@ -77,7 +65,7 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
         t0 = time.monotonic()
         if mode == "perception":
             from .perception_eval import evaluate_perception
-            m = evaluate_perception(path, selection, episodes, duration_s, seed, out / "episodes", robots,
+            m = evaluate_perception(path, selection, sim, episodes, duration_s, seed, out / "episodes",
                                     (models or {}).get(selection))
         else:
             m = evaluate(policy, selection, sim, episodes, duration_s, seed, gvae)
@@ -111,7 +99,8 @@ def evaluate_policies(policies: dict, scenario: str, episodes: int, duration_s: 
                 "--lockstep --selection SEL`: camera frames -> stitcher -> detector -> attention -> PLKF -> controller, "
                 "the selection made by the chain: attention net for ours and the true graph, every detection for "
                 "vision-only, the range / K-nearest rule on the PLKF estimates; bags and launch logs under episodes/)")
-    world = f" (5 robots, the range rule, started in a {flocking_area_m:g}-m square)" if scenario == "flocking" else ""
+    world = (f" ({robots} robots, the {' / '.join(sim.scenario.rules)} rule, started in a {flocking_area_m:g}-m square)"
+             if scenario == "flocking" else "")
     notes = (f"{episodes} seeded episodes x {duration_s:.0f} s of {scenario}{world}, {how}. Collision: two robots closer than {COLLISION_M} m; "
              f"divergence: two group-I robots farther apart than {DIVERGENCE_M} m; desired spacing {DESIRED_M} m. "
              + (f"The expert swarm itself, from the same starts, has a collision (any two robots) in "
@@ -224,11 +213,9 @@ def check_mode(args) -> None:
         raise ConfigError("--mode", args.mode, "oracle or perception")
     if args.params and args.mode != "perception":
         raise ConfigError("--params", args.params, "--mode perception (oracle mode runs no nodes)")
-    if args.mode == "perception" and args.scenario != "two_groups":
-        raise ConfigError("--scenario", args.scenario, "two_groups for --mode perception (the launcher's scenario "
-                          "with cameras)")
     if args.mode == "perception" and not 3 <= args.robots <= 5:
-        raise ConfigError("--robots", args.robots, "3-5 (two_groups: group I of 3 + 0-2 walkers)")
+        raise ConfigError("--robots", args.robots, "3-5 in perception mode (two_groups: group I of 3 + 0-2 walkers; "
+                          "flocking: a leader and 2-4 followers, each running the five nodes)")
 
 
 def check_world(args) -> None:
@@ -237,11 +224,13 @@ def check_world(args) -> None:
     episode, not after them."""
     from cbc_sim.scenarios import make_swarm
     try:
-        make_swarm(eval_sim_params(args.scenario, args.area), args.episodes, np.random.default_rng(args.seed))
+        robots = getattr(args, "robots", 5)
+        make_swarm(evaluation_world(args.scenario, robots, args.area), args.episodes, np.random.default_rng(args.seed))
     except ConfigError as err:
-        if err.parameter != "area_m":
+        if err.parameter not in ("area_m", "robots"):
             raise
-        raise ConfigError("--area", args.area, err.expected) from None
+        option = "--area" if err.parameter == "area_m" else "--robots"
+        raise ConfigError(option, args.area if option == "--area" else robots, err.expected) from None
 
 
 def cmd_eval(args) -> int:
@@ -302,7 +291,8 @@ def build_parser():
                    help="perception mode: SELECTION=ATTENTION.onnx (repeat; gvae needs one trained on the GVAE's "
                         "labels; default models/attention_cpu.onnx, trained on the true graph's)")
     e.add_argument("--detector", default=None, help="perception mode: detector.onnx (default models/detector_cpu.onnx)")
-    e.add_argument("--robots", type=int, default=5, help="perception mode: robots (two_groups: 3-5)")
+    e.add_argument("--robots", type=int, default=5, help="robots in the evaluation's world (two_groups: 3-5; "
+                   "perception mode: 3-5)")
     e.add_argument("--params", action="append", default=[], metavar="NODE=FILE",
                    help="perception mode: cbc launch --params for every episode (one more parameters file for a "
                         "node, e.g. estimator=results/noise_fit/estimator_bias_considered.yaml); repeat")

@@ -34,6 +34,21 @@ def test_an_expert_run_has_no_action_or_trajectory_error(expert_bag):
     assert episode_metrics(expert_bag, two_groups(), seed=4)["te"] > 0.1
 
 
+def test_a_flocking_expert_run_is_rebuilt_exactly_and_its_whole_swarm_is_group_one(tmp_path):
+    """Perception mode in flocking: the metrics rebuild the evaluation's world (graph rule, start
+    square); a flocking world has no groups, so AMD is over the whole swarm."""
+    from cbc_policy.evaluation import evaluation_world, pair_distances_m
+    from cbc_policy.perception_eval import ground_truth_series
+    world = evaluation_world("flocking", 4, 2.0)
+    record_expert_bag(tmp_path / "flocking", world, 2.0, seed=3, frame_rate_hz=0.0, progress=False)
+    m = episode_metrics(tmp_path / "flocking", world, seed=3)
+    assert m["ae"] < 1e-9 and m["te"] < 1e-9
+    gt = ground_truth_series(tmp_path / "flocking")
+    assert m["amd"] == pytest.approx(pair_distances_m(gt["pos"]).mean())        # all 6 pairs of the 4
+    # the datasets' 6-m square is another world: the same seed starts the robots elsewhere
+    assert episode_metrics(tmp_path / "flocking", evaluation_world("flocking", 4, 6.0), seed=3)["te"] > 0.1
+
+
 def test_a_bag_with_a_lost_step_is_refused(expert_bag, tmp_path):
     copy_ground_truth(expert_bag, tmp_path / "gappy", lambda k: k != 40)
     with pytest.raises(InputError, match="/swarm/ground_truth.*not one message per sim step"):

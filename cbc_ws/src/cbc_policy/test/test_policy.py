@@ -245,12 +245,11 @@ def test_flocking_evaluation_world_keeps_the_expert_together():
     """The oracle evaluation's flocking world starts compact enough for the range rule to hold the
     expert swarm together, so that its AMD and divergence mean something (evaluation docstring);
     the datasets' 6-m square lets it fall apart."""
-    from cbc_policy.evaluation import DIVERGENCE_M, pair_distances_m
-    from cbc_policy.policy_cli import eval_sim_params
+    from cbc_policy.evaluation import DIVERGENCE_M, evaluation_world, pair_distances_m
     from cbc_sim.scenarios import make_swarm
 
     def expert_runs(area_m: float) -> tuple[np.ndarray, np.ndarray]:
-        sim = eval_sim_params("flocking", area_m)
+        sim = evaluation_world("flocking", 5, area_m)
         swarm = make_swarm(sim, 40, np.random.default_rng(3))
         dists = []
         for _ in range(int(30.0 / sim.dt_s)):
@@ -260,7 +259,7 @@ def test_flocking_evaluation_world_keeps_the_expert_together():
         dists = np.stack(dists, 1)                              # [B, T, pairs]
         return dists.mean((1, 2)), (dists.max((1, 2)) > DIVERGENCE_M)
 
-    amd, diverged = expert_runs(eval_sim_params("flocking").scenario.area_m)
+    amd, diverged = expert_runs(evaluation_world("flocking").scenario.area_m)
     assert diverged.mean() <= 0.1 and 0.7 < np.median(amd) < 1.1
     amd_spread, diverged_spread = expert_runs(6.0)
     assert diverged_spread.mean() > 0.8 and np.median(amd_spread) > 2.0

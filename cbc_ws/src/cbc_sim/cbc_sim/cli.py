@@ -25,6 +25,10 @@ def sim_params(args) -> SimParams:
     else:
         p.scenario.min_agents, p.scenario.max_agents = parse_agent_range(args.agents or "3-9")
     p.scenario.area_m = args.area
+    if args.rules is not None:
+        if args.scenario == "two_groups":
+            raise ConfigError("--rules", ",".join(args.rules), "no --rules for two_groups (its graph is its groups)")
+        p.scenario.rules = args.rules
     p.graph.radius_m = args.radius
     p.graph.k_nearest = args.k
     p.graph.detection_range_m = args.detection_range
@@ -39,6 +43,8 @@ def add_world_options(p) -> None:
                    "(default: flocking 3-9, two_groups 5; two_groups takes 3-5)")
     p.add_argument("--area", type=float, default=ScenarioParams.area_m,
                    help="flocking: side of the square the agents start in, m")
+    p.add_argument("--rules", type=cli_util.rule_list, default=None,
+                   help="flocking: graph rules, comma-separated, drawn evenly per simulation (default range,knn,vision)")
     p.add_argument("--rate-hz", type=float, default=30.0, help="integration rate, Hz")
     p.add_argument("--radius", type=float, default=1.6, help="range rule radius, m")
     p.add_argument("--k", type=int, default=2, help="K of the K-nearest rule")

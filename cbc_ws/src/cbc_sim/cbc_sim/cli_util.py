@@ -54,6 +54,17 @@ def command_line(program: str) -> str:
     return " ".join([program] + [shlex.quote(a) for a in sys.argv[2:]])
 
 
+def rule_list(text: str) -> tuple:
+    """--rules: comma-separated graph rules of the flocking scenario."""
+    from .params import GRAPH_RULES
+    rules = tuple(r.strip() for r in text.split(",") if r.strip())
+    bad = [r for r in rules if r not in GRAPH_RULES]
+    if bad or not rules:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated graph rules out of "
+                                         f"{', '.join(GRAPH_RULES)}, e.g. range or range,knn")
+    return rules
+
+
 def delay_list(text: str) -> list:
     """--camera-delays-ms: comma-separated numbers."""
     try:

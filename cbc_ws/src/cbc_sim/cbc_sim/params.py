@@ -190,9 +190,12 @@ def parse_agent_range(text: str) -> tuple[int, int]:
     return lo, hi
 
 
-def world_params(scenario: str, robots: int, dt_s: float = 1.0 / 30.0) -> SimParams:
+def world_params(scenario: str, robots: int, dt_s: float = 1.0 / 30.0, rules: tuple | None = None,
+                 area_m: float | None = None) -> SimParams:
     """The world sim_node runs for `scenario` with `robots` robots (and what an offline
-    replay of that run must rebuild: cbc_policy.perception_eval)."""
+    replay of that run must rebuild: cbc_policy.perception_eval).  flocking only: `rules`, the
+    graph rules drawn from (default all of GRAPH_RULES), and `area_m`, the side of the start
+    square (default ScenarioParams.area_m); two_groups has its own graph and start."""
     params = SimParams(dt_s=dt_s)
     params.scenario.name = scenario
     if scenario == "two_groups":
@@ -201,4 +204,8 @@ def world_params(scenario: str, robots: int, dt_s: float = 1.0 / 30.0) -> SimPar
         params.scenario.two_groups_walkers = robots - 3
     else:
         params.scenario.min_agents = params.scenario.max_agents = robots
+        if rules is not None:
+            params.scenario.rules = tuple(rules)
+        if area_m is not None:
+            params.scenario.area_m = float(area_m)
     return params

@@ -34,7 +34,7 @@ from . import ros_convert as rc
 from .camera import load_rig
 from .errors import ConfigError
 from .node_runtime import ComputeStats, Throttle, Timed, add_stats_reporting, declare, run_nodes
-from .params import world_params
+from .params import GRAPH_RULES, ScenarioParams, world_params
 from .render import RenderOptions
 from .sim_world import SimWorld, robot_ns
 
@@ -57,6 +57,10 @@ class SimNode(Node):
                        "followers follow robot_<i>/cmd_vel")
         seed = declare(self, "seed", 0, "random seed of the world", 0)
         n_robots = declare(self, "robots", 5, "number of robots (two_groups: 3-5, flocking: >= 2)", 2, 64)
+        rules = declare(self, "rules", list(GRAPH_RULES), "flocking: the graph rules the simulation's rule is "
+                        "drawn from (" + " | ".join(GRAPH_RULES) + ")")
+        area_m = declare(self, "area_m", ScenarioParams.area_m, "flocking: side of the square the robots start "
+                         "in, m", 0.0)
         dt_s = declare(self, "dt_s", 1.0 / 30.0, "integration step, s (30 Hz)", 1e-4, 1.0)
         self.duration_s = declare(self, "duration_s", 0.0, "stop (and exit 0) after this much sim time, s; 0 = run forever", 0.0)
         self.lockstep = declare(self, "lockstep", False, "wait for every driven robot's cmd_vel before each step")
@@ -86,7 +90,7 @@ class SimNode(Node):
         self.mode = mode
         if mode not in ("expert", "closed_loop"):
             raise ConfigError("mode", mode, "expert or closed_loop")
-        params = world_params(scenario, n_robots, dt_s)
+        params = world_params(scenario, n_robots, dt_s, rules, area_m)
         rig = load_rig(camera_file or None, profile) if render else None
         self.world = SimWorld(params, seed, rig, RenderOptions(randomize=randomize, noise_std=noise), frame_every,
                               camera_delays_s=list(delays_s))
@@ -122,7 +126,9 @@ class SimNode(Node):
         self.published_step = -1
         period = 0.001 if (self.lockstep or self.real_time_factor == 0) else params.dt_s / self.real_time_factor
         self.timer = self.create_timer(period, self.tick, clock=self.wall)
-        self.get_logger().info(f"{scenario}: {n} robots, mode {mode}, lockstep {self.lockstep}, "
+        world = (f" (rules {', '.join(params.scenario.rules)}, start square {params.scenario.area_m:g} m)"
+                 if scenario == "flocking" else "")
+        self.get_logger().info(f"{scenario}: {n} robots{world}, mode {mode}, lockstep {self.lockstep}, "
                                f"frames {'on (' + profile + ')' if render else 'off'}")
 
     def on_cmd(self, i: int, msg: Twist) -> None:

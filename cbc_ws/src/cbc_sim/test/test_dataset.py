@@ -132,3 +132,18 @@ def test_bad_push_refused(field, value):
     spec = ds.DatasetSpec(sims=10, steps=5, **{field: value})
     with pytest.raises(ConfigError, match=field):
         spec.validate()
+
+
+def test_rules_option_gives_every_simulation_that_rule_and_bad_rules_are_refused(tmp_path, capsys):
+    from cbc_sim import cli
+    assert cli.main(["dataset", "--out", str(tmp_path / "knn"), "--sims", "10", "--steps", "4", "--agents", "4",
+                     "--rules", "knn", "--quiet"]) == 0
+    data = ds.load_dataset(tmp_path / "knn")
+    assert {data[s].meta["rule_names"][r] for s in data for r in data[s].extra["rule"]} == {"knn"}
+    with pytest.raises(SystemExit) as bad:            # argparse: usage and the message, exit 2
+        cli.main(["dataset", "--out", str(tmp_path / "bad"), "--rules", "range,telepathy"])
+    assert bad.value.code == 2
+    assert "'range,telepathy': expected comma-separated graph rules out of range, knn, vision" in capsys.readouterr().err
+    assert cli.main(["dataset", "--out", str(tmp_path / "tg"), "--scenario", "two_groups", "--rules", "range"]) == 2
+    assert "--rules='range' is invalid: expected no --rules for two_groups" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists() and not (tmp_path / "tg").exists()
