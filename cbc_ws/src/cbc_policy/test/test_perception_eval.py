@@ -45,6 +45,8 @@ def test_a_flocking_expert_run_is_rebuilt_exactly_and_its_whole_swarm_is_group_o
     assert m["ae"] < 1e-9 and m["te"] < 1e-9
     gt = ground_truth_series(tmp_path / "flocking")
     assert m["amd"] == pytest.approx(pair_distances_m(gt["pos"]).mean())        # all 6 pairs of the 4
+    from cbc_policy.pipeline import closed_loop_metrics                          # the demo's reading too
+    assert closed_loop_metrics(tmp_path / "flocking")["amd_m"] == pytest.approx(m["amd"])
     # the datasets' 6-m square is another world: the same seed starts the robots elsewhere
     assert episode_metrics(tmp_path / "flocking", evaluation_world("flocking", 4, 6.0), seed=3)["te"] > 0.1
 
