@@ -24,6 +24,8 @@ def policy_eval(tmp_path, *extra, timeout=300):
     (["--policy", f"range={POLICY}", "--scenario", "flocking", "--area", "0.3"], "--area=0.3 is invalid"),
     (["--policy", f"knn={POLICY}", "--robots", "6"], "--robots=6 is invalid: expected 3-5"),
     (["--policy", f"gvae={POLICY}"], "--attention=None is invalid: expected gvae=ATTENTION.onnx"),
+    (["--policy", f"truth={POLICY}", "--scenario", "flocking"], "--attention=None is invalid: expected "
+     "truth=ATTENTION.onnx: an attention net trained on flocking labels"),
     (["--policy", f"knn={POLICY}", "--detector", "/nonexistent.onnx"], "--detector='/nonexistent.onnx' is invalid"),
     (["--policy", f"knn={POLICY}", "--mode", "dream"], "--mode='dream' is invalid: expected oracle or perception"),
     (["--policy", f"knn={POLICY}", "--params", "estimator=/nonexistent/fitted.yaml"],

@@ -192,6 +192,11 @@ def perception_models(args, selections) -> dict:
     if "gvae" in selections and "gvae" not in attention:
         raise ConfigError("--attention", None, "gvae=ATTENTION.onnx: an attention net trained on the GVAE's labels "
                           "(cbc attention train --use graph), which selects online for the gvae policy")
+    if args.scenario != "two_groups" and "truth" in selections and "truth" not in attention:
+        # the committed net imitates two_groups' true graph (its groups), not a flocking rule
+        raise ConfigError("--attention", None, f"truth=ATTENTION.onnx: an attention net trained on {args.scenario} "
+                          "labels of the true graph (cbc attention train --use truth); the committed "
+                          "models/attention_cpu.onnx imitates two_groups' groups")
     models = {}
     for sel in selections:
         models[sel] = {"detector": Path(args.detector)} if args.detector else {}
@@ -289,7 +294,7 @@ def build_parser():
                    "without a selector of its own (policies trained before the selector)")
     e.add_argument("--attention", action="append", default=[],
                    help="perception mode: SELECTION=ATTENTION.onnx (repeat; gvae needs one trained on the GVAE's "
-                        "labels; default models/attention_cpu.onnx, trained on the true graph's)")
+                        "labels; truth's default models/attention_cpu.onnx, trained on two_groups' true graph: flocking needs its own)")
     e.add_argument("--detector", default=None, help="perception mode: detector.onnx (default models/detector_cpu.onnx)")
     e.add_argument("--robots", type=int, default=5, help="robots in the evaluation's world (two_groups: 3-5; "
                    "perception mode: 3-5)")
