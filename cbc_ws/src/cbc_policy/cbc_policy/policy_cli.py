@@ -294,7 +294,8 @@ def build_parser():
                    "without a selector of its own (policies trained before the selector)")
     e.add_argument("--attention", action="append", default=[],
                    help="perception mode: SELECTION=ATTENTION.onnx (repeat; gvae needs one trained on the GVAE's "
-                        "labels; truth's default models/attention_cpu.onnx, trained on two_groups' true graph: flocking needs its own)")
+                        "labels; truth's default models/attention_cpu.onnx, trained on two_groups' true graph: "
+                        "flocking needs its own)")
     e.add_argument("--detector", default=None, help="perception mode: detector.onnx (default models/detector_cpu.onnx)")
     e.add_argument("--robots", type=int, default=5, help="robots in the evaluation's world (two_groups: 3-5; "
                    "perception mode: 3-5)")

@@ -44,7 +44,8 @@ def add_world_options(p) -> None:
     p.add_argument("--area", type=float, default=ScenarioParams.area_m,
                    help="flocking: side of the square the agents start in, m")
     p.add_argument("--rules", type=cli_util.rule_list, default=None,
-                   help="flocking: graph rules, comma-separated, drawn evenly per simulation (default range,knn,vision)")
+                   help="flocking: graph rules, comma-separated, drawn evenly per simulation "
+                        "(default range,knn,vision)")
     p.add_argument("--rate-hz", type=float, default=30.0, help="integration rate, Hz")
     p.add_argument("--radius", type=float, default=1.6, help="range rule radius, m")
     p.add_argument("--k", type=int, default=2, help="K of the K-nearest rule")
