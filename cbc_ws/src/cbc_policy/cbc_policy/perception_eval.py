@@ -1,7 +1,7 @@
 """Closed-loop evaluation with the full perception chain (`cbc policy eval --mode perception`).
 
 Every episode is a real run of the nodes: `cbc launch --mode cloned --lockstep` (sim_node
-and, per follower, stitcher -> detector -> attention -> estimator -> controller), with
+with the world of cbc_policy.evaluation.evaluation_world and, per follower, stitcher -> detector -> attention -> estimator -> controller), with
 the policy's own selection made online by the chain (cbc_policy.launcher.selection_params:
 the attention net for gvae and truth, every detection for vision, the range or K-nearest
 rule on the PLKF estimates for range and knn), recorded to a bag.  The metrics come from
@@ -13,7 +13,8 @@ the bag's ground truth, with the definitions of oracle mode (cbc_policy.evaluati
        next state (its velocity in the body frame of this step, and its yaw rate);
   TE   the followers' mean distance to an expert run of the same world (SimWorld with the
        episode's seed: the same start, leader path and random draws);
-  AMD, collisions, divergence: group I's mean pairwise distance, closest pair, spread;
+  AMD, collisions, divergence: group I's mean pairwise distance, closest pair, spread (in
+       flocking, which has no groups, group I is the whole swarm: evaluation.group_one_mask);
   selection (selection_counts): what each follower's policy acted on, from its recorded
        neighbors and the controller's own SelectionRule, against the true graph.
 """
