@@ -1,8 +1,9 @@
 """Closed-loop evaluation with the full perception chain (`cbc policy eval --mode perception`).
 
 Every episode is a real run of the nodes: `cbc launch --mode cloned --lockstep` (sim_node
-with the world of cbc_policy.evaluation.evaluation_world and, per follower, stitcher -> detector -> attention -> estimator -> controller), with
-the policy's own selection made online by the chain (cbc_policy.launcher.selection_params:
+with the world of cbc_policy.evaluation.evaluation_world and, per follower, stitcher ->
+detector -> attention -> estimator -> controller), with the policy's own selection made
+online by the chain (cbc_policy.launcher.selection_params:
 the attention net for gvae and truth, every detection for vision, the range or K-nearest
 rule on the PLKF estimates for range and knn), recorded to a bag.  The metrics come from
 the bag's ground truth, with the definitions of oracle mode (cbc_policy.evaluation):
