@@ -232,10 +232,10 @@ def check_world(args) -> None:
         robots = getattr(args, "robots", 5)
         make_swarm(evaluation_world(args.scenario, robots, args.area), args.episodes, np.random.default_rng(args.seed))
     except ConfigError as err:
-        if err.parameter not in ("area_m", "robots"):
+        options = {"area_m": ("--area", args.area), "robots": ("--robots", robots)}   # world field: option
+        if err.parameter not in options:
             raise
-        option = "--area" if err.parameter == "area_m" else "--robots"
-        raise ConfigError(option, args.area if option == "--area" else robots, err.expected) from None
+        raise ConfigError(*options[err.parameter], err.expected) from None
 
 
 def cmd_eval(args) -> int:

@@ -7,6 +7,7 @@ import sys
 from typing import Callable
 
 from .errors import CbcError
+from .params import GRAPH_RULES
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -56,7 +57,6 @@ def command_line(program: str) -> str:
 
 def rule_list(text: str) -> tuple:
     """--rules: comma-separated graph rules of the flocking scenario."""
-    from .params import GRAPH_RULES
     rules = tuple(r.strip() for r in text.split(",") if r.strip())
     bad = [r for r in rules if r not in GRAPH_RULES]
     if bad or not rules:
