@@ -13,6 +13,23 @@ Learned (trained with `graph_training.train`, same budget as the GVAE):
         step-t graph predicting step t+1 as published.
   GAT   Velickovic et al. 2018: a two-layer graph-attention dynamics model trained to
         predict the next state; its first-layer attention weights are the edge scores.
+  IMMA  Sun et al. 2022, "Interaction modeling with multiplex attention": `layers` latent
+        graphs, each from its own NRI-style MLP encoder over the window and normalised by a
+        softmax over each agent's others (an attention: a row sums to 1), so no row can be
+        empty; a recurrent decoder sums one message function per layer, weighted by that
+        layer's attention; trained on prediction alone (no KL).  Progressive layer training:
+        only the first layer sends messages for the first `prior_warmup_epochs` epochs.
+        Edge score: the largest layer's weight times the row's number of others (1 = uniform
+        attention), so that one threshold serves every agent number.
+  GST   Huang et al. 2022, "Learning sparse interaction graphs of partially detected
+        pedestrians" (Gumbel social transformer): per step and agent, `heads` categorical
+        choices over the others plus a "ghost" (no neighbour), each drawn as a hard
+        straight-through Gumbel-softmax sample, so a row holds at most `heads` edges; the
+        node transformer attends only to the sampled neighbours, a masked LSTM over time
+        predicts the next state.  Node input is the agent's velocity, edge input the pair's
+        relative state (translation-invariant, as GST's displacement inputs).  Fixed
+        temperature `tau` (GST anneals it to 0.33).  Edge score: the probability that at
+        least one head picks j, 1 - prod_h (1 - pi_hj).
 Not learned:
   velocity correlation: Pearson correlation of i's and j's velocities over a window of
         +-`half_window` steps, maximised over lags 0..`max_lag` (j leading i).
@@ -25,7 +42,7 @@ Not learned:
         training and no labels, and it shows how much of the graph the data determines:
         the upper bound for any method that explains velocities by interactions.
   all-positive: every pair interacts.
-Score-based methods (GAT, correlation, distance) are thresholded with
+Score-based methods (GAT, IMMA, GST, correlation, distance) are thresholded with
 `edge_metric.best_threshold` on the validation split; the VAEs use argmax (0.5).
 """
 
@@ -56,7 +73,8 @@ class BaselineConfig:
     seed: int = 0
     prior_warmup_epochs: int = 3
     teacher_every: int = 10
-    heads: int = 4                 # GAT
+    heads: int = 4                 # GAT's attention heads, GST's edge choices per row
+    layers: int = 2                # IMMA's multiplex layers
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -79,6 +97,44 @@ def encode_edges(stages: nn.ModuleDict, f: torch.Tensor, valid: torch.Tensor) ->
     g = stages["node2"]((e * w).sum(-2) / w.sum(-2).clamp_min(1.0))
     gi, gj = pairs(g)
     return stages["edge2"](torch.cat([gi, gj, e], -1))
+
+
+def static_graph_per_window(row_graph, xn: torch.Tensor, window: int) -> torch.Tensor:
+    """Broadcast a static-graph encoder over a whole sequence: row_graph(xn[:, s:s+w]) ->
+    [B, N, N] for consecutive windows of `window` steps (the last one aligned to the end),
+    each window's graph given to all of its steps: [B, T, N, N]."""
+    t, w = xn.shape[1], min(window, xn.shape[1])
+    out = None
+    starts = list(range(0, t - w + 1, w))
+    if starts[-1] + w < t:
+        starts.append(t - w)
+    for s in starts:
+        graph = row_graph(xn[:, s:s + w])
+        if out is None:
+            out = graph.new_zeros(graph.shape[0], t, *graph.shape[1:])
+        out[:, s:s + w] = graph[:, None]
+    return out
+
+
+def recurrent_decode(xn: torch.Tensor, edge_weights, messages, gru: nn.GRUCell,
+                     out: nn.Module, hidden: int, teacher_every: int) -> torch.Tensor:
+    """NRI's recurrent decoder: messages from the GRU states, one message function (of a
+    sequence `messages`) per edge layer l, weighted by edge_weights(step) [B, N, N, L]; predicts steps 1..T-1, restarted
+    from the data every `teacher_every` steps."""
+    b, t, n, _ = xn.shape
+    h = xn.new_zeros(b, n, hidden)
+    preds, state = [], xn[:, 0]
+    for step in range(t - 1):
+        if step % teacher_every == 0:
+            state = xn[:, step]
+        hi, hj = pairs(h)
+        hij = torch.cat([hi, hj], -1)
+        w = edge_weights(step)
+        agg = sum((m(hij) * w[..., k:k + 1]).sum(2) for k, m in enumerate(messages))
+        h = gru(torch.cat([state, agg], -1).reshape(b * n, -1), h.reshape(b * n, -1)).view(b, n, -1)
+        state = state + out(h)
+        preds.append(state)
+    return torch.stack(preds, 1)
 
 
 # --- NRI -------------------------------------------------------------------------------------
@@ -131,16 +187,8 @@ class NRI(nn.Module):
     def edge_probability(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Static graph per window of `window` steps (the last window aligned to the end)."""
         valid = pair_mask(mask)
-        xn = self.normalizer(x)
-        t, w = x.shape[1], min(self.config.window, x.shape[1])
-        out = x.new_zeros(x.shape[0], t, *valid.shape[1:])
-        starts = list(range(0, t - w + 1, w))
-        if starts[-1] + w < t:
-            starts.append(t - w)
-        for s in starts:
-            prob = F.softmax(self.logits(xn[:, s:s + w], valid), -1)[..., 1] * valid
-            out[:, s:s + w] = prob[:, None]
-        return out
+        return static_graph_per_window(lambda xw: F.softmax(self.logits(xw, valid), -1)[..., 1] * valid,
+                                       self.normalizer(x), self.config.window)
 
 
 # --- dNRI ------------------------------------------------------------------------------------
@@ -166,18 +214,8 @@ class DNRI(nn.Module):
 
     def decode(self, xn: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """Recurrent decoder: messages from the GRU states; the step-t graph predicts t+1."""
-        b, t, n, _ = xn.shape
-        h = xn.new_zeros(b, n, self.config.hidden)
-        preds, state = [], xn[:, 0]
-        for step in range(t - 1):
-            if step % self.config.teacher_every == 0:
-                state = xn[:, step]
-            hi, hj = pairs(h)
-            agg = (self.message(torch.cat([hi, hj], -1)) * z[:, step].unsqueeze(-1)).sum(2)
-            h = self.gru(torch.cat([state, agg], -1).reshape(b * n, -1), h.reshape(b * n, -1)).view(b, n, -1)
-            state = state + self.out(h)
-            preds.append(state)
-        return torch.stack(preds, 1)
+        return recurrent_decode(xn, lambda step: z[:, step, ..., None], [self.message],
+                                self.gru, self.out, self.config.hidden, self.config.teacher_every)
 
     def loss(self, x: torch.Tensor, mask: torch.Tensor):
         valid = pair_mask(mask)
@@ -257,6 +295,140 @@ class GAT(nn.Module):
         return alpha.mean(-1) * valid[:, None].to(alpha.dtype)
 
 
+# --- IMMA ------------------------------------------------------------------------------------
+
+class IMMA(nn.Module):
+    name = "imma"
+
+    def __init__(self, config: BaselineConfig) -> None:
+        super().__init__()
+        self.config = config
+        h, w, layers = config.hidden, config.window, config.layers
+        self.normalizer = Normalizer()
+        self.node = nn.ModuleList([mlp([w * STATE_DIM, h, h]) for _ in range(layers)])
+        self.stages = nn.ModuleList([node_to_edge_to_node_encoder(h) for _ in range(layers)])
+        self.head = nn.ModuleList([nn.Linear(h, 1) for _ in range(layers)])
+        self.message = nn.ModuleList([mlp([2 * h, h, h]) for _ in range(layers)])
+        self.gru = nn.GRUCell(STATE_DIM + h, h)
+        self.out = mlp([h, h, STATE_DIM], final_act=False)
+        self.warmup = False
+
+    def attention(self, xn: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """A window xn [B, W, N, 4] -> each layer's attention [B, N, N, L], every row a softmax
+        over the agent's others (rows without others are 0)."""
+        b, w, n, _ = xn.shape
+        if w != self.config.window:
+            raise ValueError(f"IMMA's MLP encoders take windows of exactly {self.config.window} steps, got {w}")
+        flat = xn.permute(0, 2, 1, 3).reshape(b, n, w * STATE_DIM)
+        layers = []
+        for node, stages, head in zip(self.node, self.stages, self.head):
+            logit = head(encode_edges(stages, node(flat), valid)).squeeze(-1)
+            layers.append(torch.softmax(logit.masked_fill(~valid, float("-inf")), -1).nan_to_num(0.0))
+        return torch.stack(layers, -1)
+
+    def loss(self, x: torch.Tensor, mask: torch.Tensor):
+        valid = pair_mask(mask)
+        xn = self.normalizer(x)
+        att = self.attention(xn, valid)
+        if self.warmup and self.training:          # progressive layer training: layer 0 first
+            att = att * (torch.arange(att.shape[-1], device=att.device) == 0).to(att.dtype)
+        pred = recurrent_decode(xn, lambda step: att, self.message, self.gru, self.out,
+                                self.config.hidden, self.config.teacher_every)
+        nll = gaussian_nll(pred, xn[:, 1:], mask, self.config.sigma2)
+        return nll, {"nll": float(nll.detach())}
+
+    forward = loss
+
+    @torch.no_grad()
+    def edge_probability(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """max over layers of alpha_ij times the row's number of others (a score: 1 = uniform),
+        static per window of `window` steps."""
+        valid = pair_mask(mask)
+        others = valid.sum(-1, keepdim=True).to(x.dtype)
+        return static_graph_per_window(lambda xw: self.attention(xw, valid).amax(-1) * others,
+                                       self.normalizer(x), self.config.window)
+
+
+# --- GST -------------------------------------------------------------------------------------
+
+class GST(nn.Module):
+    name = "gst"
+
+    def __init__(self, config: BaselineConfig) -> None:
+        super().__init__()
+        self.config = config
+        h, heads = config.hidden, config.heads
+        if h % heads:
+            raise ValueError(f"GST: hidden ({h}) must be a multiple of heads ({heads})")
+        self.normalizer = Normalizer()
+        self.node = mlp([2, h, h])                           # velocity
+        self.edge = mlp([STATE_DIM + 1, h, h])               # x_j - x_i, |p_j - p_i|
+        self.candidate = mlp([3 * h, h, h])
+        self.context = nn.MultiheadAttention(h, heads, batch_first=True)
+        self.choice = nn.Linear(h, heads)
+        self.value = nn.Linear(2 * h, h)
+        self.mix = nn.Linear(h, h)
+        self.norm1, self.norm2 = nn.LayerNorm(h), nn.LayerNorm(h)
+        self.ffn = mlp([h, 2 * h, h], final_act=False)
+        self.lstm = nn.LSTM(h, h, batch_first=True)
+        self.out = mlp([h, h, STATE_DIM], final_act=False)
+
+    def _features(self, xn: torch.Tensor):
+        """Node features [B, T, N, H] and pair features [B, T, N, N, H] (row i, column j)."""
+        xi, xj = pairs(xn)
+        rel = xj - xi
+        return self.node(xn[..., 2:]), self.edge(torch.cat([rel, rel[..., :2].norm(dim=-1, keepdim=True)], -1))
+
+    def choices(self, f: torch.Tensor, e: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Edge selector: per step, agent i and head, logits over its others and the ghost
+        (last column) [B, T, N, heads, N + 1]; candidates that are not others are -1e9."""
+        b, t, n, h = f.shape
+        fi, fj = pairs(f)
+        cand = self.candidate(torch.cat([fi, fj, e], -1))                       # [B, T, N, N, H]
+        ghost = self.candidate(torch.cat([f, torch.zeros_like(f), torch.zeros_like(f)], -1))
+        cand = torch.cat([cand, ghost.unsqueeze(3)], 3)                         # [B, T, N, N+1, H]
+        allowed = torch.cat([valid, valid.new_ones(b, n, 1)], -1)              # [B, N, N+1]
+        allowed = allowed[:, None].expand(b, t, n, n + 1).reshape(b * t * n, n + 1)
+        seq = cand.reshape(b * t * n, n + 1, h)
+        ctx, _ = self.context(seq, seq, seq, key_padding_mask=~allowed, need_weights=False)
+        logits = self.choice(seq + ctx).masked_fill(~allowed[..., None], -1e9)  # [BTN, N+1, heads]
+        return logits.view(b, t, n, n + 1, -1).transpose(3, 4)
+
+    def _predict(self, xn: torch.Tensor, valid: torch.Tensor, mask: torch.Tensor, sample: bool):
+        b, t, n, _ = xn.shape
+        f, e = self._features(xn)
+        logits = self.choices(f, e, valid)
+        edges = (F.gumbel_softmax(logits, tau=self.config.tau, hard=True) if sample
+                 else F.one_hot(logits.argmax(-1), n + 1).to(xn.dtype))[..., :n]   # the ghost sends nothing
+        heads = self.config.heads
+        _, fj = pairs(f)
+        v = self.value(torch.cat([fj, e], -1)).view(b, t, n, n, heads, -1)      # [B, T, N, N, heads, H/heads]
+        msg = torch.einsum("btihj,btijhd->btihd", edges, v).reshape(b, t, n, -1)
+        g = self.norm1(f + self.mix(msg))
+        g = self.norm2(g + self.ffn(g)) * mask[:, None, :, None].to(g.dtype)
+        o, _ = self.lstm(g.permute(0, 2, 1, 3).reshape(b * n, t, -1))
+        o = o.view(b, n, t, -1).permute(0, 2, 1, 3)
+        return xn + self.out(o), logits
+
+    def loss(self, x: torch.Tensor, mask: torch.Tensor):
+        valid = pair_mask(mask)
+        xn = self.normalizer(x)
+        pred, _ = self._predict(xn[:, :-1], valid, mask, sample=self.training)
+        nll = gaussian_nll(pred, xn[:, 1:], mask, self.config.sigma2)
+        return nll, {"nll": float(nll.detach())}
+
+    forward = loss
+
+    @torch.no_grad()
+    def edge_probability(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """P(some head picks j) = 1 - prod_h (1 - pi_hij), per step (a score: thresholded)."""
+        valid = pair_mask(mask)
+        xn = self.normalizer(x)
+        f, e = self._features(xn)
+        pi = torch.softmax(self.choices(f, e, valid), -1)[..., :-1]            # [B, T, N, heads, N]
+        return (1 - (1 - pi).prod(3)) * valid[:, None].to(pi.dtype)
+
+
 # --- score-only baselines ------------------------------------------------------------------------
 
 def velocity_correlation_scores(vel: np.ndarray, mask: np.ndarray, half_window: int = 8,
@@ -296,7 +468,7 @@ def distance_scores(pos: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.where(valid[:, None], -d, -1e9).astype(np.float32)
 
 
-LEARNED = {"nri": NRI, "dnri": DNRI, "gat": GAT}
+LEARNED = {"nri": NRI, "dnri": DNRI, "gat": GAT, "imma": IMMA, "gst": GST}
 
 
 def expert_law_scores(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, params: dict,

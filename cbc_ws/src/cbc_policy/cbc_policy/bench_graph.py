@@ -1,10 +1,10 @@
 """`cbc bench graph`: every graph-inference method on the same data, split and metric.
 
-Learned methods (GVAE, dNRI, NRI, GAT) are trained with the same data, epochs and
+Learned methods (GVAE, dNRI, NRI, GAT, IMMA, GST) are trained with the same data, epochs and
 batch size for each of `--seeds` seeds; the table gives pooled test precision /
 recall / F1 as mean +- std over seeds, and the budget (training simulations, epochs,
 wall time per seed, machine) beside each row.  VAEs use argmax edges; score-based
-methods (GAT attention, velocity correlation, the distance oracle) get the threshold
+methods (GAT, IMMA and GST attention, velocity correlation, the distance oracle) get the threshold
 maximising validation F1.  The two oracles are upper bounds, not baselines: the distance
 oracle for range rules, the expert-law oracle (it knows the simulator's law) for any method
 that explains velocities by interactions.  The pair-law consensus (`pair_law.py`) is not an
@@ -28,16 +28,17 @@ from cbc_sim.results import machine_info, results_dir, write_results
 
 from .edge_metric import best_threshold, count_edges, counts_by_agent_number
 
-LEARNED_METHODS = ("gvae", "gvae_exact", "dnri", "nri", "gat")
+LEARNED_METHODS = ("gvae", "gvae_exact", "dnri", "nri", "gat", "imma", "gst")
 SCORE_METHODS = ("pair_law", "velocity_correlation", "distance_oracle", "expert_law_oracle", "all_positive")
 ORACLES = ("distance_oracle", "expert_law_oracle")
 LABELS = {"gvae": "GVAE (ours)",
           "gvae_exact": "GVAE, pair-law decoder, exact-posterior fit (not the paper's training)",
           "dnri": "dNRI", "nri": "NRI", "gat": "GAT (attention)",
+          "imma": "IMMA (multiplex attention)", "gst": "GST (Gumbel social transformer)",
           "velocity_correlation": "velocity correlation", "distance_oracle": "distance oracle (upper bound, range)",
           "expert_law_oracle": "expert-law oracle (upper bound: knows the law)",
           "pair_law": "pair-law consensus (no labels, not a network)", "all_positive": "all positive"}
-THRESHOLDED = {"gat", "velocity_correlation", "distance_oracle"}
+THRESHOLDED = {"gat", "imma", "gst", "velocity_correlation", "distance_oracle"}
 
 
 def train_config(method: str, epochs: int | None, seed: int):

@@ -1,4 +1,4 @@
-"""One training loop for every learned graph-inference model (GVAE, NRI, dNRI, GAT),
+"""One training loop for every learned graph-inference model (GVAE, NRI, dNRI, GAT, IMMA, GST),
 their checkpoints, and edge prediction over a dataset split.
 
 A model provides `normalizer` (fitted here on the training split), `loss(x, mask)` ->
@@ -250,7 +250,7 @@ def load_checkpoint(path: Path, map_location: str = "cpu") -> dict:
 
 
 def build_model(method: str, config: dict | None = None, preset: str = "cpu"):
-    """A graph model by name ('gvae', 'nri', 'dnri', 'gat') from a config dict or a preset."""
+    """A graph model by name ('gvae' or a name of `baselines.LEARNED`) from a config dict or a preset."""
     from .baselines import LEARNED, BaselineConfig
     from .gvae import GVAE, GVAEConfig
     if method == "gvae":
@@ -259,7 +259,7 @@ def build_model(method: str, config: dict | None = None, preset: str = "cpu"):
     if method in LEARNED:
         cfg = BaselineConfig(**config) if config else BaselineConfig()
         return LEARNED[method](cfg)
-    raise InputError("checkpoint", "method", f"unknown graph model {method!r} (gvae, nri, dnri, gat)")
+    raise InputError("checkpoint", "method", f"unknown graph model {method!r} ({', '.join(['gvae', *LEARNED])})")
 
 
 def model_from_checkpoint(path: Path, map_location: str = "cpu"):

@@ -122,7 +122,7 @@ def test_more_agents_than_checkpoint_refused(data, tmp_path):
         evaluate_checkpoint(tmp_path / "m.pt", data)
 
 
-@pytest.mark.parametrize("method", ["nri", "dnri", "gat"])
+@pytest.mark.parametrize("method", ["nri", "dnri", "gat", "imma", "gst"])
 def test_baselines_train_and_score(method, data, tmp_path):
     d = load_dataset(data)
     from cbc_policy.baselines import BaselineConfig
@@ -131,6 +131,59 @@ def test_baselines_train_and_score(method, data, tmp_path):
     train(model, cfg, d["train"], d["val"], tmp_path / method, progress=False)
     prob = predict_edges(model, d["test"])
     assert prob.shape == d["test"].adj.shape and np.isfinite(prob).all()
+
+
+def padded_batch(agents=(5, 3), steps=12, seed=0):
+    """Random states [B, T, N, 4] with the last agents of each simulation absent."""
+    n = max(agents)
+    x = torch.randn(len(agents), steps, n, 4, generator=torch.Generator().manual_seed(seed))
+    mask = torch.tensor([[k < a for k in range(n)] for a in agents])
+    return x * mask[:, None, :, None], mask
+
+
+def test_imma_attention_is_a_softmax_over_each_agents_others():
+    from cbc_policy.baselines import IMMA, BaselineConfig
+    from cbc_policy.gvae import pair_mask
+    model = IMMA(BaselineConfig(hidden=16, window=12, layers=3))
+    x, mask = padded_batch()
+    valid = pair_mask(mask)
+    att = model.attention(model.normalizer(x), valid)
+    assert att.shape == (2, 5, 5, 3)
+    assert torch.all(att[~valid] == 0)
+    rows = att.sum(2)                                  # [B, N, L]
+    present = mask[:, :, None].expand_as(rows)
+    assert torch.allclose(rows[present], torch.ones(())) and torch.all(rows[~present] == 0)
+    # The score is the largest layer's weight times the row's number of others: with one
+    # layer a row's scores add up to that number, with more layers to at least it.
+    others = valid.sum(-1).float()[:, None].expand(2, 12, 5)
+    assert torch.all(model.edge_probability(x, mask).sum(-1) >= others - 1e-5)
+    one_layer = IMMA(BaselineConfig(hidden=16, window=12, layers=1))
+    score = one_layer.edge_probability(x, mask)
+    assert score.shape == (2, 12, 5, 5) and torch.allclose(score.sum(-1), others, atol=1e-5)
+    assert torch.all(score.permute(1, 0, 2, 3)[:, ~valid] == 0)
+    with pytest.raises(ValueError, match="windows of exactly 12 steps"):
+        model.attention(model.normalizer(x[:, :8]), valid)
+
+
+def test_gst_samples_at_most_one_neighbour_per_head_and_never_an_absent_one():
+    from cbc_policy.baselines import GST, BaselineConfig
+    from cbc_policy.gvae import pair_mask
+    torch.manual_seed(0)
+    model = GST(BaselineConfig(hidden=16, heads=2))
+    x, mask = padded_batch()
+    valid = pair_mask(mask)
+    xn = model.normalizer(x)
+    logits = model.choices(*model._features(xn), valid)           # [B, T, N, heads, N + 1]
+    assert logits.shape == (2, 12, 5, 2, 6)
+    pick = torch.nn.functional.gumbel_softmax(logits, tau=0.5, hard=True).argmax(-1)
+    column_ok = torch.cat([valid, torch.ones(2, 5, 1, dtype=torch.bool)], -1)   # others or the ghost
+    b, t, i, h = torch.meshgrid(*[torch.arange(k) for k in pick.shape], indexing="ij")
+    assert column_ok[b, i, pick].all()
+    prob = model.edge_probability(x, mask)                        # P(some head picks j)
+    assert prob.shape == (2, 12, 5, 5) and torch.all((prob >= 0) & (prob <= 1))
+    assert torch.all(prob.permute(1, 0, 2, 3)[:, ~valid] == 0) and torch.all(prob.permute(1, 0, 2, 3)[:, valid] > 0)
+    with pytest.raises(ValueError, match="multiple of heads"):
+        GST(BaselineConfig(hidden=18, heads=4))
 
 
 def test_velocity_correlation_finds_a_follower():
