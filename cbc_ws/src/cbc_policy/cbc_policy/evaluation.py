@@ -112,6 +112,28 @@ def closest_pair_m(pos: np.ndarray, mask: np.ndarray | None = None) -> np.ndarra
     return d.min(axis=(1, 2))
 
 
+@dataclass
+class Spacing:
+    """The swarm's spacing (m) at K snapshots (the steps of one run, or the episodes of a batch
+    at one step), each [K]."""
+    group_mean_m: np.ndarray     # group I's mean pair distance: its AMD
+    group_max_m: np.ndarray      # group I's widest pair: divergence beyond DIVERGENCE_M
+    group_min_m: np.ndarray      # group I's closest pair: collisions inside group I
+    closest_m: np.ndarray        # the closest two present robots of the swarm: collisions
+
+    @property
+    def diverged(self) -> bool:
+        return bool(self.group_max_m.max() > DIVERGENCE_M)
+
+
+def spacing(pos: np.ndarray, group_one: np.ndarray, mask: np.ndarray | None = None) -> Spacing:
+    """Spacing of positions [K, N, 2] with group I's robots `group_one` [N] (group_one_mask) and
+    the present robots `mask` [K, N] (all when None). One function for the oracle evaluation and
+    the recorded episodes (perception_eval.episode_metrics, pipeline.closed_loop_metrics)."""
+    d = pair_distances_m(pos[:, group_one])
+    return Spacing(d.mean(1), d.max(1), d.min(1), closest_pair_m(pos, mask))
+
+
 def online_selection(swarm, selection: str, sim: SimParams, gvae=None, selector=None) -> np.ndarray:
     """Neighbour sets [B, N, N] of followers chosen online on the true states; "gvae" with the
     policy's own selector (cbc_policy.selector) when it has one, else the GVAE run online."""
@@ -204,17 +226,15 @@ def evaluate(policy: PolicyWeights, selection: str, sim: SimParams, episodes: in
         cmd_c = clip_command(cmd_c, sim.robot.max_speed_mps, sim.robot.max_omega_radps)
         ae.append(np.where(fol, np.linalg.norm(cmd_c - expert_cmd_in_clone, axis=-1), np.nan))
         te.append(np.where(fol, np.linalg.norm(clone.pos - expert.pos, axis=-1), np.nan))
-        d = pair_distances_m(clone.pos[:, g1])
-        gd.append(d.mean(1))
-        gmax.append(d.max(1))
-        d_expert = pair_distances_m(expert.pos[:, g1])
-        gd_expert.append(d_expert.mean(1))
-        gmax_expert.append(d_expert.max(1))
-        closest = closest_pair_m(clone.pos, clone.mask)
-        mind.append(closest)
-        coll += closest < COLLISION_M
-        coll_g1 += d.min(1) < COLLISION_M
-        coll_expert += closest_pair_m(expert.pos, expert.mask) < COLLISION_M
+        now, now_expert = spacing(clone.pos, g1, clone.mask), spacing(expert.pos, g1, expert.mask)
+        gd.append(now.group_mean_m)
+        gmax.append(now.group_max_m)
+        gd_expert.append(now_expert.group_mean_m)
+        gmax_expert.append(now_expert.group_max_m)
+        mind.append(now.closest_m)
+        coll += now.closest_m < COLLISION_M
+        coll_g1 += now.group_min_m < COLLISION_M
+        coll_expert += now_expert.closest_m < COLLISION_M
         expert.step(cmd_e)
         clone.step(cmd_c)
     gd, mind = np.array(gd).T, np.array(mind).T

@@ -32,7 +32,7 @@ from cbc_sim.params import SimParams
 from cbc_sim.scenarios import body_command, follower_velocity
 from cbc_sim.sim_world import SimWorld
 
-from .evaluation import COLLISION_M, DIVERGENCE_M, EpisodeMetrics, closest_pair_m, group_one_mask, pair_distances_m
+from .evaluation import COLLISION_M, EpisodeMetrics, group_one_mask, spacing
 from .policy import SelectionRule
 
 RECORD_TOPICS = "/swarm/ground_truth,/robot_*/neighbors"
@@ -173,14 +173,13 @@ def episode_metrics(bag: Path, sim: SimParams, seed: int, rule: SelectionRule | 
     expert = expert[step]
     te = np.linalg.norm(gt["pos"] - expert, axis=-1)[:, follower]
     g1 = group_one_mask(gt["group"])
-    d = pair_distances_m(gt["pos"][:, g1])
-    d_expert = pair_distances_m(expert[:, g1])
-    closest = closest_pair_m(gt["pos"])
-    return {"ae": float(action_errors(gt, follower, sim).mean()), "te": float(te.mean()), "amd": float(d.mean()),
-            "collisions": int((closest < COLLISION_M).sum()), "collisions_group_one": int((d.min(1) < COLLISION_M).sum()),
-            "expert_collisions": int((closest_pair_m(expert) < COLLISION_M).sum()),
-            "diverged": bool(d.max() > DIVERGENCE_M), "group_distance": d.mean(1), "min_distance": closest,
-            "expert_amd": float(d_expert.mean()), "expert_diverged": bool(d_expert.max() > DIVERGENCE_M),
+    run, run_expert = spacing(gt["pos"], g1), spacing(expert, g1)
+    return {"ae": float(action_errors(gt, follower, sim).mean()), "te": float(te.mean()),
+            "amd": float(run.group_mean_m.mean()), "collisions": int((run.closest_m < COLLISION_M).sum()),
+            "collisions_group_one": int((run.group_min_m < COLLISION_M).sum()),
+            "expert_collisions": int((run_expert.closest_m < COLLISION_M).sum()),
+            "diverged": run.diverged, "group_distance": run.group_mean_m, "min_distance": run.closest_m,
+            "expert_amd": float(run_expert.group_mean_m.mean()), "expert_diverged": run_expert.diverged,
             "selection": None if rule is None else selection_counts(bag, truth_at, rule)}
 
 

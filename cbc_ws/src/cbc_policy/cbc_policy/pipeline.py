@@ -233,7 +233,7 @@ def graph_table(ckpt: Path, data: Path) -> list:
 
 def closed_loop_metrics(bag: Path) -> dict:
     from cbc_sim.bag import open_bag
-    from .evaluation import COLLISION_M, DIVERGENCE_M, closest_pair_m, group_one_mask, pair_distances_m
+    from .evaluation import COLLISION_M, group_one_mask, spacing
     from .perception_eval import ground_truth_series, truth_by_stamp
     truth_at = truth_by_stamp(bag)
     truth = ground_truth_series(bag, truth_at, need_graph=False)
@@ -246,11 +246,12 @@ def closed_loop_metrics(bag: Path) -> dict:
         msg = reader.deserialize(raw, conn.msgtype)
         stats[msg.node_name] = (msg.compute_median_ms, msg.compute_p95_ms, msg.cpu_share, msg.count)
     reader.close()
-    d = pair_distances_m(pos[:, group_one_mask(group)])
-    closest = float(closest_pair_m(pos).min())
-    return {"amd_m": float(d.mean()), "min_distance_m": closest, "max_group_spread_m": float(d.max()),
-            "collision": closest < COLLISION_M, "diverged": bool(d.max() > DIVERGENCE_M),
-            "group_distance": d.mean(1).tolist(), "node_stats": stats, "estimation": estimation}
+    run = spacing(pos, group_one_mask(group))
+    closest = float(run.closest_m.min())
+    return {"amd_m": float(run.group_mean_m.mean()), "min_distance_m": closest,
+            "max_group_spread_m": float(run.group_max_m.max()), "collision": closest < COLLISION_M,
+            "diverged": run.diverged, "group_distance": run.group_mean_m.tolist(), "node_stats": stats,
+            "estimation": estimation}
 
 
 def neighbour_errors(bag: Path, truth_at: dict, range_m: float = 3.0) -> dict:
