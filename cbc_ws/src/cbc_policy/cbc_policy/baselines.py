@@ -118,9 +118,9 @@ def static_graph_per_window(row_graph, xn: torch.Tensor, window: int) -> torch.T
 
 def recurrent_decode(xn: torch.Tensor, edge_weights, messages, gru: nn.GRUCell,
                      out: nn.Module, hidden: int, teacher_every: int) -> torch.Tensor:
-    """NRI's recurrent decoder: messages from the GRU states, one message function (of a
-    sequence `messages`) per edge layer l, weighted by edge_weights(step) [B, N, N, L]; predicts steps 1..T-1, restarted
-    from the data every `teacher_every` steps."""
+    """NRI's recurrent decoder: messages from the GRU states, one message function of the
+    sequence `messages` per edge layer l, weighted by edge_weights(step) [B, N, N, L].
+    Predicts steps 1..T-1, restarted from the data every `teacher_every` steps."""
     b, t, n, _ = xn.shape
     h = xn.new_zeros(b, n, hidden)
     preds, state = [], xn[:, 0]
