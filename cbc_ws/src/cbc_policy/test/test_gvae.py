@@ -378,7 +378,8 @@ def test_infer_writes_graph_bag_from_sample(tmp_path):
 ELBO_KEEPS_EVERY_EDGE = pytest.mark.xfail(strict=True, raises=AssertionError, reason="known defect (issue 4): with 160 training simulations (24 epochs, "
                    "127 s on the 2-core sandbox, 2026-12-23; 29 s on a faster one) the posterior is still 'every edge on', "
                    "F1 equal to all positive, and 104 epochs in the whole 120 s on that faster machine end the same "
-                   "(2026-12-24); on the 1600-simulation benchmark it leaves that state after 2 epochs and reaches F1 0.52")
+                   "(2026-12-24); on the 1600-simulation benchmark F1 0.52 +- 0.06 over 3 seeds (2026-12-13), "
+                   "0.47 +- 0.02 with every edge on in 2 of 3 seeds (2026-12-24)")
 
 
 # "Within 2 minutes" is the training's budget (`train(time_limit_s=...)`: no epoch starts after
