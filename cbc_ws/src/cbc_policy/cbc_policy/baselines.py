@@ -28,7 +28,7 @@ Learned (trained with `graph_training.train`, same budget as the GVAE):
         node transformer attends only to the sampled neighbours, a masked LSTM over time
         predicts the next state.  Node input is the agent's velocity, edge input the pair's
         relative state (translation-invariant, as GST's displacement inputs).  Fixed
-        temperature `tau` (GST anneals it to 0.33).  Edge score: the probability that at
+        temperature `tau`, annealed to `tau_end` when that is set (GST anneals to 0.33).  Edge score: the probability that at
         least one head picks j, 1 - prod_h (1 - pi_hj).
 Not learned:
   velocity correlation: Pearson correlation of i's and j's velocities over a window of
@@ -63,7 +63,8 @@ from .gvae import (EDGE_TYPES, STATE_DIM, Normalizer, TemporalEdgeLogits, catego
 class BaselineConfig:
     hidden: int = 64
     sigma2: float = 5e-5
-    tau: float = 0.5
+    tau: float = 0.5               # Gumbel-softmax temperature (at the first epoch if tau_end is set)
+    tau_end: float | None = None   # anneal tau geometrically to this by the last epoch; None: fixed
     lr: float = 1e-3
     batch_size: int = 32
     epochs: int = 12
@@ -76,8 +77,20 @@ class BaselineConfig:
     heads: int = 4                 # GAT's attention heads, GST's edge choices per row
     layers: int = 2                # IMMA's multiplex layers
 
+    def __post_init__(self) -> None:
+        if not self.tau > 0 or (self.tau_end is not None and not self.tau_end > 0):
+            raise ValueError(f"BaselineConfig: tau ({self.tau}) and tau_end ({self.tau_end}) must be > 0")
+
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def temperature(self, progress: float) -> float:
+        """The Gumbel-softmax temperature at `progress` in [0, 1] of training (the training loop
+        sets it per epoch: 0 at the first, 1 at the last).  Geometric, so that each epoch lowers
+        tau by the same factor."""
+        if self.tau_end is None:
+            return self.tau
+        return self.tau * (self.tau_end / self.tau) ** min(1.0, max(0.0, progress))
 
 
 def node_to_edge_to_node_encoder(hidden: int):
@@ -141,6 +154,7 @@ def recurrent_decode(xn: torch.Tensor, edge_weights, messages, gru: nn.GRUCell,
 
 class NRI(nn.Module):
     name = "nri"
+    progress = 0.0     # share of training done, set per epoch by graph_training.train (tau schedule)
 
     def __init__(self, config: BaselineConfig) -> None:
         super().__init__()
@@ -176,7 +190,7 @@ class NRI(nn.Module):
         valid = pair_mask(mask)
         xn = self.normalizer(x)
         logits = self.logits(xn, valid)
-        z = F.gumbel_softmax(logits, tau=self.config.tau, hard=False)[..., 1] * valid
+        z = F.gumbel_softmax(logits, tau=self.config.temperature(self.progress), hard=False)[..., 1] * valid
         nll = gaussian_nll(self.decode(xn, z), xn[:, 1:], mask, self.config.sigma2)
         kl = categorical_kl(logits[:, None], None, valid, mask)
         return nll + kl, {"nll": float(nll.detach()), "kl": float(kl.detach())}
@@ -195,6 +209,7 @@ class NRI(nn.Module):
 
 class DNRI(nn.Module):
     name = "dnri"
+    progress = 0.0     # share of training done, set per epoch by graph_training.train (tau schedule)
 
     def __init__(self, config: BaselineConfig) -> None:
         super().__init__()
@@ -221,7 +236,7 @@ class DNRI(nn.Module):
         valid = pair_mask(mask)
         xn = self.normalizer(x)
         prior, post = self.edge_logits(xn, valid)
-        z = F.gumbel_softmax(post, tau=self.config.tau, hard=False)[..., 1] * valid[:, None]
+        z = F.gumbel_softmax(post, tau=self.config.temperature(self.progress), hard=False)[..., 1] * valid[:, None]
         nll = gaussian_nll(self.decode(xn, z), xn[:, 1:], mask, self.config.sigma2)
         kl = vae_kl(post, prior, valid, mask, 0.5 if (self.warmup and self.training) else None)  # warm-up: uniform
         return nll + kl, {"nll": float(nll.detach()), "kl": float(kl.detach())}
@@ -353,6 +368,7 @@ class IMMA(nn.Module):
 
 class GST(nn.Module):
     name = "gst"
+    progress = 0.0     # share of training done, set per epoch by graph_training.train (tau schedule)
 
     def __init__(self, config: BaselineConfig) -> None:
         super().__init__()
@@ -398,7 +414,7 @@ class GST(nn.Module):
         b, t, n, _ = xn.shape
         f, e = self._features(xn)
         logits = self.choices(f, e, valid)
-        edges = (F.gumbel_softmax(logits, tau=self.config.tau, hard=True) if sample
+        edges = (F.gumbel_softmax(logits, tau=self.config.temperature(self.progress), hard=True) if sample
                  else F.one_hot(logits.argmax(-1), n + 1).to(xn.dtype))[..., :n]   # the ghost sends nothing
         heads = self.config.heads
         _, fj = pairs(f)

@@ -156,6 +156,7 @@ def train(model, config, train_traj: Trajectories, val_traj: Trajectories, out_d
     for epoch in range(start_epoch, config.epochs):
         model.train()
         model.warmup = epoch < getattr(config, "prior_warmup_epochs", 0)
+        model.progress = epoch / max(1, config.epochs - 1)     # for a temperature schedule
         order = rank_share(rng.permutation(np.arange(len(x_train))), rank, world)
         losses = []
         for s in range(0, len(order), config.batch_size):

@@ -133,6 +133,24 @@ def test_baselines_train_and_score(method, data, tmp_path):
     assert prob.shape == d["test"].adj.shape and np.isfinite(prob).all()
 
 
+def test_baseline_temperature_is_fixed_unless_annealed_and_training_ends_at_tau_end(data, tmp_path):
+    from cbc_policy.baselines import BaselineConfig
+    assert BaselineConfig(tau=0.5).temperature(0.0) == BaselineConfig(tau=0.5).temperature(1.0) == 0.5
+    cfg = BaselineConfig(tau=1.0, tau_end=0.25)
+    assert [cfg.temperature(p) for p in (0.0, 0.5, 1.0, 2.0)] == pytest.approx([1.0, 0.5, 0.25, 0.25])
+    for bad in ({"tau": 0.0}, {"tau_end": -1.0}):
+        with pytest.raises(ValueError, match="must be > 0"):
+            BaselineConfig(**bad)
+    d = load_dataset(data)
+    cfg = BaselineConfig(hidden=16, heads=2, batch_size=8, epochs=3, window=12, tau=1.0, tau_end=0.25)
+    model = build_model("gst", cfg.to_dict())
+    seen = []
+    original = model.config.temperature
+    model.config.temperature = lambda progress: seen.append(original(progress)) or seen[-1]
+    train(model, cfg, d["train"], d["val"], tmp_path / "gst", progress=False)
+    assert seen[0] == pytest.approx(1.0) and seen[-1] == pytest.approx(0.25)
+
+
 def padded_batch(agents=(5, 3), steps=12, seed=0):
     """Random states [B, T, N, 4] with the last agents of each simulation absent."""
     n = max(agents)
