@@ -27,9 +27,11 @@ Learned (trained with `graph_training.train`, same budget as the GVAE):
         straight-through Gumbel-softmax sample, so a row holds at most `heads` edges; the
         node transformer attends only to the sampled neighbours, a masked LSTM over time
         predicts the next state.  Node input is the agent's velocity, edge input the pair's
-        relative state (translation-invariant, as GST's displacement inputs).  Fixed
-        temperature `tau`, annealed to `tau_end` when that is set (GST anneals to 0.33).  Edge score: the probability that at
-        least one head picks j, 1 - prod_h (1 - pi_hj).
+        relative state (translation-invariant, as GST's displacement inputs).  Temperature
+        `tau`, annealed to `tau_end` when that is set (GST anneals to 0.33; from 1.0 to 0.33
+        it gave a lower edge F1 on the flocking benchmark in 3 of 3 seeds, so the default
+        keeps 0.5).  Edge score: the probability that at least one head picks j,
+        1 - prod_h (1 - pi_hj).
 Not learned:
   velocity correlation: Pearson correlation of i's and j's velocities over a window of
         +-`half_window` steps, maximised over lags 0..`max_lag` (j leading i).
