@@ -152,8 +152,12 @@ def test_a_process_that_ignores_sigint_is_named_and_killed(tmp_path, capsys):
     stops = Proc("polite", [sys.executable, "-c", "import signal, time; signal.signal(signal.SIGINT, "
                              "signal.default_int_handler); print('re' + 'ady', flush=True); time.sleep(60)"],
                  tmp_path / "polite.log")
+    # stops, but with exit code 1, as a node whose teardown watchdog fired (node_runtime.teardown)
+    fails = Proc("watchdogged", [sys.executable, "-c", "import signal, sys, time; signal.signal(signal.SIGINT, "
+                                 "lambda *a: sys.exit(1)); print('re' + 'ady', flush=True); time.sleep(60)"],
+                 tmp_path / "watchdogged.log")
     # each sets its SIGINT handling itself: a test run as a background job inherits SIGINT ignored
-    launcher = Launcher(LaunchPlan(procs=[ignores, stops], run_dir=tmp_path), max_restarts=0)
+    launcher = Launcher(LaunchPlan(procs=[ignores, stops, fails], run_dir=tmp_path), max_restarts=0)
     for p in launcher.lp.procs:
         p.start({})
     deadline = time.monotonic() + 20
@@ -163,12 +167,14 @@ def test_a_process_that_ignores_sigint_is_named_and_killed(tmp_path, capsys):
         time.sleep(0.05)
     launcher.shutdown(grace_s=1.0)
     out = capsys.readouterr().out
-    assert "1 of 2 processes stopped on SIGINT" in out
+    assert "2 of 3 processes stopped on SIGINT" in out
+    # a stop with an exit code of its own is named; one by the signal (polite: -SIGINT) is not
+    assert f"stopped with a non-zero exit code: watchdogged (1; its log: {tmp_path / 'watchdogged.log'})\n" in out
     assert f"killed: stubborn (their logs: {tmp_path / 'stubborn.log'})" in out
     # where it hung reaches the launcher's own output, not only a log that may be gone
     stacks = out.split(f"last lines of {tmp_path / 'stubborn.log'} (its stacks at the SIGUSR1):", 1)[1]
     assert "most recent call first" in stacks and 'File "<string>", line 1 in <module>' in stacks, out
-    assert ignores.popen.returncode is not None and stops.popen.returncode is not None
+    assert all(p.popen.returncode is not None for p in (ignores, stops, fails))
 
 
 def test_a_crashing_node_is_restarted_up_to_the_limit_then_the_launch_stops(tmp_path, capsys):

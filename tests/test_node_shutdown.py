@@ -81,3 +81,71 @@ def test_a_sigint_during_construction_waits_for_the_node_then_stops_it_cleanly(t
     assert "constructed; held: ['SIGINT', 'SIGTERM']" in proc.stdout, out
     assert "destroyed" in proc.stdout, out      # the node made is destroyed, not dropped
     assert proc.returncode == 0 and "Traceback" not in out, out
+
+
+# A node that stops itself with SIGINT once it spins, then hangs in destroy_node inside C code
+# that holds the GIL (ctypes.PyDLL keeps it, as rclpy does while Fast DDS deadlocks): only a
+# watchdog that needs no Python thread can end that process.
+HANGS_IN_DESTROY = """
+import ctypes, os, signal, sys
+from rclpy.node import Node
+from cbc_sim.node_runtime import run_nodes
+
+class HangsInDestroy(Node):
+    def __init__(self):
+        super().__init__("hangs_in_destroy")
+        self.create_timer(0.2, lambda: os.kill(os.getpid(), signal.SIGINT))
+
+    def close_files(self):
+        print("files closed", flush=True)
+
+    def destroy_node(self):
+        print("destroying", flush=True)
+        if sys.argv[1] == "hang":
+            ctypes.PyDLL(None).sleep(60)
+        super().destroy_node()
+
+def main():
+    return run_nodes([HangsInDestroy], ["hangs_in_destroy"])
+"""
+
+
+@pytest.mark.parametrize("mode", ["hang", "clean"])
+def test_a_node_hung_in_its_teardown_exits_1_after_the_watchdog_with_its_files_closed(tmp_path, mode):
+    import sys
+    from cbc_sim.node_runtime import TEARDOWN_WATCHDOG_S
+    (tmp_path / "hangs_in_destroy_node.py").write_text(HANGS_IN_DESTROY)
+    enter = f"import sys; sys.path.insert(0, {str(tmp_path)!r}); from cbc_sim.node_start import node_main; " \
+            f"sys.exit(node_main('hangs_in_destroy_node')())"
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-c", enter, mode], capture_output=True, text=True, timeout=60)
+    seconds, out = time.monotonic() - t0, proc.stdout + proc.stderr
+    assert proc.stdout.index("files closed") < proc.stdout.index("destroying"), out
+    if mode == "clean":
+        assert proc.returncode == 0 and "Timeout" not in out, out
+    else:
+        assert proc.returncode == 1, out
+        assert "Timeout" in proc.stderr and "in destroy_node" in proc.stderr and "in teardown" in proc.stderr, out
+        assert seconds < TEARDOWN_WATCHDOG_S + 30, out      # not the 60 s of the hang
+
+
+def test_the_teardown_watchdog_is_set_from_the_environment_and_a_bad_value_is_refused(tmp_path, monkeypatch):
+    import sys
+    from cbc_sim.errors import ConfigError
+    from cbc_sim.node_runtime import TEARDOWN_WATCHDOG_S, teardown_watchdog_s
+    for value, seconds in (("", TEARDOWN_WATCHDOG_S), ("2.5", 2.5), ("0", 0.0)):
+        monkeypatch.setenv("CBC_TEARDOWN_WATCHDOG_S", value)
+        assert teardown_watchdog_s() == seconds
+    for value in ("-1", "soon", "nan"):
+        monkeypatch.setenv("CBC_TEARDOWN_WATCHDOG_S", value)
+        with pytest.raises(ConfigError, match="CBC_TEARDOWN_WATCHDOG_S"):
+            teardown_watchdog_s()
+    # A node refuses it before it starts: exit 2 and the variable named, no traceback.
+    (tmp_path / "hangs_in_destroy_node.py").write_text(HANGS_IN_DESTROY)
+    enter = f"import sys; sys.path.insert(0, {str(tmp_path)!r}); from cbc_sim.node_start import node_main; " \
+            f"sys.exit(node_main('hangs_in_destroy_node')())"
+    proc = subprocess.run([sys.executable, "-c", enter, "clean"], capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "CBC_TEARDOWN_WATCHDOG_S": "soon"})
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 2 and "CBC_TEARDOWN_WATCHDOG_S" in proc.stderr and "Traceback" not in out, out
+    assert "destroying" not in proc.stdout, out      # no node was made

@@ -323,6 +323,9 @@ class Launcher:
     def run(self) -> int:
         old = {s: signal.signal(s, self._signal) for s in (signal.SIGINT, signal.SIGTERM)}
         env = dict(os.environ)
+        if env.get("CBC_LAUNCH_GDB") == "1":
+            # A node's teardown watchdog would end a hung node before gdb could see its threads.
+            env.setdefault("CBC_TEARDOWN_WATCHDOG_S", "0")
         try:
             # Robot nodes first, the simulator last: its startup wait then covers discovery.
             for p in sorted(self.lp.procs, key=lambda p: p.name == self.sim_name):
@@ -386,6 +389,12 @@ class Launcher:
         if live:
             print(f"{len(live) - len(stuck)} of {len(live)} processes stopped on SIGINT within "
                   f"{time.monotonic() - t0:.2f} s", flush=True)
+            failed = [p for p in live if p not in stuck and p.popen.returncode > 0]
+            if failed:
+                # Exit 1 after a stop is usually a node's teardown watchdog (node_runtime.teardown):
+                # the middleware hung while the node's entities were destroyed.
+                print("stopped with a non-zero exit code: " + ", ".join(
+                    f"{p.name} ({p.popen.returncode}; its log: {p.log})" for p in failed), flush=True)
         if stuck:
             for p in stuck:
                 try:

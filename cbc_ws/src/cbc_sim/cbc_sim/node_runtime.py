@@ -18,7 +18,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from .errors import CbcError
+from .errors import CbcError, ConfigError
 from .node_start import signals_held
 
 
@@ -119,6 +119,49 @@ def _raise_keyboard_interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
+# How long the middleware teardown (destroying the nodes' entities, then the context) may take
+# before the process gives up on it: below `cbc launch`'s 5 s between SIGINT and SIGKILL.
+# CBC_TEARDOWN_WATCHDOG_S=0 turns it off (CBC_LAUNCH_GDB=1 does, so that gdb sees a hung node).
+TEARDOWN_WATCHDOG_S = 4.0
+
+
+def teardown_watchdog_s() -> float:
+    value = os.environ.get("CBC_TEARDOWN_WATCHDOG_S", "")
+    try:
+        seconds = float(value) if value else TEARDOWN_WATCHDOG_S
+    except ValueError:
+        seconds = -1.0
+    if not seconds >= 0:
+        raise ConfigError("CBC_TEARDOWN_WATCHDOG_S (environment)", value, "seconds >= 0 (0 = no watchdog)")
+    return seconds
+
+
+def teardown(nodes: list, watchdog_s: float = TEARDOWN_WATCHDOG_S) -> None:
+    """Close each node's files, then destroy the nodes and shut rclpy down under a watchdog.
+
+    Why the watchdog: Fast DDS 2.14 (the Jazzy wheels') can deadlock while entities are
+    destroyed.  A discovery thread that removes a remote writer (another process stopping)
+    holds the PDP mutex and waits for the event thread; the event thread waits for that mutex
+    in its participant-liveliness check; and destroying a reader or writer waits for the event
+    thread too (native stacks of a stuck estimator, 2026-12-24; eProsima/Fast-DDS#6502, open).
+    About one node in 400 stops hung so in launches of the full chain, and a node started by
+    `ros2 run` would then never exit.  faulthandler's watchdog is a C thread that needs no GIL
+    (the main thread holds it, blocked in the middleware): after `watchdog_s` it writes
+    every thread's Python stack to stderr (the node's log) and exits with status 1.  Files come
+    first and outside the watchdog (`close_files`: a recorder's bag), so that its exit never
+    loses data."""
+    for node in nodes:
+        close_files = getattr(node, "close_files", None)
+        if close_files is not None:
+            close_files()
+    if watchdog_s > 0:
+        faulthandler.dump_traceback_later(watchdog_s, exit=True)
+    for node in nodes:
+        node.destroy_node()
+    rclpy.try_shutdown()
+    faulthandler.cancel_dump_traceback_later()
+
+
 def run_nodes(factories, args=None) -> int:
     """Create the nodes, spin them in one executor until shutdown or until a node sets
     `finished`, then destroy them and shut down cleanly.  Returns the exit code."""
@@ -132,8 +175,9 @@ def run_nodes(factories, args=None) -> int:
     # `kill -USR1 PID` writes every thread's Python stack to stderr (the node's log): how a
     # node that hangs shows where (cbc launch sends it before killing one that does not stop).
     faulthandler.register(signal.SIGUSR1, all_threads=True)
-    nodes, code = [], 0
+    nodes, code, watchdog_s = [], 0, TEARDOWN_WATCHDOG_S
     try:
+        watchdog_s = teardown_watchdog_s()
         # Held while rclpy starts and the nodes are made, as during the imports (node_start):
         # rclpy and the nodes import message packages and onnxruntime lazily, and a SIGINT
         # inside a C extension's initialisation is an ImportError (exit 1), not a stop.  One
@@ -163,6 +207,5 @@ def run_nodes(factories, args=None) -> int:
                 rclpy.logging.get_logger(f"cbc.{node.get_name()}").info(f"compute per callback: median {s['median_ms']:.2f} ms, "
                                        f"p95 {s['p95_ms']:.2f} ms over {s['count']} calls, "
                                        f"cpu share {s['cpu_share']:.2f}")
-            node.destroy_node()
-        rclpy.try_shutdown()
+        teardown(nodes, watchdog_s)
     return code

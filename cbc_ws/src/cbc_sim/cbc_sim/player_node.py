@@ -42,6 +42,7 @@ class PlayerNode(Node):
         if not bag:
             raise ConfigError("bag", bag, "a bag path, e.g. -p bag:=bags/sample_two_groups")
         self.reader = open_bag(bag)
+        self.reader_closed = False
         conns = [c for c in self.reader.connections if not topics or c.topic in topics]
         self.pubs = {}
         for c in conns:
@@ -84,8 +85,14 @@ class PlayerNode(Node):
             self.count += 1
             self.pending = None
 
+    def close_files(self) -> None:
+        """Close the bag; run_nodes calls it before the middleware teardown."""
+        if not self.reader_closed:
+            self.reader.close()
+            self.reader_closed = True
+
     def destroy_node(self) -> None:
-        self.reader.close()
+        self.close_files()
         super().destroy_node()
 
 

@@ -44,6 +44,7 @@ class RecorderNode(Node):
         if not out:
             raise ConfigError("out", out, "a bag path, e.g. -p out:=bags/run1")
         self.bag = BagWriter(out)
+        self.bag_closed = False
         self.subscribed = {}
         self.heard = set()
         # topic discovery runs on wall time: under use_sim_time a ROS-clock timer would not fire
@@ -82,9 +83,16 @@ class RecorderNode(Node):
             self.get_logger().info(f"first message on {topic} ({msgtype})")
         self.bag.write_raw(topic, msgtype, self.get_clock().now().nanoseconds, data)
 
+    def close_files(self) -> None:
+        """Close the bag (renamed into place); run_nodes calls it before the middleware teardown."""
+        if not self.bag_closed:
+            path = self.bag.close()
+            self.bag_closed = True
+            rclpy.logging.get_logger(f"cbc.{self.get_name()}").info(
+                f"wrote {self.bag.count} messages on {len(self.subscribed)} topics to {path}")
+
     def destroy_node(self) -> None:
-        path = self.bag.close()
-        rclpy.logging.get_logger(f"cbc.{self.get_name()}").info(f"wrote {self.bag.count} messages on {len(self.subscribed)} topics to {path}")
+        self.close_files()
         super().destroy_node()
 
 
