@@ -143,9 +143,11 @@ def teardown(nodes: list, watchdog_s: float = TEARDOWN_WATCHDOG_S) -> None:
     destroyed.  A discovery thread that removes a remote writer (another process stopping)
     holds the PDP mutex and waits for the event thread; the event thread waits for that mutex
     in its participant-liveliness check; and destroying a reader or writer waits for the event
-    thread too (native stacks of a stuck estimator, 2026-12-24; eProsima/Fast-DDS#6502, open).
-    About one node in 400 stops hung so in launches of the full chain, and a node started by
-    `ros2 run` would then never exit.  faulthandler's watchdog is a C thread that needs no GIL
+    thread too (native stacks of a stuck estimator and attention node, 2026-12-24;
+    eProsima/Fast-DDS#6502, open).  In a second pattern the participant's own deletion
+    busy-waits in `set_listener` for a discovery callback that waits for a lock (an attention
+    node, a detector).  About one node stop in 300 hung so in launches of the full chain
+    (docs/running.md), and a node started by `ros2 run` would then never exit.  faulthandler's watchdog is a C thread that needs no GIL
     (the main thread holds it, blocked in the middleware): after `watchdog_s` it writes
     every thread's Python stack to stderr (the node's log) and exits with status 1.  Files come
     first and outside the watchdog (`close_files`: a recorder's bag), so that its exit never
