@@ -71,12 +71,19 @@ def main():
 """
 
 
-def test_a_sigint_during_construction_waits_for_the_node_then_stops_it_cleanly(tmp_path):
+def run_node_module(tmp_path, module: str, source: str, *args: str, env: dict | None = None):
+    """Write `source` as tmp_path/<module>.py and run its main() the way a console script does
+    (through cbc_sim.node_start); `args` land in sys.argv[1:]."""
     import sys
-    (tmp_path / "signals_itself_node.py").write_text(SIGINT_IN_CONSTRUCTOR)
+    (tmp_path / f"{module}.py").write_text(source)
     enter = f"import sys; sys.path.insert(0, {str(tmp_path)!r}); from cbc_sim.node_start import node_main; " \
-            f"sys.exit(node_main('signals_itself_node')())"
-    proc = subprocess.run([sys.executable, "-c", enter], capture_output=True, text=True, timeout=60)
+            f"sys.exit(node_main({module!r})())"
+    return subprocess.run([sys.executable, "-c", enter, *args], capture_output=True, text=True, timeout=60,
+                          env=None if env is None else {**os.environ, **env})
+
+
+def test_a_sigint_during_construction_waits_for_the_node_then_stops_it_cleanly(tmp_path):
+    proc = run_node_module(tmp_path, "signals_itself_node", SIGINT_IN_CONSTRUCTOR)
     out = proc.stdout + proc.stderr
     assert "constructed; held: ['SIGINT', 'SIGTERM']" in proc.stdout, out
     assert "destroyed" in proc.stdout, out      # the node made is destroyed, not dropped
@@ -112,13 +119,9 @@ def main():
 
 @pytest.mark.parametrize("mode", ["hang", "clean"])
 def test_a_node_hung_in_its_teardown_exits_1_after_the_watchdog_with_its_files_closed(tmp_path, mode):
-    import sys
     from cbc_sim.node_runtime import TEARDOWN_WATCHDOG_S
-    (tmp_path / "hangs_in_destroy_node.py").write_text(HANGS_IN_DESTROY)
-    enter = f"import sys; sys.path.insert(0, {str(tmp_path)!r}); from cbc_sim.node_start import node_main; " \
-            f"sys.exit(node_main('hangs_in_destroy_node')())"
     t0 = time.monotonic()
-    proc = subprocess.run([sys.executable, "-c", enter, mode], capture_output=True, text=True, timeout=60)
+    proc = run_node_module(tmp_path, "hangs_in_destroy_node", HANGS_IN_DESTROY, mode)
     seconds, out = time.monotonic() - t0, proc.stdout + proc.stderr
     assert proc.stdout.index("files closed") < proc.stdout.index("destroying"), out
     if mode == "clean":
@@ -130,22 +133,18 @@ def test_a_node_hung_in_its_teardown_exits_1_after_the_watchdog_with_its_files_c
 
 
 def test_the_teardown_watchdog_is_set_from_the_environment_and_a_bad_value_is_refused(tmp_path, monkeypatch):
-    import sys
     from cbc_sim.errors import ConfigError
     from cbc_sim.node_runtime import TEARDOWN_WATCHDOG_S, teardown_watchdog_s
     for value, seconds in (("", TEARDOWN_WATCHDOG_S), ("2.5", 2.5), ("0", 0.0)):
         monkeypatch.setenv("CBC_TEARDOWN_WATCHDOG_S", value)
         assert teardown_watchdog_s() == seconds
-    for value in ("-1", "soon", "nan"):
+    for value in ("-1", "soon", "nan", "inf"):
         monkeypatch.setenv("CBC_TEARDOWN_WATCHDOG_S", value)
         with pytest.raises(ConfigError, match="CBC_TEARDOWN_WATCHDOG_S"):
             teardown_watchdog_s()
     # A node refuses it before it starts: exit 2 and the variable named, no traceback.
-    (tmp_path / "hangs_in_destroy_node.py").write_text(HANGS_IN_DESTROY)
-    enter = f"import sys; sys.path.insert(0, {str(tmp_path)!r}); from cbc_sim.node_start import node_main; " \
-            f"sys.exit(node_main('hangs_in_destroy_node')())"
-    proc = subprocess.run([sys.executable, "-c", enter, "clean"], capture_output=True, text=True, timeout=60,
-                          env={**os.environ, "CBC_TEARDOWN_WATCHDOG_S": "soon"})
+    proc = run_node_module(tmp_path, "hangs_in_destroy_node", HANGS_IN_DESTROY, "clean",
+                           env={"CBC_TEARDOWN_WATCHDOG_S": "soon"})
     out = proc.stdout + proc.stderr
     assert proc.returncode == 2 and "CBC_TEARDOWN_WATCHDOG_S" in proc.stderr and "Traceback" not in out, out
     assert "destroying" not in proc.stdout, out      # no node was made

@@ -5,6 +5,7 @@ and log throttling.  Imported by node modules only (it imports rclpy).
 from __future__ import annotations
 
 import faulthandler
+import math
 import os
 import signal
 import sys
@@ -131,8 +132,8 @@ def teardown_watchdog_s() -> float:
         seconds = float(value) if value else TEARDOWN_WATCHDOG_S
     except ValueError:
         seconds = -1.0
-    if not seconds >= 0:
-        raise ConfigError("CBC_TEARDOWN_WATCHDOG_S (environment)", value, "seconds >= 0 (0 = no watchdog)")
+    if not 0 <= seconds < math.inf:      # inf would overflow faulthandler's timer at teardown
+        raise ConfigError("CBC_TEARDOWN_WATCHDOG_S (environment)", value, "finite seconds >= 0 (0 = no watchdog)")
     return seconds
 
 
@@ -147,11 +148,12 @@ def teardown(nodes: list, watchdog_s: float = TEARDOWN_WATCHDOG_S) -> None:
     eProsima/Fast-DDS#6502, open).  In a second pattern the participant's own deletion
     busy-waits in `set_listener` for a discovery callback that waits for a lock (an attention
     node, a detector).  About one node stop in 300 hung so in launches of the full chain
-    (docs/running.md), and a node started by `ros2 run` would then never exit.  faulthandler's watchdog is a C thread that needs no GIL
-    (the main thread holds it, blocked in the middleware): after `watchdog_s` it writes
-    every thread's Python stack to stderr (the node's log) and exits with status 1.  Files come
-    first and outside the watchdog (`close_files`: a recorder's bag), so that its exit never
-    loses data."""
+    (docs/running.md), and a node started by `ros2 run` would then never exit.
+
+    faulthandler's watchdog is a C thread that needs no GIL (the main thread holds it, blocked
+    in the middleware): after `watchdog_s` it writes every thread's Python stack to stderr (the
+    node's log) and exits with status 1.  Files come first and outside the watchdog
+    (`close_files`: a recorder's bag), so that its exit never loses data."""
     for node in nodes:
         close_files = getattr(node, "close_files", None)
         if close_files is not None:
