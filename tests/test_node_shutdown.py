@@ -90,6 +90,53 @@ def test_a_sigint_during_construction_waits_for_the_node_then_stops_it_cleanly(t
     assert proc.returncode == 0 and "Traceback" not in out, out
 
 
+# A node whose callback signals the node itself, then keeps running Python code.  A stop
+# request must wait for the callback's end (a KeyboardInterrupt raised inside it could land in
+# rclpy's own calls: pybind11 then turns it into a RuntimeError, a traceback and exit 1); a
+# second signal must still stop a callback that never returns.
+SIGNALS_IN_CALLBACK = """
+import os, signal, sys, threading, time
+from rclpy.node import Node
+from cbc_sim.node_runtime import run_nodes
+
+class SignalsInCallback(Node):
+    def __init__(self):
+        super().__init__("signals_in_callback")
+        self.create_timer(0.1, self.tick)
+
+    def tick(self):
+        os.kill(os.getpid(), signal.SIGINT)
+        if sys.argv[1] == "twice":
+            threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT)).start()
+            time.sleep(60)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.3:      # bytecodes, where a raising handler would land
+            pass
+        print("callback finished", flush=True)
+
+    def destroy_node(self):
+        print("destroyed", flush=True)
+        super().destroy_node()
+
+def main():
+    return run_nodes([SignalsInCallback], ["signals_in_callback"])
+"""
+
+
+@pytest.mark.parametrize("signals", ["once", "twice"])
+def test_a_signal_stops_the_node_between_callbacks_and_a_second_one_interrupts(tmp_path, signals):
+    t0 = time.monotonic()
+    proc = run_node_module(tmp_path, "signals_in_callback_node", SIGNALS_IN_CALLBACK, signals)
+    seconds, out = time.monotonic() - t0, proc.stdout + proc.stderr
+    assert proc.returncode == 0 and "Traceback" not in out, out
+    assert "destroyed" in proc.stdout, out
+    if signals == "once":
+        assert proc.stdout.index("callback finished") < proc.stdout.index("destroyed"), out
+        assert proc.stdout.count("callback finished") == 1, out      # no callback after the stop
+    else:
+        assert "callback finished" not in proc.stdout and seconds < 30, out      # not the 60 s sleep
+
+
 # A node that stops itself with SIGINT once it spins, then hangs in destroy_node inside C code
 # that holds the GIL (ctypes.PyDLL keeps it, as rclpy does while Fast DDS deadlocks): only a
 # watchdog that needs no Python thread can end that process.

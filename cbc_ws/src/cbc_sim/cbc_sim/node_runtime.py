@@ -116,8 +116,36 @@ def add_stats_reporting(node: Node, stats: ComputeStats, period_s: float = 2.0) 
     node._cbc_stats = stats
 
 
-def _raise_keyboard_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
+class StopRequest:
+    """SIGINT and SIGTERM ask the main loop to stop: the first sets `requested`, which the loop
+    reads between callbacks; a second one raises KeyboardInterrupt wherever the main thread is
+    (a callback that never returns can still be stopped from the keyboard).
+
+    Why not raise at the first signal: Python runs a signal handler between any two bytecodes,
+    so a KeyboardInterrupt lands inside whatever runs, a callback half done or rclpy's own
+    Python code.  Inside `take_message`'s argument conversion pybind11 turns it into
+    "RuntimeError: Unable to convert call argument '0' to Python object", a traceback and
+    exit 1 for a clean stop (5 of 120 node stops of 12 busy nodes stopped together,
+    2026-12-24)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def __call__(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def install(self) -> None:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, self)
+
+    @staticmethod
+    def ignore_from_now() -> None:
+        """During the teardown: a further signal must not cut a bag's closing short (the
+        teardown watchdog ends a teardown that hangs; SIGKILL still works)."""
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, signal.SIG_IGN)
 
 
 # How long the middleware teardown (destroying the nodes' entities, then the context) may take
@@ -171,11 +199,11 @@ def run_nodes(factories, args=None) -> int:
     `finished`, then destroy them and shut down cleanly.  Returns the exit code."""
     # rclpy's own signal handler shuts the context down at once, so a callback that is
     # publishing at that moment dies with "context is invalid".  Instead SIGINT and
-    # SIGTERM raise KeyboardInterrupt here, between callbacks, and we shut down in order.
-    # The handlers come before rclpy.init and the init is inside the try: a signal that lands
-    # while the context starts still ends in the clean shutdown below.
-    signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
-    signal.signal(signal.SIGINT, _raise_keyboard_interrupt)
+    # SIGTERM set a stop request that the loop below reads between callbacks (StopRequest),
+    # and we shut down in order.  The handlers come before rclpy.init and the init is inside
+    # the try: a signal that lands while the context starts still ends in the clean shutdown.
+    stop = StopRequest()
+    stop.install()
     # `kill -USR1 PID` writes every thread's Python stack to stderr (the node's log): how a
     # node that hangs shows where (cbc launch sends it before killing one that does not stop).
     faulthandler.register(signal.SIGUSR1, all_threads=True)
@@ -185,8 +213,8 @@ def run_nodes(factories, args=None) -> int:
         # Held while rclpy starts and the nodes are made, as during the imports (node_start):
         # rclpy and the nodes import message packages and onnxruntime lazily, and a SIGINT
         # inside a C extension's initialisation is an ImportError (exit 1), not a stop.  One
-        # that came meanwhile is raised as KeyboardInterrupt as the hold ends, into the
-        # clean shutdown below.  (Seen: a detector stopped 1.8 s after its start exited 1.)
+        # that came meanwhile is delivered as the hold ends and stops the loop before its
+        # first callback.  (Seen: a detector stopped 1.8 s after its start exited 1.)
         with signals_held():
             rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
             executor = SingleThreadedExecutor()
@@ -194,7 +222,7 @@ def run_nodes(factories, args=None) -> int:
                 node = make()
                 nodes.append(node)
                 executor.add_node(node)
-        while rclpy.ok() and not any(getattr(n, "finished", False) for n in nodes):
+        while rclpy.ok() and not stop.requested and not any(getattr(n, "finished", False) for n in nodes):
             executor.spin_once(timeout_sec=0.1)
         code = max([int(getattr(n, "exit_code", 0)) for n in nodes] + [0])
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -203,6 +231,7 @@ def run_nodes(factories, args=None) -> int:
         sys.stderr.write(f"[{os.path.basename(sys.argv[0])}] error: {exc}\n")
         code = 2
     finally:
+        stop.ignore_from_now()
         for node in nodes:
             stats = getattr(node, "_cbc_stats", None)
             if stats is not None and stats.count:
