@@ -9,13 +9,11 @@
 
 from __future__ import annotations
 
-import fcntl
 import os
 import re
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -23,30 +21,17 @@ import pytest
 
 REPO = Path(__file__).resolve().parent
 INSTALL = REPO / "cbc_ws" / "install"
-DOMAIN_RANGE = range(30, 230)
-_domain_lock = None
-
-
-def _claim_domain() -> int:
-    """Lock /tmp/cbc_ros_domain_<id>.lock for the first free id; keep it locked."""
-    global _domain_lock
-    for domain in DOMAIN_RANGE:
-        fh = open(Path(tempfile.gettempdir()) / f"cbc_ros_domain_{domain}.lock", "w")
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            fh.close()
-            continue
-        _domain_lock = fh
-        return domain
-    raise RuntimeError(f"no free ROS_DOMAIN_ID in {DOMAIN_RANGE.start}..{DOMAIN_RANGE.stop - 1}")
+_domain_lock = None     # the open lock file of this run's ROS domain (cbc_sim.ros_domain)
 
 
 def pytest_configure(config):
     if "CBC_ROOT" not in os.environ or "AMENT_PREFIX_PATH" not in os.environ:
         raise pytest.UsageError("run the tests inside the CBC environment: `make test` "
                                 "(or `source env.sh` first, then pytest)")
-    os.environ["ROS_DOMAIN_ID"] = str(_claim_domain())
+    global _domain_lock
+    from cbc_sim.ros_domain import claim_free_domain
+    domain, _domain_lock = claim_free_domain()
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
     config.stash_domain = os.environ["ROS_DOMAIN_ID"]
 
 

@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from .camera import CameraRig
-from .errors import InputError
+from .errors import ConfigError, InputError
 
 FASTDDS_DEFAULT_SEGMENT_BYTES = 512 * 1024      # Fast DDS 2.14's SHM segment when none is set
 IMAGE_OVERHEAD_BYTES = 1024                      # header, encoding and RTPS framing of one Image, bound
@@ -52,6 +52,27 @@ def _tag(element: ET.Element) -> str:
     return element.tag.rsplit("}", 1)[-1]
 
 
+def _read_profile(source: Path) -> ET.ElementTree:
+    try:
+        return ET.parse(source)
+    except OSError as exc:
+        raise InputError(source, None, f"cannot read the Fast DDS profile: {exc.strerror or exc}") from None
+    except ET.ParseError as exc:
+        raise InputError(source, None, f"not a Fast DDS XML profile: {exc}") from None
+
+
+def _write_profile(tree: ET.ElementTree, comment: str, out: Path) -> Path:
+    """Write `tree` to `out` (atomically) with `comment` first; return `out`."""
+    tree.getroot().insert(0, ET.Comment(f" {comment} "))
+    ET.indent(tree)
+    ET.register_namespace("", PROFILES_XMLNS)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    tree.write(tmp, encoding="UTF-8", xml_declaration=True)
+    os.replace(tmp, out)
+    return out
+
+
 def with_shm_segment(source: Path, segment_bytes: int, out: Path) -> Path | None:
     """Write `source`'s Fast DDS profile to `out` with `segment_bytes` as the segment of every
     SHM transport descriptor, everything else kept as it is; return `out`, or None (nothing
@@ -59,12 +80,7 @@ def with_shm_segment(source: Path, segment_bytes: int, out: Path) -> Path | None
 
     Raises InputError naming `source` when it cannot be read or parsed."""
     source = Path(source)
-    try:
-        tree = ET.parse(source)
-    except OSError as exc:
-        raise InputError(source, None, f"cannot read the Fast DDS profile: {exc.strerror or exc}") from None
-    except ET.ParseError as exc:
-        raise InputError(source, None, f"not a Fast DDS XML profile: {exc}") from None
+    tree = _read_profile(source)
     shm = [d for d in tree.iter() if _tag(d) == "transport_descriptor"
            and any(_tag(c) == "type" and (c.text or "").strip() == "SHM" for c in d)]
     if not shm:
@@ -75,16 +91,48 @@ def with_shm_segment(source: Path, segment_bytes: int, out: Path) -> Path | None
         if size is None:
             size = ET.SubElement(descriptor, f"{ns}segment_size")
         size.text = str(int(segment_bytes))
-    root = tree.getroot()
-    root.insert(0, ET.Comment(f" {source} with segment_size {int(segment_bytes)} B for every SHM transport "
-                              "(cbc_sim/dds_profile.py: room for the simulator's camera frames) "))
-    ET.indent(tree)
-    ET.register_namespace("", PROFILES_XMLNS)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    tree.write(tmp, encoding="UTF-8", xml_declaration=True)
-    os.replace(tmp, out)
-    return out
+    return _write_profile(tree, f"{source} with segment_size {int(segment_bytes)} B for every SHM transport "
+                                "(cbc_sim/dds_profile.py: room for the simulator's camera frames)", Path(out))
+
+
+def _child(parent: ET.Element, name: str) -> ET.Element:
+    """`parent`'s child element `name` (in the parent's namespace), made if missing."""
+    found = next((c for c in parent if _tag(c) == name), None)
+    if found is None:
+        found = ET.SubElement(parent, parent.tag[:-len(_tag(parent))] + name)
+    return found
+
+
+def _set_duration(element: ET.Element, seconds: float) -> None:
+    for c in list(element):
+        element.remove(c)
+    whole = math.floor(seconds)
+    _child(element, "sec").text = str(whole)
+    _child(element, "nanosec").text = str(int(round((seconds - whole) * 1e9)))
+
+
+def with_participant_lease(source: Path, lease_s: float, out: Path) -> Path:
+    """Write `source`'s Fast DDS profile to `out` with every participant's lease duration set
+    to `lease_s` and its announcement period to a quarter of it (Fast DDS's defaults: 20 s and
+    3 s).  The lease is how long other participants keep this one without hearing from it, and
+    how often each of them checks every remote participant's liveliness (`cbc bench teardown`
+    varies it: that check is one side of the Fast DDS 2.14 teardown deadlock).
+
+    Raises InputError naming `source` when it cannot be read or parsed or has no participant
+    profile, ConfigError for a lease that is not a finite number of seconds > 0."""
+    if not (0 < lease_s < math.inf):
+        raise ConfigError("lease_s", lease_s, "a finite number of seconds > 0")
+    source = Path(source)
+    tree = _read_profile(source)
+    participants = [e for e in tree.iter() if _tag(e) == "participant"]
+    if not participants:
+        raise InputError(source, "participant", "no participant profile to set the lease of")
+    for participant in participants:
+        discovery = _child(_child(_child(participant, "rtps"), "builtin"), "discovery_config")
+        _set_duration(_child(discovery, "leaseDuration"), lease_s)
+        _set_duration(_child(discovery, "leaseAnnouncement"), lease_s / 4)
+    return _write_profile(tree, f"{source} with a participant lease of {lease_s:g} s, announced every "
+                                f"{lease_s / 4:g} s (cbc_sim/dds_profile.py)", Path(out))
 
 
 def sim_profile_env(rig: CameraRig, n_robots: int, out_dir: Path, environ: Mapping[str, str]) -> dict:

@@ -8,8 +8,8 @@ import pytest
 
 from cbc_sim.camera import load_rig
 from cbc_sim.dds_profile import (IMAGE_OVERHEAD_BYTES, PROFILE_ENV_VARS, sim_profile_env, sim_segment_bytes,
-                                 step_frames_bytes, with_shm_segment)
-from cbc_sim.errors import InputError
+                                 step_frames_bytes, with_participant_lease, with_shm_segment)
+from cbc_sim.errors import ConfigError, InputError
 
 NS = "{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}"
 PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
@@ -92,3 +92,39 @@ def test_the_environments_profile_is_the_one_rewritten(tmp_path):
         out = tmp_path / "run" / "fastdds_sim.xml"
         assert env == {v: str(out) for v in PROFILE_ENV_VARS}
         assert int(segments(out)["shm"]) == sim_segment_bytes(step_frames_bytes(load_rig(), 9))
+
+
+def durations(path) -> list:
+    """(lease, announcement) of every participant, each as (sec, nanosec) text."""
+    root = ET.parse(path).getroot()
+    return [tuple((d.findtext(f"{NS}{tag}/{NS}sec"), d.findtext(f"{NS}{tag}/{NS}nanosec"))
+                  for tag in ("leaseDuration", "leaseAnnouncement"))
+            for d in root.iter(f"{NS}discovery_config")]
+
+
+@pytest.mark.parametrize("discovery", ["", "<builtin><discovery_config><leaseDuration><sec>20</sec></leaseDuration>"
+                                           "</discovery_config></builtin>"])
+def test_the_participant_lease_is_set_with_a_quarter_of_it_as_announcement_and_the_rest_kept(tmp_path, discovery):
+    src = tmp_path / "in.xml"
+    src.write_text(PROFILE.format(segment="").replace("</rtps>", discovery + "</rtps>"))
+    out = with_participant_lease(src, 2.5, tmp_path / "lease.xml")
+    assert durations(out) == [(("2", "500000000"), ("0", "625000000"))]
+    root = ET.parse(out).getroot()
+    assert root.findtext(f"{NS}participant/{NS}rtps/{NS}useBuiltinTransports") == "false"
+    assert segments(out) == segments(src)
+    assert durations(src) == ([(("20", None), (None, None))] if discovery else []), "the source profile was changed"
+
+
+def test_a_bad_lease_or_a_profile_without_participant_is_refused_and_nothing_written(tmp_path):
+    src = tmp_path / "in.xml"
+    src.write_text(PROFILE.format(segment=""))
+    for lease in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="lease_s"):
+            with_participant_lease(src, lease, tmp_path / "lease.xml")
+    src.write_text(PROFILE.format(segment="").split("<participant")[0] + "</profiles>")
+    with pytest.raises(InputError, match="participant") as err:
+        with_participant_lease(src, 1.0, tmp_path / "lease.xml")
+    assert str(src) in str(err.value)
+    with pytest.raises(InputError, match="cannot read"):
+        with_participant_lease(tmp_path / "missing.xml", 1.0, tmp_path / "lease.xml")
+    assert not (tmp_path / "lease.xml").exists()
