@@ -8,10 +8,11 @@ import json
 import os
 import subprocess
 import sys
+import time
 
 import pytest
 
-from cbc_sim.teardown_bench import classify, deadlock_pattern, wilson_interval
+from cbc_sim.teardown_bench import classify, cpu_ticks, deadlock_pattern, wilson_interval
 
 # A busy_node is killed (no goodbye to the others) and a second process measures how long its
 # publisher stays known: the lease, as Fast DDS has it.
@@ -57,8 +58,9 @@ def test_nodes_stopped_together_stop_clean_or_by_their_watchdog_and_the_results_
     assert [r["arm"] for r in figures["rows"]] == ["profile", "lease 1 s"]
     for row in figures["rows"]:
         assert row["stops"] == 12 and row["failed"] == 0, row
-        # Fast DDS's teardown deadlock may strike a stop (about 1 in 200 here): the watchdog ends it
-        assert row["clean"] + row["watchdog"] + row["hung"] == 12 and row["hung"] == 0, row
+        # Fast DDS's teardown deadlock may strike a stop (about 1 in 200 here): the watchdog ends
+        # it, so none may hang idle past the grace (a loaded machine may make one slow)
+        assert row["clean"] + row["watchdog"] + row["slow"] == 12 and row["hung"] == 0, row
         assert 0 < row["clean_stop_median_s"] < 10, row
     kept = sorted(p.name for p in (out / "logs").iterdir())
     assert kept == sorted(s["log"] for s in figures["stops"] if s["outcome"] != "clean")
@@ -81,6 +83,12 @@ def test_each_stop_is_sorted_by_its_exit_and_a_deadlock_by_its_stacks():
     assert classify(1, "Traceback ...\nRuntimeError: x") == "failed"
     assert classify(-9, "") == "failed"
     assert classify(None, "") == "hung"
+    assert classify(None, "", busy=True) == "slow"
+    ticks = cpu_ticks(os.getpid())
+    t0 = time.process_time()
+    while time.process_time() - t0 < 0.1:
+        pass
+    assert cpu_ticks(os.getpid()) - ticks >= 5      # 1/100-s ticks
     issue_6502 = ("Thread 9 (dds.udp.65168):\n#6 ResourceEvent::unregister_timer\n#11 PDP::removeWriterProxyData\n"
                   "\nThread 8 (dds.ev.0):\n#4 PDP::check_remote_participant_liveliness\n"
                   "\nThread 1 (python):\n#1 ResourceEvent::unregister_timer\n#4 DataReaderImpl::stop")

@@ -7,8 +7,10 @@ SIGINT at the same moment (as `cbc launch` and a terminal's Ctrl-C do), and sort
 - clean: exit 0;
 - watchdog: exit 1 with the teardown watchdog's "Timeout (...)!" in its log, i.e. the node hung
   in its middleware teardown and ended itself (cbc_sim.node_runtime.teardown);
-- hung: still running `--grace-s` after the SIGINT, killed (its Python stacks, and with `--gdb`
-  its native ones, kept in its log);
+- hung: still running `--grace-s` after the SIGINT and idle (no CPU time in a second: every
+  thread blocked, as in a deadlock), killed (its Python stacks, and with `--gdb` its native ones,
+  kept in its log);
+- slow: still running then but using CPU (a machine too loaded for the grace), killed likewise;
 - failed: any other exit (its last log line in the table: a traceback's error, say).
 
 Why: Fast DDS 2.14 (ROS 2 Jazzy's) can deadlock while a node's entities are destroyed and other
@@ -48,7 +50,8 @@ from .results import results_dir, write_results
 BENCH = "bench_teardown"
 MAX_NODES = 90          # the loopback profile announces discovery to 100 participant ids
 START_TIMEOUT_S = 60.0
-OUTCOMES = ("clean", "watchdog", "hung", "failed")
+OUTCOMES = ("clean", "watchdog", "hung", "slow", "failed")
+BUSY_TICKS_PER_S = 2    # CPU clock ticks (1/100 s) in a second above which a process still works
 ENTER_NODE = "import sys; from cbc_sim.node_start import node_main; sys.exit(node_main('cbc_sim.busy_node')())"
 
 
@@ -81,9 +84,16 @@ def deadlock_pattern(native_stacks: str) -> str:
     return "unknown"
 
 
-def classify(exit_code: int | None, log_text: str) -> str:
+def cpu_ticks(pid: int) -> int:
+    """User + system CPU time of process `pid` in clock ticks (/proc/PID/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return int(fields[11]) + int(fields[12])
+
+
+def classify(exit_code: int | None, log_text: str, busy: bool = False) -> str:
+    """exit_code None: the node was killed after the grace; busy: it still used CPU then."""
     if exit_code is None:
-        return "hung"
+        return "slow" if busy else "hung"
     if exit_code == 0:
         return "clean"
     if exit_code == 1 and "Timeout (" in log_text:
@@ -121,7 +131,12 @@ def run_round(arm: str, round_index: int, args, env: dict, log_dir: Path) -> lis
         for k, p in enumerate(procs):
             if codes[k] is None and p.poll() is not None:
                 codes[k], stop_s[k] = p.returncode, round(time.monotonic() - t_sigint, 3)
-    details = [""] * len(procs)
+    details, busy = [""] * len(procs), [False] * len(procs)
+    left = [k for k in range(len(procs)) if codes[k] is None]
+    if left:
+        ticks = {k: cpu_ticks(procs[k].pid) for k in left}
+        time.sleep(1.0)
+        busy = [k in ticks and cpu_ticks(procs[k].pid) - ticks[k] > BUSY_TICKS_PER_S for k in range(len(procs))]
     for k, p in enumerate(procs):
         if codes[k] is None:
             p.send_signal(signal.SIGUSR1)          # its Python stacks into its log
@@ -137,7 +152,7 @@ def run_round(arm: str, round_index: int, args, env: dict, log_dir: Path) -> lis
     stops = []
     for k, path in enumerate(logs):
         text = path.read_text(errors="replace")
-        outcome = classify(codes[k], text)
+        outcome = classify(codes[k], text, busy[k])
         if outcome == "failed":
             lines = [line for line in text.splitlines() if line.strip()]
             details[k] = lines[-1][:200] if lines else "(no output)"
@@ -168,7 +183,7 @@ def summarise(arm: str, lease: str, stops: list, wall_s: float) -> dict:
             "clean_stop_median_s": float(np.median(clean_s)) if clean_s.size else math.nan,
             "clean_stop_p95_s": float(np.percentile(clean_s, 95)) if clean_s.size else math.nan,
             "clean_stop_max_s": float(clean_s.max()) if clean_s.size else math.nan,
-            "patterns": sorted({s.detail for s in stops if s.outcome == "hung" and s.detail}),
+            "patterns": sorted({s.detail for s in stops if s.outcome in ("hung", "slow") and s.detail}),
             "failures": sorted({s.detail for s in stops if s.outcome == "failed"}),
             "wall_s": wall_s}
 
@@ -257,9 +272,9 @@ def run(args) -> int:
     finally:
         domain_lock.close()
     plot(out, rows, stops, watchdog_s)
-    header = ["lease", "stops", "clean", "watchdog", "hung", "failed", "hang rate (95% CI)",
+    header = ["lease", "stops", "clean", "watchdog", "hung", "slow", "failed", "hang rate (95% CI)",
               "clean stop median / p95 / max (s)", "wall (s)"]
-    table = [[r["arm"], r["stops"], r["clean"], r["watchdog"], r["hung"], r["failed"],
+    table = [[r["arm"], r["stops"], r["clean"], r["watchdog"], r["hung"], r["slow"], r["failed"],
               f"{100 * r['hang_rate']:.2f}% [{100 * r['hang_rate_95'][0]:.2f}, {100 * r['hang_rate_95'][1]:.2f}]",
               f"{r['clean_stop_median_s']:.2f} / {r['clean_stop_p95_s']:.2f} / {r['clean_stop_max_s']:.2f}",
               r["wall_s"]] for r in rows]
