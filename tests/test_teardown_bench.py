@@ -8,11 +8,10 @@ import json
 import os
 import subprocess
 import sys
-import time
 
 import pytest
 
-from cbc_sim.teardown_bench import classify, cpu_ticks, deadlock_pattern, wilson_interval
+from cbc_sim.teardown_bench import classify, deadlock_pattern, wilson_interval
 
 # A busy_node is killed (no goodbye to the others) and a second process measures how long its
 # publisher stays known: the lease, as Fast DDS has it.
@@ -56,11 +55,12 @@ def test_nodes_stopped_together_stop_clean_or_by_their_watchdog_and_the_results_
     assert proc.returncode == 0, proc.stdout + proc.stderr
     figures = json.loads((out / "bench_teardown.json").read_text())["figures"]
     assert [r["arm"] for r in figures["rows"]] == ["profile", "lease 1 s"]
+    assert sorted({s["arm"] for s in figures["stops"]}) == ["lease 1 s", "profile"]      # each row's stops
     for row in figures["rows"]:
         assert row["stops"] == 12 and row["failed"] == 0, row
         # Fast DDS's teardown deadlock may strike a stop (about 1 in 200 here): the watchdog ends
-        # it, so none may hang idle past the grace (a loaded machine may make one slow)
-        assert row["clean"] + row["watchdog"] + row["slow"] == 12 and row["hung"] == 0, row
+        # it, so none may hang past the grace
+        assert row["clean"] + row["watchdog"] == 12 and row["hung"] == 0, row
         assert 0 < row["clean_stop_median_s"] < 10, row
     kept = sorted(p.name for p in (out / "logs").iterdir())
     assert kept == sorted(s["log"] for s in figures["stops"] if s["outcome"] != "clean")
@@ -83,17 +83,14 @@ def test_each_stop_is_sorted_by_its_exit_and_a_deadlock_by_its_stacks():
     assert classify(1, "Traceback ...\nRuntimeError: x") == "failed"
     assert classify(-9, "") == "failed"
     assert classify(None, "") == "hung"
-    assert classify(None, "", busy=True) == "slow"
-    ticks = cpu_ticks(os.getpid())
-    t0 = time.process_time()
-    while time.process_time() - t0 < 0.1:
-        pass
-    assert cpu_ticks(os.getpid()) - ticks >= 5      # 1/100-s ticks
     issue_6502 = ("Thread 9 (dds.udp.65168):\n#6 ResourceEvent::unregister_timer\n#11 PDP::removeWriterProxyData\n"
                   "\nThread 8 (dds.ev.0):\n#4 PDP::check_remote_participant_liveliness\n"
                   "\nThread 1 (python):\n#1 ResourceEvent::unregister_timer\n#4 DataReaderImpl::stop")
     assert deadlock_pattern(issue_6502) == "#6502"
-    assert deadlock_pattern("Thread 1:\n#2 DomainParticipantImpl::set_listener\n#5 delete_participant") == "set_listener"
+    set_listener = ("Thread 1 (python):\n#0 std::chrono::_V2::steady_clock::now()\n"
+                    "#1 eprosima::fastdds::dds::DomainParticipant::set_listener(\n"
+                    "#3 rmw_fastrtps_shared_cpp::destroy_participant(\n")
+    assert deadlock_pattern(set_listener) == "set_listener"
     assert deadlock_pattern(issue_6502.replace("check_remote_participant_liveliness", "event_loop")) == "unknown"
 
 

@@ -7,10 +7,11 @@ SIGINT at the same moment (as `cbc launch` and a terminal's Ctrl-C do), and sort
 - clean: exit 0;
 - watchdog: exit 1 with the teardown watchdog's "Timeout (...)!" in its log, i.e. the node hung
   in its middleware teardown and ended itself (cbc_sim.node_runtime.teardown);
-- hung: still running `--grace-s` after the SIGINT and idle (no CPU time in a second: every
-  thread blocked, as in a deadlock), killed (its Python stacks, and with `--gdb` its native ones,
-  kept in its log);
-- slow: still running then but using CPU (a machine too loaded for the grace), killed likewise;
+- hung: still running `--grace-s` after the SIGINT, killed (its Python stacks, and with `--gdb`
+  its native ones, kept in its log).  On an idle 2-core machine a clean stop of 12 nodes takes
+  about 1 s (1.25 s at most in 1,200), so the 10-s grace tells a hang from a slow stop there;
+  the table gives the clean stops' times to judge a loaded one.  CPU use does not tell them
+  apart: one of the deadlocks busy-waits;
 - failed: any other exit (its last log line in the table: a traceback's error, say).
 
 Why: Fast DDS 2.14 (ROS 2 Jazzy's) can deadlock while a node's entities are destroyed and other
@@ -50,8 +51,7 @@ from .results import results_dir, write_results
 BENCH = "bench_teardown"
 MAX_NODES = 90          # the loopback profile announces discovery to 100 participant ids
 START_TIMEOUT_S = 60.0
-OUTCOMES = ("clean", "watchdog", "hung", "slow", "failed")
-BUSY_TICKS_PER_S = 2    # CPU clock ticks (1/100 s) in a second above which a process still works
+OUTCOMES = ("clean", "watchdog", "hung", "failed")
 ENTER_NODE = "import sys; from cbc_sim.node_start import node_main; sys.exit(node_main('cbc_sim.busy_node')())"
 
 
@@ -72,28 +72,23 @@ def deadlock_pattern(native_stacks: str) -> str:
 
     "#6502": the event thread waits in PDP::check_remote_participant_liveliness while a
     discovery thread in PDP::remove{Writer,Reader}ProxyData waits in unregister_timer.
-    "set_listener": the participant's deletion busy-waits in set_listener (seen 2026-12-24
-    with a discovery callback waiting for a lock).  "unknown" otherwise."""
+    "set_listener": the participant's destruction busy-waits in DomainParticipant::set_listener
+    for a discovery callback that waits for a lock (it uses CPU all the while).  "unknown"
+    otherwise."""
     threads = native_stacks.split("\nThread ")
     liveliness = any("check_remote_participant_liveliness" in t for t in threads)
     removal = any(re.search(r"PDP::remove(Writer|Reader)ProxyData", t) and "unregister_timer" in t for t in threads)
     if liveliness and removal:
         return "#6502"
-    if any("set_listener" in t and "delete_participant" in t for t in threads):
+    if any("set_listener" in t and re.search(r"(destroy|delete)_participant", t) for t in threads):
         return "set_listener"
     return "unknown"
 
 
-def cpu_ticks(pid: int) -> int:
-    """User + system CPU time of process `pid` in clock ticks (/proc/PID/stat)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return int(fields[11]) + int(fields[12])
-
-
-def classify(exit_code: int | None, log_text: str, busy: bool = False) -> str:
-    """exit_code None: the node was killed after the grace; busy: it still used CPU then."""
+def classify(exit_code: int | None, log_text: str) -> str:
+    """exit_code None: the node was killed after the grace."""
     if exit_code is None:
-        return "slow" if busy else "hung"
+        return "hung"
     if exit_code == 0:
         return "clean"
     if exit_code == 1 and "Timeout (" in log_text:
@@ -110,7 +105,8 @@ def _default_sigint() -> None:
 def run_round(arm: str, round_index: int, args, env: dict, log_dir: Path) -> list:
     """One round: start the nodes, wait until all spin, run, SIGINT all, sort each stop."""
     from .busy_node import READY_LINE
-    logs = [log_dir / f"{arm}_r{round_index:03d}_n{k:02d}.log" for k in range(args.nodes)]
+    prefix = arm.replace(" ", "_")
+    logs = [log_dir / f"{prefix}_r{round_index:03d}_n{k:02d}.log" for k in range(args.nodes)]
     handles = [open(path, "w") for path in logs]
     ros_args = ["--ros-args", "-p", f"topics:={args.topics}", "-p", f"rate_hz:={float(args.rate_hz)}"]
     procs = [subprocess.Popen([sys.executable, "-c", ENTER_NODE, *ros_args], stdout=fh, stderr=subprocess.STDOUT,
@@ -131,12 +127,7 @@ def run_round(arm: str, round_index: int, args, env: dict, log_dir: Path) -> lis
         for k, p in enumerate(procs):
             if codes[k] is None and p.poll() is not None:
                 codes[k], stop_s[k] = p.returncode, round(time.monotonic() - t_sigint, 3)
-    details, busy = [""] * len(procs), [False] * len(procs)
-    left = [k for k in range(len(procs)) if codes[k] is None]
-    if left:
-        ticks = {k: cpu_ticks(procs[k].pid) for k in left}
-        time.sleep(1.0)
-        busy = [k in ticks and cpu_ticks(procs[k].pid) - ticks[k] > BUSY_TICKS_PER_S for k in range(len(procs))]
+    details = [""] * len(procs)
     for k, p in enumerate(procs):
         if codes[k] is None:
             p.send_signal(signal.SIGUSR1)          # its Python stacks into its log
@@ -152,7 +143,7 @@ def run_round(arm: str, round_index: int, args, env: dict, log_dir: Path) -> lis
     stops = []
     for k, path in enumerate(logs):
         text = path.read_text(errors="replace")
-        outcome = classify(codes[k], text, busy[k])
+        outcome = classify(codes[k], text)
         if outcome == "failed":
             lines = [line for line in text.splitlines() if line.strip()]
             details[k] = lines[-1][:200] if lines else "(no output)"
@@ -183,7 +174,7 @@ def summarise(arm: str, lease: str, stops: list, wall_s: float) -> dict:
             "clean_stop_median_s": float(np.median(clean_s)) if clean_s.size else math.nan,
             "clean_stop_p95_s": float(np.percentile(clean_s, 95)) if clean_s.size else math.nan,
             "clean_stop_max_s": float(clean_s.max()) if clean_s.size else math.nan,
-            "patterns": sorted({s.detail for s in stops if s.outcome in ("hung", "slow") and s.detail}),
+            "patterns": sorted({s.detail for s in stops if s.outcome == "hung" and s.detail}),
             "failures": sorted({s.detail for s in stops if s.outcome == "failed"}),
             "wall_s": wall_s}
 
@@ -263,7 +254,7 @@ def run(args) -> int:
             t0 = time.monotonic()
             arm_stops = []
             for r in range(args.rounds):
-                arm_stops += run_round(arm.replace(" ", "_"), r, args, env, log_dir)
+                arm_stops += run_round(arm, r, args, env, log_dir)
                 bad = [s for s in arm_stops[-args.nodes:] if s.outcome != "clean"]
                 print(f"[{arm}] round {r + 1}/{args.rounds}: "
                       + (", ".join(f"node {s.node} {s.outcome}" for s in bad) if bad else "all clean"), flush=True)
@@ -272,9 +263,9 @@ def run(args) -> int:
     finally:
         domain_lock.close()
     plot(out, rows, stops, watchdog_s)
-    header = ["lease", "stops", "clean", "watchdog", "hung", "slow", "failed", "hang rate (95% CI)",
+    header = ["lease", "stops", "clean", "watchdog", "hung", "failed", "hang rate (95% CI)",
               "clean stop median / p95 / max (s)", "wall (s)"]
-    table = [[r["arm"], r["stops"], r["clean"], r["watchdog"], r["hung"], r["slow"], r["failed"],
+    table = [[r["arm"], r["stops"], r["clean"], r["watchdog"], r["hung"], r["failed"],
               f"{100 * r['hang_rate']:.2f}% [{100 * r['hang_rate_95'][0]:.2f}, {100 * r['hang_rate_95'][1]:.2f}]",
               f"{r['clean_stop_median_s']:.2f} / {r['clean_stop_p95_s']:.2f} / {r['clean_stop_max_s']:.2f}",
               r["wall_s"]] for r in rows]
