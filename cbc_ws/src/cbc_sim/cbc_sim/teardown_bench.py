@@ -9,7 +9,7 @@ SIGINT at the same moment (as `cbc launch` and a terminal's Ctrl-C do), and sort
   in its middleware teardown and ended itself (cbc_sim.node_runtime.teardown);
 - hung: still running `--grace-s` after the SIGINT, killed (its Python stacks, and with `--gdb`
   its native ones, kept in its log).  On an idle 2-core machine a clean stop of 12 nodes takes
-  about 1 s (1.25 s at most in 1,200), so the 10-s grace tells a hang from a slow stop there;
+  about 1 s (1.38 s at most in 1,800), so the 10-s grace tells a hang from a slow stop there;
   the table gives the clean stops' times to judge a loaded one.  CPU use does not tell them
   apart: one of the deadlocks busy-waits;
 - failed: any other exit (its last log line in the table: a traceback's error, say).
