@@ -26,6 +26,7 @@ columns of every row should read 0.
 
 The nodes run on a ROS domain of their own (cbc_sim.ros_domain) with the loopback profile
 that env.sh selects.  Logs of every stop that was not clean are kept under the results folder.
+Exit code 1 when a stop failed (a defect of the nodes' stop path, not of Fast DDS), else 0.
 """
 
 from __future__ import annotations
