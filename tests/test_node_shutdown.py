@@ -73,18 +73,22 @@ def main():
 
 def run_node_module(tmp_path, module: str, source: str, *args: str, env: dict | None = None):
     """Write `source` as tmp_path/<module>.py and run its main() the way a console script does
-    (through cbc_sim.node_start); `args` land in sys.argv[1:]."""
+    (through cbc_sim.node_start); `args` land in sys.argv[1:].  The finished process has its
+    wall time in `.seconds` and its stdout and stderr together in `.out`."""
     import sys
     (tmp_path / f"{module}.py").write_text(source)
     enter = f"import sys; sys.path.insert(0, {str(tmp_path)!r}); from cbc_sim.node_start import node_main; " \
             f"sys.exit(node_main({module!r})())"
-    return subprocess.run([sys.executable, "-c", enter, *args], capture_output=True, text=True, timeout=60,
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-c", enter, *args], capture_output=True, text=True, timeout=60,
                           env=None if env is None else {**os.environ, **env})
+    proc.seconds, proc.out = time.monotonic() - t0, proc.stdout + proc.stderr
+    return proc
 
 
 def test_a_sigint_during_construction_waits_for_the_node_then_stops_it_cleanly(tmp_path):
     proc = run_node_module(tmp_path, "signals_itself_node", SIGINT_IN_CONSTRUCTOR)
-    out = proc.stdout + proc.stderr
+    out = proc.out
     assert "constructed; held: ['SIGINT', 'SIGTERM']" in proc.stdout, out
     assert "destroyed" in proc.stdout, out      # the node made is destroyed, not dropped
     assert proc.returncode == 0 and "Traceback" not in out, out
@@ -125,9 +129,8 @@ def main():
 
 @pytest.mark.parametrize("signals", ["once", "twice"])
 def test_a_signal_stops_the_node_between_callbacks_and_a_second_one_interrupts(tmp_path, signals):
-    t0 = time.monotonic()
     proc = run_node_module(tmp_path, "signals_in_callback_node", SIGNALS_IN_CALLBACK, signals)
-    seconds, out = time.monotonic() - t0, proc.stdout + proc.stderr
+    seconds, out = proc.seconds, proc.out
     assert proc.returncode == 0 and "Traceback" not in out, out
     assert "destroyed" in proc.stdout, out
     if signals == "once":
@@ -167,9 +170,8 @@ def main():
 @pytest.mark.parametrize("mode", ["hang", "clean"])
 def test_a_node_hung_in_its_teardown_exits_1_after_the_watchdog_with_its_files_closed(tmp_path, mode):
     from cbc_sim.node_runtime import TEARDOWN_WATCHDOG_S
-    t0 = time.monotonic()
     proc = run_node_module(tmp_path, "hangs_in_destroy_node", HANGS_IN_DESTROY, mode)
-    seconds, out = time.monotonic() - t0, proc.stdout + proc.stderr
+    seconds, out = proc.seconds, proc.out
     assert proc.stdout.index("files closed") < proc.stdout.index("destroying"), out
     if mode == "clean":
         assert proc.returncode == 0 and "Timeout" not in out, out
@@ -192,6 +194,6 @@ def test_the_teardown_watchdog_is_set_from_the_environment_and_a_bad_value_is_re
     # A node refuses it before it starts: exit 2 and the variable named, no traceback.
     proc = run_node_module(tmp_path, "hangs_in_destroy_node", HANGS_IN_DESTROY, "clean",
                            env={"CBC_TEARDOWN_WATCHDOG_S": "soon"})
-    out = proc.stdout + proc.stderr
+    out = proc.out
     assert proc.returncode == 2 and "CBC_TEARDOWN_WATCHDOG_S" in proc.stderr and "Traceback" not in out, out
     assert "destroying" not in proc.stdout, out      # no node was made
