@@ -42,16 +42,17 @@ def write_input_bag(path):
                 bag.write_msg("/robot_1/neighbors", t_ns, msg)
 
 
-def run_controller(ros_processes, tmp_path, params: dict) -> tuple:
-    """Play tmp_path/input into a real controller_node (robot_1, sim time) with `params`; (the
-    stopped controller process, [(bag time s, [vx, vy, omega])] of its recorded cmd_vel)."""
+def run_controller(ros_processes, tmp_path, params: dict, rate: float = 1.0) -> tuple:
+    """Play tmp_path/input into a real controller_node (robot_1, sim time) with `params` at `rate`
+    times real time; (the stopped controller process, [(bag time s, [vx, vy, omega])] of its
+    recorded cmd_vel)."""
     rec = ros_processes("cbc_sim", "recorder_node", {"out": str(tmp_path / "out"), "topics": ["/robot_1/cmd_vel"],
                                                     "use_sim_time": True})
     ctl = ros_processes("cbc_policy", "controller_node", {"use_sim_time": True, **params},
                         ros_args=["-r", "__ns:=/robot_1"])
     rec.wait_for_output("publisher(s) on /robot_1/cmd_vel", timeout_s=60)   # else early commands go unrecorded
     player = ros_processes("cbc_sim", "player_node", {"bag": str(tmp_path / "input"), "startup_wait_s": 3.0,
-                                                      "wait_for_subscribers": True})
+                                                      "wait_for_subscribers": True, "rate": rate})
     assert player.wait(timeout=60) == 0, player.output()
     time.sleep(0.5)
     for p in (ctl, rec):
@@ -108,7 +109,12 @@ def test_in_lockstep_a_tick_waits_for_the_odometry_of_its_step(ros_processes, tm
             # the odometry of the step (stamped like it) comes 15 ms of bag time after its neighbours
             bag.write_msg("/robot_1/odom", t_ns + ODOMETRY_LATE_NS,
                           odometry_msg(t_ns, "robot_1/base_link", np.zeros(2), 0.0, np.r_[own, 0.0]))
-    _, recorded = run_controller(ros_processes, tmp_path, {"policy_file": str(policy_file), "lockstep": True})
+    # The player, unlike sim_node in lockstep, does not wait for the controller's command: at 1x
+    # a controller held up for more than a tick (33 ms) saw the clock move on and acted on what it
+    # had, as it must, and a step's command was missing (3 of 28 runs on an idle 2-core machine
+    # at e16a26a, up to 4 of 10 later, 2026-12-24).  At a quarter of real time a tick has 133 ms.
+    _, recorded = run_controller(ros_processes, tmp_path, {"policy_file": str(policy_file), "lockstep": True},
+                                 rate=0.25)
     policy, selection = load_policy(policy_file), SelectionRule(n_max=load_policy(policy_file).n_max)
 
     def command(k: int, odometry_step: int) -> np.ndarray:
