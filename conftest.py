@@ -69,22 +69,15 @@ def running_nodes() -> list:
     return [str(p) for p in processes_on_domain(os.environ["ROS_DOMAIN_ID"], re.escape(str(INSTALL)) + r"/.*/lib/")]
 
 
-def _default_sigint() -> None:
-    """In the child before exec: SIGINT back to its default.  A test run started as a
-    background job of a non-interactive shell (`nohup make test &`, some CI runners) has
-    SIGINT ignored, and its children would inherit that: a node then drops a SIGINT that
-    comes before run_nodes installs its handler, as no terminal or launcher would make it."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 class NodeProcess:
     def __init__(self, cmd: list, log_path: Path, env: dict, cwd: Path, stdin=None) -> None:
         """stdin: as Popen's (subprocess.PIPE to write commands to the process)."""
         self.cmd = cmd
         self.log_path = log_path
         self._log = open(log_path, "w")
+        from cbc_sim.node_start import default_sigint      # (the environment is checked first, in pytest_configure)
         self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env, cwd=cwd, stdin=stdin,
-                                     text=stdin is not None, start_new_session=True, preexec_fn=_default_sigint)
+                                     text=stdin is not None, start_new_session=True, preexec_fn=default_sigint)
 
     @property
     def pid(self) -> int:

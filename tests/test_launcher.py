@@ -234,10 +234,12 @@ def test_with_cbc_launch_gdb_a_stuck_process_gets_its_native_stacks_dumped(tmp_p
 def test_ctrl_c_while_the_launcher_still_imports_exits_130_without_a_traceback(tmp_path):
     import signal
     import time
+
+    from cbc_sim.node_start import default_sigint
     # SIGINT at its default, so that Python installs its handler (a background job inherits it ignored)
     proc = subprocess.Popen(["cbc", "launch", "--mode", "expert", "--robots", "3", "--duration", "120",
                              "--run-dir", str(tmp_path / "runs")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                            text=True, preexec_fn=default_sigint)
     # numpy's core library mapped: the launcher's imports have begun (Python's own start-up is
     # over) and go on for about 0.1 s more, before the launcher sets its own SIGINT handling
     deadline = time.monotonic() + 20.0

@@ -135,14 +135,21 @@ def with_participant_lease(source: Path, lease_s: float, out: Path) -> Path:
                                 f"{lease_s / 4:g} s (cbc_sim/dds_profile.py)", Path(out))
 
 
+def selected_profile(environ: Mapping[str, str]) -> Path | None:
+    """The Fast DDS profile file `environ` selects (FASTRTPS_ / FASTDDS_DEFAULT_PROFILES_FILE),
+    or None when it selects none (Fast DDS's built-in settings)."""
+    source = next((environ[v] for v in PROFILE_ENV_VARS if environ.get(v)), None)
+    return None if source is None else Path(source)
+
+
 def sim_profile_env(rig: CameraRig, n_robots: int, out_dir: Path, environ: Mapping[str, str]) -> dict:
     """Environment overrides that give sim_node a segment for `n_robots` robots' frames: the
     profile that `environ` selects, rewritten into `out_dir/fastdds_sim.xml`.  {} when `environ`
     selects no profile file (Fast DDS's built-in transports: this function does not choose
     transports for a deployment that set none) or the profile has no SHM transport."""
-    source = next((environ[v] for v in PROFILE_ENV_VARS if environ.get(v)), None)
+    source = selected_profile(environ)
     if source is None:
         return {}
-    out = with_shm_segment(Path(source), sim_segment_bytes(step_frames_bytes(rig, n_robots)),
+    out = with_shm_segment(source, sim_segment_bytes(step_frames_bytes(rig, n_robots)),
                            Path(out_dir) / "fastdds_sim.xml")
     return {} if out is None else {v: str(out) for v in PROFILE_ENV_VARS}

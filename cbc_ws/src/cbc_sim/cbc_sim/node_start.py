@@ -37,6 +37,14 @@ def signals_held(signals: frozenset = HELD_SIGNALS) -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
+def default_sigint() -> None:
+    """SIGINT back to its default action: a child's `preexec_fn` (before exec).  A run started
+    as a background job of a non-interactive shell (`nohup make test &`, some CI runners) has
+    SIGINT ignored, and its children would inherit that: a node then drops a SIGINT that comes
+    before run_nodes installs its handler, as no terminal or launcher would make it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def node_main(module_name: str) -> Callable[[], int]:
     """The console-script function for the node module `module_name` (which has `main()`)."""
 

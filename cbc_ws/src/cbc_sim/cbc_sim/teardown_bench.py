@@ -45,8 +45,9 @@ from pathlib import Path
 import numpy as np
 
 from . import cli_util
-from .dds_profile import PROFILE_ENV_VARS, with_participant_lease
+from .dds_profile import PROFILE_ENV_VARS, selected_profile, with_participant_lease
 from .errors import ConfigError, require_range
+from .node_start import default_sigint
 from .results import results_dir, write_results
 
 BENCH = "bench_teardown"
@@ -97,12 +98,6 @@ def classify(exit_code: int | None, log_text: str) -> str:
     return "failed"
 
 
-def _default_sigint() -> None:
-    # A bench started in the background of a non-interactive shell has SIGINT ignored, and its
-    # children would inherit that (as conftest.py explains): give them the default back.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 def run_round(arm: str, round_index: int, args, env: dict, log_dir: Path) -> list:
     """One round: start the nodes, wait until all spin, run, SIGINT all, sort each stop."""
     from .busy_node import READY_LINE
@@ -111,7 +106,7 @@ def run_round(arm: str, round_index: int, args, env: dict, log_dir: Path) -> lis
     handles = [open(path, "w") for path in logs]
     ros_args = ["--ros-args", "-p", f"topics:={args.topics}", "-p", f"rate_hz:={float(args.rate_hz)}"]
     procs = [subprocess.Popen([sys.executable, "-c", ENTER_NODE, *ros_args], stdout=fh, stderr=subprocess.STDOUT,
-                              env=env, preexec_fn=_default_sigint) for fh in handles]
+                              env=env, preexec_fn=default_sigint) for fh in handles]
     deadline = time.monotonic() + START_TIMEOUT_S
     while time.monotonic() < deadline and not all(READY_LINE in path.read_text(errors="replace") for path in logs):
         if any(p.poll() is not None for p in procs):
@@ -234,7 +229,7 @@ def run(args) -> int:
     watchdog_s = 0.0 if args.gdb else teardown_watchdog_s()
     if args.gdb and shutil.which("gdb") is None:
         raise ConfigError("--gdb", True, "gdb on PATH (it attaches to a hung node for its native stacks)")
-    source = next((os.environ[v] for v in PROFILE_ENV_VARS if os.environ.get(v)), None)
+    source = selected_profile(os.environ)
     if source is None and any(lease != "profile" for lease in leases):
         raise ConfigError("--lease-s", args.lease_s, "a Fast DDS profile to set the lease in "
                           "(FASTRTPS_DEFAULT_PROFILES_FILE, as env.sh sets), or profile only")
@@ -250,7 +245,7 @@ def run(args) -> int:
         for lease in leases:
             env, arm = dict(base_env), "profile" if lease == "profile" else f"lease {float(lease):g} s"
             if lease != "profile":
-                profile = with_participant_lease(Path(source), float(lease), out / f"fastdds_lease_{float(lease):g}s.xml")
+                profile = with_participant_lease(source, float(lease), out / f"fastdds_lease_{float(lease):g}s.xml")
                 env.update({v: str(profile) for v in PROFILE_ENV_VARS})
             t0 = time.monotonic()
             arm_stops = []

@@ -7,13 +7,14 @@ initialisation would be interrupted on a robot."""
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 import textwrap
 from pathlib import Path
 
 import pytest
+
+from cbc_sim.node_start import default_sigint
 
 NODE_MODULE = textwrap.dedent("""
     import os, signal
@@ -46,7 +47,7 @@ def run_entry(tmp_path: Path, *, send_sigint: bool, held: bool,
     # a background job of a non-interactive shell (`nohup make test &`) has it ignored, and the
     # child would inherit that (seen 2026-12-21: the fake node's SIGINT dropped, its main ran)
     return subprocess.run([sys.executable, "-c", program], cwd=tmp_path, env=env, capture_output=True,
-                          text=True, timeout=60, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                          text=True, timeout=60, preexec_fn=default_sigint)
 
 
 def test_a_sigint_during_the_import_lets_the_import_finish_and_exits_0(tmp_path):
